@@ -1,0 +1,34 @@
+# Two commands do everything on a fresh machine: `make run` and `make test`.
+VENV   := .venv
+PY     := $(VENV)/bin/python
+DREAM  := $(VENV)/bin/dream
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup run test test-slow bench clean
+
+setup: $(STAMP)
+
+# The venv is created only when missing; torch is pinned first so that no CUDA build is pulled.
+$(VENV)/bin/python:
+	python3.11 -m venv $(VENV) || python3 -m venv $(VENV)
+
+$(STAMP): $(VENV)/bin/python pyproject.toml
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+run: setup
+	$(DREAM) run
+
+test: setup
+	$(PY) -m pytest -q
+
+test-slow: setup
+	$(PY) -m pytest -q -m slow
+
+bench: setup
+	$(DREAM) bench system --out docs/benchmarks.md
+
+clean:
+	rm -rf $(VENV) .pytest_cache

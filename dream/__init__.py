@@ -1,0 +1,1 @@
+"""The `dream` command line and the tools that drive whole fleets (run, bench)."""

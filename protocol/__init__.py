@@ -1,0 +1,1 @@
+"""The wire protocol: message types, key expressions and Zenoh sessions. Knows nothing of PyBullet."""

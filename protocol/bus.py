@@ -1,0 +1,106 @@
+"""Typed publish/subscribe over one Zenoh session, with the bookkeeping every process needs.
+
+The bus stamps each outgoing message with the sender and a per-sender sequence number, counts what
+it publishes (the run summary checks that the log holds exactly that many), decodes what arrives and
+counts and logs what it rejects instead of raising into Zenoh's threads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+from collections.abc import Callable
+from typing import TypeVar
+
+import zenoh
+
+from protocol.keys import Keys
+from protocol.messages import DecodeError, Message, ProcessReport, decode, encode
+
+log = logging.getLogger(__name__)
+M = TypeVar("M", bound=Message)
+
+
+class Bus:
+    def __init__(self, session: zenoh.Session, keys: Keys, sender: str, *, block_all: bool = False) -> None:
+        """`block_all` makes best-effort streams (scans, odometry, clock) block instead of drop:
+        lockstep runs use it so that nothing is lost and a replay is exact."""
+        self.session = session
+        self.keys = keys
+        self.sender = sender
+        self.block_all = block_all
+        self.published = 0
+        self.rejected = 0
+        self._lock = threading.Lock()
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._handles: list[object] = []  # subscribers, tokens: kept alive until close
+
+    # ------------------------------------------------------------ publishing
+    def publish(self, key: str, msg: Message, *, reliable: bool = True) -> Message:
+        """Put `msg` on `key`. Reliable messages block when congested; others may be dropped."""
+        with self._lock:
+            pub = self._publishers.get(key)
+            if pub is None:
+                block = reliable or self.block_all
+                pub = self.session.declare_publisher(
+                    key, express=True,
+                    congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP)
+                self._publishers[key] = pub
+            msg = dataclasses.replace(msg, sender=self.sender, seq=self.published)
+            self.published += 1
+            pub.put(encode(msg))
+        return msg
+
+    def report(self, role: str, index: int, extra: str = "") -> None:
+        """The last message of a process: how many it published, this one included."""
+        self.publish(self.keys.report(role, index),
+                     ProcessReport(role=role, index=index, published=self.published + 1,
+                                   rejected=self.rejected, extra=extra))
+
+    # ------------------------------------------------------------ receiving
+    def subscribe(self, key: str, msg_type: type[M], callback: Callable[[M], None]) -> None:
+        """Call `callback` with each valid `msg_type` message on `key`; count and log the rest.
+
+        The callback runs on a Zenoh thread: it must be quick and must not call Zenoh.
+        """
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode(sample.payload.to_bytes(), msg_type)
+            except DecodeError as err:
+                self.reject(str(sample.key_expr), err)
+                return
+            callback(msg)
+
+        self._handles.append(self.session.declare_subscriber(key, on_sample))
+
+    def reject(self, key: str, err: Exception) -> None:
+        with self._lock:
+            self.rejected += 1
+            n = self.rejected
+        if n <= 10 or n % 1000 == 0:  # a flood of garbage must not flood the log as well
+            log.warning("%s rejected message #%d on %s: %s", self.sender, n, key, err)
+
+    # ------------------------------------------------------------ liveliness
+    def declare_alive(self, role: str, index: int = 0) -> None:
+        """Hold a liveliness token for this process until the bus closes (or the process dies)."""
+        self._handles.append(self.session.liveliness().declare_token(self.keys.alive(role, index)))
+
+    def watch_alive(self, role: str, callback: Callable[[int, bool], None]) -> None:
+        """Call `callback(index, alive)` as processes of `role` appear and vanish (past ones included)."""
+        def on_sample(sample: zenoh.Sample) -> None:
+            _, k = Keys.parse_alive(str(sample.key_expr))
+            callback(k, sample.kind == zenoh.SampleKind.PUT)
+
+        self._handles.append(self.session.liveliness().declare_subscriber(
+            self.keys.alive_all(role), on_sample, history=True))
+
+    def close(self) -> None:
+        for handle in reversed(self._handles):
+            undeclare = getattr(handle, "undeclare", None)
+            if undeclare:
+                undeclare()
+        self._handles.clear()
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._publishers.clear()

@@ -1,0 +1,98 @@
+"""The key-expression layout of one run: everything lives under `dream/<run>/`.
+
+Data keys carry messages and are logged; liveliness keys (`alive/...`) are tokens that vanish when
+their process dies, so that every peer sees a crash; `ctl/...` keys are queryables for tools.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+_RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+ROLES = ("world", "agent", "logger", "rogue")
+
+
+@dataclass(frozen=True)
+class Keys:
+    run: str = "default"
+
+    def __post_init__(self) -> None:
+        if not _RUN_ID.match(self.run):
+            raise ValueError(f"run id {self.run!r}: use 1-64 letters, digits, '-' or '_'")
+
+    @property
+    def prefix(self) -> str:
+        return f"dream/{self.run}"
+
+    @property
+    def all(self) -> str:
+        """Every data key of the run: what the logger records."""
+        return f"{self.prefix}/**"
+
+    def robot(self, k: int, topic: str) -> str:
+        return f"{self.prefix}/robot/{k}/{topic}"
+
+    def scan(self, k: int) -> str:
+        return self.robot(k, "scan")
+
+    def odom(self, k: int) -> str:
+        return self.robot(k, "odom")
+
+    def cmd_vel(self, k: int) -> str:
+        return self.robot(k, "cmd_vel")
+
+    def battery(self, k: int) -> str:
+        return self.robot(k, "battery")
+
+    def task(self, k: int) -> str:
+        return self.robot(k, "task")
+
+    def status(self, k: int) -> str:
+        return self.robot(k, "status")
+
+    def robots(self, topic: str) -> str:
+        """One topic of every robot, for a subscriber."""
+        return f"{self.prefix}/robot/*/{topic}"
+
+    @property
+    def clock(self) -> str:
+        return f"{self.prefix}/world/clock"
+
+    @property
+    def mission(self) -> str:
+        return f"{self.prefix}/world/mission"
+
+    def report(self, role: str, k: int = 0) -> str:
+        return f"{self.prefix}/report/{role}/{k}"
+
+    @property
+    def reports(self) -> str:
+        return f"{self.prefix}/report/**"
+
+    def alloc(self, topic: str) -> str:
+        return f"{self.prefix}/alloc/{topic}"
+
+    def alive(self, role: str, k: int = 0) -> str:
+        return f"{self.prefix}/alive/{role}/{k}"
+
+    def alive_all(self, role: str = "*") -> str:
+        return f"{self.prefix}/alive/{role}/*"
+
+    def ctl(self, name: str) -> str:
+        return f"{self.prefix}/ctl/{name}"
+
+    @staticmethod
+    def parse_alive(key: str) -> tuple[str, int]:
+        """(role, index) from a liveliness key."""
+        *_, role, k = key.split("/")
+        return role, int(k)
+
+    @staticmethod
+    def robot_of(key: str) -> int | None:
+        """The robot index in a `.../robot/<k>/...` key, or None."""
+        parts = key.split("/")
+        try:
+            return int(parts[parts.index("robot") + 1])
+        except (ValueError, IndexError):
+            return None

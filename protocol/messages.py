@@ -1,0 +1,328 @@
+"""Typed messages of the fleet and their msgpack wire format.
+
+Every message is a frozen dataclass with a common header (schema version, sender, per-sender
+sequence number, sim-time stamp). `encode` turns one into bytes; `decode` validates bytes coming
+off the network and raises `DecodeError` -- and nothing else -- for anything malformed, so that a
+receiver can count and log a bad message and go on.
+
+Field limits live in `field(metadata=...)` next to the field they guard: `lo`/`hi` bound numbers,
+`max_len` bounds strings and arrays, `min_len` arrays. Every float must be finite.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import struct
+from dataclasses import dataclass, field
+from functools import cache
+from typing import Any, ClassVar, TypeVar, get_type_hints
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 64 * 1024
+MAX_STR = 256
+MAX_ARRAY = 4096
+
+
+class DecodeError(ValueError):
+    """A payload that is not a valid message of this schema version."""
+
+
+def _lim(lo: float | None = None, hi: float | None = None, **more: Any) -> dict[str, Any]:
+    return {"lo": lo, "hi": hi, **more}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Message:
+    """Header carried by every message; subclasses add their fields and a wire `TYPE` name."""
+
+    TYPE: ClassVar[str] = ""
+    sender: str = field(default="", metadata={"max_len": 64})
+    seq: int = field(default=0, metadata=_lim(0, 2**63 - 1))
+    stamp: float = field(default=0.0, metadata=_lim(0.0, 1e9))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClockTick(Message):
+    """The world's tick: agents answer tick `tick` with a command (lockstep clock)."""
+
+    TYPE: ClassVar[str] = "clock"
+    tick: int = field(default=0, metadata=_lim(0, 2**53))
+    dt: float = field(default=0.1, metadata=_lim(1e-4, 10.0))
+    lockstep: bool = True
+
+
+@dataclass(frozen=True, kw_only=True)
+class LidarScan(Message):
+    """Raw ranges in metres, from the robot's right (angle_min) to its left, evenly spaced."""
+
+    TYPE: ClassVar[str] = "scan"
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    tick: int = field(default=0, metadata=_lim(0, 2**53))
+    angle_min: float = field(default=0.0, metadata=_lim(-math.pi, math.pi))
+    angle_increment: float = field(default=0.0, metadata=_lim(0.0, math.pi))
+    range_max: float = field(default=5.0, metadata=_lim(0.0, 1000.0))
+    ranges: tuple[float, ...] = field(default=(), metadata=_lim(0.0, 1000.0, min_len=1, max_len=MAX_ARRAY))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Odometry(Message):
+    """Pose in the map frame and body velocities, as the world measured them this tick."""
+
+    TYPE: ClassVar[str] = "odom"
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    tick: int = field(default=0, metadata=_lim(0, 2**53))
+    x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    yaw: float = field(default=0.0, metadata=_lim(-4.0, 4.0))
+    v: float = field(default=0.0, metadata=_lim(-10.0, 10.0))
+    omega: float = field(default=0.0, metadata=_lim(-10.0, 10.0))
+    collisions: int = field(default=0, metadata=_lim(0, 2**31))
+
+
+@dataclass(frozen=True, kw_only=True)
+class VelocityCommand(Message):
+    """An agent's answer to tick `tick`: linear (m/s) and angular (rad/s) velocity."""
+
+    TYPE: ClassVar[str] = "cmd_vel"
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    tick: int = field(default=0, metadata=_lim(0, 2**53))
+    v: float = field(default=0.0, metadata=_lim(-10.0, 10.0))
+    omega: float = field(default=0.0, metadata=_lim(-10.0, 10.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class BatteryState(Message):
+    """What an agent's battery model reports each tick."""
+
+    TYPE: ClassVar[str] = "battery"
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    soc: float = field(default=1.0, metadata=_lim(0.0, 1.0))
+    voltage: float = field(default=0.0, metadata=_lim(0.0, 1000.0))
+    current: float = field(default=0.0, metadata=_lim(-1000.0, 1000.0))
+    energy_wh: float = field(default=0.0, metadata=_lim(0.0, 1e6))
+    depleted: bool = False
+
+
+@dataclass(frozen=True, kw_only=True)
+class TaskState(Message):
+    """Where an agent stands in its mission: heading to a goal, heading home, or home."""
+
+    TYPE: ClassVar[str] = "task"
+    PHASES: ClassVar[tuple[str, ...]] = ("waiting", "to_goal", "to_home", "home", "stopped")
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    phase: str = field(default="waiting", metadata={"choices": PHASES})
+    goal: int = field(default=-1, metadata=_lim(-1, 10_000))
+    target_x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    target_y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    goals_reached: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=MAX_ARRAY))
+    distance_m: float = field(default=0.0, metadata=_lim(0.0, 1e7))
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotStatus(Message):
+    """Health of an agent: `ok`, or why it is holding still."""
+
+    TYPE: ClassVar[str] = "status"
+    STATES: ClassVar[tuple[str, ...]] = ("ok", "watchdog", "depleted", "stopped")
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    state: str = field(default="ok", metadata={"choices": STATES})
+    rejected: int = field(default=0, metadata=_lim(0, 2**63 - 1))
+    detail: str = field(default="", metadata={"max_len": MAX_STR})
+
+
+@dataclass(frozen=True, kw_only=True)
+class Obstacle:
+    """A box (size_x × size_y) or a cylinder (diameter size_x), centred at (x, y), turned by yaw."""
+
+    SHAPES: ClassVar[tuple[str, ...]] = ("box", "cylinder")
+    shape: str = field(default="box", metadata={"choices": SHAPES})
+    x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    yaw: float = field(default=0.0, metadata=_lim(-4.0, 4.0))
+    size_x: float = field(default=0.5, metadata=_lim(0.01, 100.0))
+    size_y: float = field(default=0.5, metadata=_lim(0.01, 100.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Pose2D:
+    x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    yaw: float = field(default=0.0, metadata=_lim(-4.0, 4.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionSpec(Message):
+    """The world description: arena, obstacles, robot starts, goals, homes and who goes where."""
+
+    TYPE: ClassVar[str] = "mission"
+    seed: int = field(default=0, metadata=_lim(0, 2**63 - 1))
+    arena: float = field(default=10.0, metadata=_lim(1.0, 1000.0))
+    dt: float = field(default=0.1, metadata=_lim(1e-4, 10.0))
+    obstacles: tuple[Obstacle, ...] = field(default=(), metadata={"max_len": 1024})
+    starts: tuple[Pose2D, ...] = field(default=(), metadata={"max_len": 1024})
+    goals: tuple[Pose2D, ...] = field(default=(), metadata={"max_len": 1024})
+    homes: tuple[Pose2D, ...] = field(default=(), metadata={"max_len": 1024})
+    assignment: tuple[int, ...] = field(default=(), metadata=_lim(-1, 1024, max_len=1024))
+    goal_radius: float = field(default=0.3, metadata=_lim(0.0, 100.0))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ProcessReport(Message):
+    """Sent once by each process as it shuts down: what it published and rejected.
+
+    `published` counts every message the process put under the run prefix, this report included,
+    so that the sum over reports equals what a complete log holds.
+    """
+
+    TYPE: ClassVar[str] = "report"
+    role: str = field(default="", metadata={"max_len": 32})
+    index: int = field(default=0, metadata=_lim(0, 10_000))
+    published: int = field(default=0, metadata=_lim(0, 2**63 - 1))
+    rejected: int = field(default=0, metadata=_lim(0, 2**63 - 1))
+    extra: str = field(default="", metadata={"max_len": 16384})
+
+
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.TYPE: cls
+    for cls in (ClockTick, LidarScan, Odometry, VelocityCommand, BatteryState, TaskState,
+                RobotStatus, MissionSpec, ProcessReport)
+}
+_NESTED: dict[str, type] = {"Obstacle": Obstacle, "Pose2D": Pose2D}
+
+M = TypeVar("M", bound=Message)
+
+
+@cache
+def _hints(cls: type) -> dict[str, Any]:
+    return get_type_hints(cls, localns=_NESTED)
+
+
+# ---------------------------------------------------------------- encoding
+
+def _to_wire(obj: Any) -> Any:
+    if not dataclasses.is_dataclass(obj):
+        return obj
+    hints = _hints(type(obj))
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if hints[f.name] == tuple[float, ...]:
+            out[f.name] = struct.pack(f"<{len(value)}f", *value)  # float arrays travel as float32
+        elif isinstance(value, tuple):
+            out[f.name] = [_to_wire(v) for v in value]
+        else:
+            out[f.name] = _to_wire(value)
+    return out
+
+
+def encode(msg: Message) -> bytes:
+    """The wire bytes of `msg`: a msgpack map with `v` (schema version) and `type`."""
+    body = _to_wire(msg)
+    body["v"] = SCHEMA_VERSION
+    body["type"] = msg.TYPE
+    return msgpack.packb(body, use_bin_type=True)
+
+
+# ---------------------------------------------------------------- decoding
+
+def _check_number(name: str, value: Any, kind: type, meta: dict[str, Any]) -> Any:
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise DecodeError(f"{name}: expected a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise DecodeError(f"{name}: not finite ({value})")
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise DecodeError(f"{name}: expected an integer, got {type(value).__name__}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and value < lo or hi is not None and value > hi:
+        raise DecodeError(f"{name}: {value} outside [{lo}, {hi}]")
+    return value
+
+
+def _check_len(name: str, n: int, meta: dict[str, Any]) -> None:
+    if n < meta.get("min_len", 0) or n > meta.get("max_len", MAX_ARRAY):
+        raise DecodeError(f"{name}: length {n} outside [{meta.get('min_len', 0)}, {meta.get('max_len', MAX_ARRAY)}]")
+
+
+def _check_value(name: str, value: Any, hint: Any, meta: dict[str, Any]) -> Any:
+    if hint in (int, float):
+        return _check_number(name, value, hint, meta)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise DecodeError(f"{name}: expected a bool, got {type(value).__name__}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise DecodeError(f"{name}: expected a string, got {type(value).__name__}")
+        if len(value) > meta.get("max_len", MAX_STR):
+            raise DecodeError(f"{name}: string of {len(value)} characters is too long")
+        if "choices" in meta and value not in meta["choices"]:
+            raise DecodeError(f"{name}: {value!r} is not one of {meta['choices']}")
+        return value
+    if getattr(hint, "__origin__", None) is tuple:
+        item = hint.__args__[0]
+        if item is float:
+            if not isinstance(value, bytes) or len(value) % 4:
+                raise DecodeError(f"{name}: expected packed float32 bytes")
+            _check_len(name, len(value) // 4, meta)
+            arr = np.frombuffer(value, dtype="<f4")
+            if not np.isfinite(arr).all():
+                raise DecodeError(f"{name}: holds values that are not finite")
+            lo, hi = meta.get("lo"), meta.get("hi")
+            if arr.size and (lo is not None and arr.min() < lo or hi is not None and arr.max() > hi):
+                raise DecodeError(f"{name}: values outside [{lo}, {hi}]")
+            return tuple(arr.tolist())
+        if not isinstance(value, list):
+            raise DecodeError(f"{name}: expected a list, got {type(value).__name__}")
+        _check_len(name, len(value), meta)
+        return tuple(_check_value(f"{name}[{i}]", v, item, meta) for i, v in enumerate(value))
+    if dataclasses.is_dataclass(hint):
+        return _build(name, hint, value)
+    raise TypeError(f"unsupported field type {hint!r}")  # a schema bug, not bad input
+
+
+def _build(name: str, cls: type, body: Any, skip: tuple[str, ...] = ()) -> Any:
+    if not isinstance(body, dict):
+        raise DecodeError(f"{name}: expected a map, got {type(body).__name__}")
+    fields = dataclasses.fields(cls)
+    expected = {f.name for f in fields}
+    got = set(body) - set(skip)
+    if got != expected:
+        missing, unknown = sorted(expected - got), sorted(map(str, got - expected))
+        raise DecodeError(f"{name}: missing fields {missing}, unknown fields {unknown}")
+    hints = _hints(cls)
+    return cls(**{f.name: _check_value(f"{name}.{f.name}", body[f.name], hints[f.name], f.metadata)
+                  for f in fields})
+
+
+def decode(data: bytes, expected: type[M] | None = None) -> M:
+    """Validate `data` and return the message it holds; raise `DecodeError` if it is malformed.
+
+    With `expected`, a valid message of another type is rejected too (a scan on a command key).
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise DecodeError(f"payload must be bytes, got {type(data).__name__}")
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise DecodeError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+    try:
+        body = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True,
+                               max_bin_len=MAX_PAYLOAD_BYTES, max_str_len=MAX_PAYLOAD_BYTES)
+    except Exception as exc:  # msgpack raises a zoo of types for garbage; fold them into one
+        raise DecodeError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+    if not isinstance(body, dict):
+        raise DecodeError(f"expected a map at the top, got {type(body).__name__}")
+    version = body.get("v")
+    if version != SCHEMA_VERSION:
+        raise DecodeError(f"unknown schema version {version!r} (this build speaks {SCHEMA_VERSION})")
+    cls = MESSAGE_TYPES.get(body.get("type"))  # type: ignore[arg-type]
+    if cls is None:
+        raise DecodeError(f"unknown message type {body.get('type')!r}")
+    if expected is not None and cls is not expected:
+        raise DecodeError(f"expected a {expected.TYPE!r} message, got {cls.TYPE!r}")
+    return _build(cls.TYPE, cls, body, skip=("v", "type"))

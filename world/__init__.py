@@ -1,0 +1,1 @@
+"""The simulated world: layouts (`scenario`), the PyBullet core (`core`) and its Zenoh process (`process`)."""

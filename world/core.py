@@ -1,0 +1,169 @@
+"""The world core: a PyBullet scene of walls, obstacles and differential-drive robots with lidars.
+
+One class, used by the world process, by the training environments and by tests, so that all of
+them see the same lidar and the same physics. It knows nothing of Zenoh.
+
+Robots move kinematically (unicycle model, velocity limits of a Pioneer P3-DX); PyBullet provides
+the geometry: ray casts for the lidar and contact tests for collisions. A robot whose move would
+touch anything is put back where it was, stopped, and a collision is counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as pb
+
+from protocol.messages import MissionSpec, Obstacle, Pose2D
+
+from world.robot import (LIDAR_HEIGHT, OMEGA_MAX, ROBOT_HEIGHT, ROBOT_LENGTH, ROBOT_WIDTH, V_MAX,
+                         LidarGeometry, wrap_angle)
+
+WALL_THICKNESS = 0.1
+OBSTACLE_HEIGHT = 0.5
+
+
+@dataclass
+class RobotState:
+    x: float
+    y: float
+    yaw: float
+    v: float = 0.0
+    omega: float = 0.0
+    distance: float = 0.0
+    collisions: int = 0
+    in_contact: bool = False
+
+
+class World:
+    """A PyBullet DIRECT client holding one mission layout. Use as a context manager, or `close()`."""
+
+    def __init__(self, spec: MissionSpec, lidar: LidarGeometry = LidarGeometry()) -> None:
+        self.spec = spec
+        self.lidar = lidar
+        self.dt = spec.dt
+        self.tick = 0
+        self.client = pb.connect(pb.DIRECT)
+        self._robot_shape = pb.createCollisionShape(
+            pb.GEOM_BOX, halfExtents=[ROBOT_LENGTH / 2, ROBOT_WIDTH / 2, ROBOT_HEIGHT / 2],
+            physicsClientId=self.client)
+        self._build_walls(spec.arena)
+        self.obstacle_ids = [self._add_obstacle(ob) for ob in spec.obstacles]
+        self.robots: list[RobotState] = []
+        self.robot_ids: list[int] = []
+        for start in spec.starts:
+            self.add_robot(start)
+        angles = lidar.angles()
+        self._ray_cos, self._ray_sin = np.cos(angles), np.sin(angles)
+
+    # ------------------------------------------------------------ scene
+    def _body(self, shape: int, x: float, y: float, z: float, yaw: float = 0.0, mass: float = 0.0) -> int:
+        return pb.createMultiBody(baseMass=mass, baseCollisionShapeIndex=shape, basePosition=[x, y, z],
+                                  baseOrientation=pb.getQuaternionFromEuler([0, 0, yaw]),
+                                  physicsClientId=self.client)
+
+    def _build_walls(self, arena: float) -> None:
+        h, t = arena / 2, WALL_THICKNESS
+        long = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[h + t, t / 2, OBSTACLE_HEIGHT / 2],
+                                       physicsClientId=self.client)
+        for x, y, yaw in ((0, h + t / 2, 0), (0, -h - t / 2, 0), (h + t / 2, 0, math.pi / 2),
+                          (-h - t / 2, 0, math.pi / 2)):
+            self._body(long, x, y, OBSTACLE_HEIGHT / 2, yaw)
+
+    def _add_obstacle(self, ob: Obstacle) -> int:
+        if ob.shape == "cylinder":
+            shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=ob.size_x / 2, height=OBSTACLE_HEIGHT,
+                                            physicsClientId=self.client)
+        else:
+            shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[ob.size_x / 2, ob.size_y / 2,
+                                                                       OBSTACLE_HEIGHT / 2],
+                                            physicsClientId=self.client)
+        return self._body(shape, ob.x, ob.y, OBSTACLE_HEIGHT / 2, ob.yaw)
+
+    def add_robot(self, pose: Pose2D) -> int:
+        """Add a robot at `pose`; robots have mass so that PyBullet reports their contacts."""
+        self.robots.append(RobotState(pose.x, pose.y, pose.yaw))
+        self.robot_ids.append(self._body(self._robot_shape, pose.x, pose.y, ROBOT_HEIGHT / 2, pose.yaw, mass=1.0))
+        return len(self.robots) - 1
+
+    def place_robot(self, k: int, pose: Pose2D) -> None:
+        """Teleport robot `k` (for training resets); its counters are cleared."""
+        self.robots[k] = RobotState(pose.x, pose.y, pose.yaw)
+        self._sync(k)
+
+    def _sync(self, k: int) -> None:
+        r = self.robots[k]
+        pb.resetBasePositionAndOrientation(self.robot_ids[k], [r.x, r.y, ROBOT_HEIGHT / 2],
+                                           pb.getQuaternionFromEuler([0, 0, r.yaw]),
+                                           physicsClientId=self.client)
+
+    # ------------------------------------------------------------ stepping
+    def step(self, commands: dict[int, tuple[float, float]]) -> list[int]:
+        """Advance one tick; `commands` maps robot -> (v, omega), clipped to the P3-DX limits.
+
+        Robots without a command stand still. Returns the robots that collided in this tick.
+        """
+        old = [(r.x, r.y, r.yaw) for r in self.robots]
+        for k, r in enumerate(self.robots):
+            v, w = commands.get(k, (0.0, 0.0))
+            r.v = float(np.clip(v, 0.0, V_MAX)) if math.isfinite(v) else 0.0
+            r.omega = float(np.clip(w, -OMEGA_MAX, OMEGA_MAX)) if math.isfinite(w) else 0.0
+            mid = r.yaw + r.omega * self.dt / 2
+            r.x += r.v * math.cos(mid) * self.dt
+            r.y += r.v * math.sin(mid) * self.dt
+            r.yaw = wrap_angle(r.yaw + r.omega * self.dt)
+            self._sync(k)
+        pb.performCollisionDetection(physicsClientId=self.client)
+        hit = [k for k, body in enumerate(self.robot_ids)
+               if pb.getContactPoints(bodyA=body, physicsClientId=self.client)]
+        for k, r in enumerate(self.robots):
+            if k in hit:
+                if not r.in_contact:
+                    r.collisions += 1
+                r.x, r.y, r.yaw = old[k]
+                r.v = r.omega = 0.0
+                self._sync(k)
+            else:
+                r.distance += math.hypot(r.x - old[k][0], r.y - old[k][1])
+            r.in_contact = k in hit
+        self.tick += 1
+        return hit
+
+    @property
+    def sim_time(self) -> float:
+        return self.tick * self.dt
+
+    # ------------------------------------------------------------ sensing
+    def scans(self, robots: list[int] | None = None) -> np.ndarray:
+        """Raw lidar ranges in metres, one row per robot (range_max where nothing is hit).
+
+        All robots' rays go to PyBullet in one batch. Rays start at the lidar inside the robot's
+        own box: Bullet ignores the shape that a ray starts in, so a robot never sees itself.
+        """
+        robots = list(range(len(self.robots))) if robots is None else robots
+        rng, n = self.lidar.range_max, self.lidar.rays
+        starts, ends = [], []
+        for k in robots:
+            r = self.robots[k]
+            c, s = math.cos(r.yaw), math.sin(r.yaw)
+            dx = c * self._ray_cos - s * self._ray_sin
+            dy = s * self._ray_cos + c * self._ray_sin
+            starts += [[r.x, r.y, LIDAR_HEIGHT]] * n
+            ends.append(np.stack([r.x + rng * dx, r.y + rng * dy, np.full(n, LIDAR_HEIGHT)], axis=1))
+        if not robots:
+            return np.zeros((0, n))
+        hits = pb.rayTestBatch(starts, np.concatenate(ends).tolist(), physicsClientId=self.client)
+        return np.array([h[2] for h in hits], dtype=np.float64).reshape(len(robots), n) * rng
+
+    def close(self) -> None:
+        if self.client is not None and pb.isConnected(physicsClientId=self.client):
+            pb.disconnect(physicsClientId=self.client)
+        self.client = None
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
