@@ -1,8 +1,9 @@
 """`dream`: one command with a sub-command per tool.
 
-Each sub-command lives in its own module with `build_parser(parser)` and `main(args) -> int`. The
-module is imported only when its command runs, so `dream agent` does not pay for PyBullet and
-`dream --help` starts fast.
+Each sub-command lives in its own module with `build_parser(parser)` and `main(args) -> int`; a
+verb with several objects (`dream train policy`, `dream train allocator`) has one module per
+object. A module is imported only when its command runs, so `dream agent` does not pay for PyBullet
+and `dream --help` starts fast.
 """
 
 from __future__ import annotations
@@ -13,45 +14,69 @@ import logging
 import os
 import sys
 
-#: name -> (module, one-line help). Keep in the order a new user meets them.
-COMMANDS: dict[str, tuple[str, str]] = {
+Entry = tuple[str, str]  # (module, one-line help)
+
+#: name -> entry, or name -> (help, {object: entry}). In the order a new user meets them.
+COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
     "run": ("dream.fleet", "start the world, N agents and the logger, fly a mission, print a summary"),
     "world": ("world.process", "the world process: PyBullet physics and lidar over Zenoh"),
     "agent": ("agents.agent", "one robot's agent process: policy, tasks, watchdog"),
     "logger": ("logs.logger", "record every message of a run into an MCAP file"),
     "router": ("dream.router", "a Zenoh router, for fleets spread over several hosts"),
-    "bench": ("dream.bench", "benchmarks (`dream bench system`)"),
+    "bench": ("benchmarks", {
+        "system": ("benchmarks.system", "latency, tick time, lockstep speed, real-time load, memory"),
+    }),
+    "train": ("train a model", {
+        "policy": ("agents.rtd3.train", "train the RTD3 navigation policy"),
+        "allocator": ("allocator.train", "train the GNN goal allocator"),
+    }),
+    "eval": ("evaluate a model", {
+        "policy": ("agents.rtd3.evaluate", "evaluate a navigation policy on arenas it never saw"),
+        "allocator": ("allocator.evaluate", "compare the allocators on random instances"),
+    }),
+    "battery": ("battery tools", {
+        "discharge": ("agents.battery_cli", "constant-current discharge of the PyBaMM battery to cut-off"),
+    }),
 }
 
 
-def _top_parser() -> argparse.ArgumentParser:
-    width = max(map(len, COMMANDS))
-    listing = "\n".join(f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items())
-    parser = argparse.ArgumentParser(
-        prog="dream", formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="DREAM: decentralized multi-robot exploration with energy-aware allocation.",
-        epilog=f"commands:\n{listing}\n\n`dream COMMAND --help` tells more.")
-    parser.add_argument("command", choices=list(COMMANDS), metavar="COMMAND", help="one of the commands below")
-    return parser
+def _listing(table: dict, prefix: str) -> str:
+    rows = []
+    for name, entry in table.items():
+        if isinstance(entry[1], dict):
+            rows += [(f"{name} {obj}", text) for obj, (_, text) in entry[1].items()]
+        else:
+            rows.append((name, entry[1]))
+    width = max(len(r[0]) for r in rows)
+    return "\n".join(f"  {prefix}{name:<{width}}  {text}" for name, text in rows)
+
+
+def _help(prog: str, table: dict, argv: list[str]) -> None:
+    parser = argparse.ArgumentParser(prog=prog, formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     description="DREAM: decentralized multi-robot exploration with "
+                                                 "energy-aware goal allocation.",
+                                     epilog=f"commands:\n{_listing(table, '')}\n\n`{prog} COMMAND --help` tells more.")
+    parser.add_argument("command", choices=list(table), metavar="COMMAND")
+    parser.parse_args(argv)  # prints help, or a clear error for an unknown command, and exits
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    top = _top_parser()
-    if not argv or argv[0].startswith("-"):
-        top.parse_args(argv or ["--help"])
-        return 0
-    if argv[0] not in COMMANDS:
-        top.parse_args(argv[:1])  # prints a clear error and exits 2
-    name = argv[0]
+    if not argv or argv[0].startswith("-") or argv[0] not in COMMANDS:
+        _help("dream", COMMANDS, argv[:1] or ["--help"])
+    name, rest = argv[0], argv[1:]
+    module_name, text = COMMANDS[name]
+    if isinstance(text, dict):
+        if not rest or rest[0] not in text:
+            _help(f"dream {name}", {k: v for k, v in text.items()}, rest[:1] or ["--help"])
+        (module_name, text), name, rest = text[rest[0]], f"{name} {rest[0]}", rest[1:]
     logging.basicConfig(level=os.environ.get("DREAM_LOG", "INFO"),
-                        format=f"%(asctime)s {name} %(levelname)s %(message)s", stream=sys.stderr)
-    module = importlib.import_module(COMMANDS[name][0])
-    parser = argparse.ArgumentParser(prog=f"dream {name}", description=COMMANDS[name][1],
+                        format=f"%(asctime)s dream {name} %(levelname)s %(message)s", stream=sys.stderr)
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog=f"dream {name}", description=text,
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     module.build_parser(parser)
-    args = parser.parse_args(argv[1:])
-    return int(module.main(args) or 0)
+    return int(module.main(parser.parse_args(rest)) or 0)
 
 
 if __name__ == "__main__":

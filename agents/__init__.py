@@ -1,0 +1,1 @@
+"""The agent process and the parts it runs: observation, policies, tasks, battery."""

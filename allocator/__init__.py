@@ -1,0 +1,1 @@
+"""Goal allocation: the energy model, the GNN allocator and its baselines."""

@@ -1,0 +1,65 @@
+"""Planning energy models: what a journey robot -> goal -> dock is expected to cost.
+
+The paper's model is E_ij = d_ij * battery_straight + theta_ij * battery_turn with
+battery_straight = 10, battery_turn = 1.25 * battery_straight, d normalised by the arena diagonal
+and theta the heading change. The same linear form, with coefficients per metre, per radian and
+per second of idle time fitted to what the PyBaMM batteries drew, is the default for planning.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from world.robot import wrap_angle
+
+PAPER_STRAIGHT = 10.0
+PAPER_TURN = 1.25 * PAPER_STRAIGHT
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One straight leg of a journey: how far, how much turning first, and how long."""
+
+    distance_m: float
+    turn_rad: float
+    duration_s: float
+
+
+def legs(x: float, y: float, yaw: float, waypoints: list[tuple[float, float]],
+         v: float = 0.5, omega: float = 1.0) -> list[Leg]:
+    """Turn-then-drive legs from pose (x, y, yaw) through `waypoints`, timed at speeds v and omega."""
+    out = []
+    for wx, wy in waypoints:
+        d = math.hypot(wx - x, wy - y)
+        heading = math.atan2(wy - y, wx - x) if d > 1e-9 else yaw
+        turn = abs(wrap_angle(heading - yaw))
+        out.append(Leg(d, turn, d / v + turn / omega))
+        x, y, yaw = wx, wy, heading
+    return out
+
+
+@dataclass(frozen=True)
+class EnergyModel:
+    """E = per_m * distance + per_rad * turning + per_s * duration, summed over legs.
+
+    `distance_scale` divides distances first (the paper normalises by the arena diagonal).
+    """
+
+    name: str
+    per_m: float
+    per_rad: float
+    per_s: float = 0.0
+    distance_scale: float = 1.0
+    unit: str = "Wh"
+
+    def leg(self, leg: Leg) -> float:
+        return self.per_m * leg.distance_m / self.distance_scale + self.per_rad * leg.turn_rad + self.per_s * leg.duration_s
+
+    def journey(self, x: float, y: float, yaw: float, waypoints: list[tuple[float, float]]) -> float:
+        return sum(self.leg(l) for l in legs(x, y, yaw, waypoints))
+
+
+def paper_model(arena: float = 10.0) -> EnergyModel:
+    """The paper's constants, distances normalised by the diagonal of a square arena."""
+    return EnergyModel("paper", PAPER_STRAIGHT, PAPER_TURN, 0.0, distance_scale=arena * math.sqrt(2), unit="units")

@@ -1,0 +1,1 @@
+"""Benchmarks: run with `dream bench ...` or `make bench`; never part of `make test`."""
