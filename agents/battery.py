@@ -1,0 +1,137 @@
+"""The robot's battery: a real PyBaMM cell model, stepped once per control tick.
+
+One `Battery` per agent process, built in that process (PyBaMM's compiled solver state does not
+survive a fork). Each tick the agent calls `draw(power, dt)`; the current for the step is the
+power over the last terminal voltage of the pack, and PyBaMM integrates the cell over `dt` with
+that current as an input parameter (PyBaMM's stepping pattern: model -> parameters with
+"Current function [A]" as "[input]" -> IDAKLU solver -> `sim.step(dt, inputs=..., save=False)`).
+
+The pack is three cells in series (a 12 V class pack, as the P3-DX's) of one cell chemistry,
+Marquis2019: a Kokam SLPB 75106100 LCO/graphite pouch cell, PyBaMM's default parameter set for
+its lithium-ion models. A robot that empties its pack in 900 s discharges it at about 4C; this
+high-power cell delivers over 90 % of its capacity at 4C in the DFN model, where energy cells such
+as Chen2020's LG M50 are cut off by electrolyte depletion within a few minutes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, replace
+
+os.environ["PYBAMM_DISABLE_TELEMETRY"] = "true"
+import pybamm  # noqa: E402  (telemetry must be off before the import)
+
+from agents.power import nominal_power  # noqa: E402
+
+PARAMETER_SET = "Marquis2019"
+#: Cells in series: 3 x 3.7 V nominal, the P3-DX's 12 V bus. One string, no parallel cells.
+CELLS_SERIES = 3
+#: Kokam datasheet nominal voltage of the cell; the nominal current is nominal power over it.
+NOMINAL_CELL_VOLTAGE = 3.7
+#: The cell is the Marquis2019 pouch with its electrode width (so its area and capacity) scaled by
+#: this factor, so that a DFN constant-current discharge at `nominal_current()` reaches cut-off in
+#: about 900 s. Calibrated by bisection on `dream battery discharge --model dfn`; docs/battery.md.
+AREA_SCALE = 1.054
+
+MODELS: dict[str, type[pybamm.lithium_ion.BaseModel]] = {
+    "dfn": pybamm.lithium_ion.DFN,
+    "spme": pybamm.lithium_ion.SPMe,
+    "spm": pybamm.lithium_ion.SPM,
+}
+_CURRENT = "Current function [A]"
+_VOLTAGE, _CHARGE, _ENERGY = "Voltage [V]", "Discharge capacity [A.h]", "Discharge energy [W.h]"
+
+
+def cell_parameters() -> pybamm.ParameterValues:
+    """The sized cell's parameters, with the current an input so that every step can set it."""
+    values = pybamm.ParameterValues(PARAMETER_SET)
+    values.update({
+        "Electrode width [m]": values["Electrode width [m]"] * AREA_SCALE,
+        "Nominal cell capacity [A.h]": values["Nominal cell capacity [A.h]"] * AREA_SCALE,
+        _CURRENT: "[input]",
+    })
+    return values
+
+
+def nominal_current() -> float:
+    """Pack current in A at the robot's nominal power and the pack's nominal voltage."""
+    return nominal_power() / (CELLS_SERIES * NOMINAL_CELL_VOLTAGE)
+
+
+@dataclass(frozen=True)
+class BatteryReading:
+    """The pack's state after a step: what an agent publishes every tick."""
+
+    soc: float        # state of charge, 0..1, from the model's discharged charge
+    voltage: float    # terminal voltage of the pack, V
+    current: float    # pack current during the step, A (0 once depleted)
+    energy_wh: float  # energy drawn from the pack since it was built, Wh
+    depleted: bool    # the terminal voltage has reached the cut-off
+
+
+class Battery:
+    """A pack of `CELLS_SERIES` cells simulated by one PyBaMM model (`dfn`, `spme` or `spm`).
+
+    State of charge is `initial_soc` minus the model's discharged charge over the cell's capacity
+    between 0 and 100 % (PyBaMM's electrode state-of-health window, the same one that
+    `initial_soc` is defined on), so it never rises while current flows out. Once the terminal
+    voltage reaches cut-off the pack is depleted: `draw` then returns that state and never raises.
+    """
+
+    def __init__(self, model: str = "dfn", initial_soc: float = 1.0) -> None:
+        if model not in MODELS:
+            raise ValueError(f"unknown battery model {model!r}; choose from {sorted(MODELS)}")
+        if not 0.0 <= initial_soc <= 1.0:
+            raise ValueError(f"initial_soc must be in 0..1, got {initial_soc}")
+        self.model = model
+        self.initial_soc = initial_soc
+        cell = MODELS[model](options={"calculate discharge energy": "true"})
+        values = cell_parameters()
+        esoh = pybamm.lithium_ion.ElectrodeSOHSolver(values, param=cell.param)
+        x_0, x_100, _, _ = esoh.get_min_max_stoichiometries()
+        #: Ah between 0 and 100 % state of charge (cells in series share one current).
+        self.capacity_ah = float(values.evaluate(cell.param.n.Q_init) * (x_100 - x_0))
+        u_n, u_p = esoh.get_initial_ocps(initial_soc)
+        self.cutoff_v = CELLS_SERIES * float(values["Lower voltage cut-off [V]"])
+        solver = pybamm.IDAKLUSolver(options={"num_threads": 1},
+                                     output_variables=[_VOLTAGE, _CHARGE, _ENERGY])
+        self._sim = pybamm.Simulation(cell, parameter_values=values, solver=solver)
+        self._sim.build(initial_soc=initial_soc)
+        self.reading = BatteryReading(soc=initial_soc, voltage=CELLS_SERIES * float(u_p - u_n),
+                                      current=0.0, energy_wh=0.0, depleted=False)
+        self.time_s = 0.0
+
+    def draw(self, power_w: float, dt: float) -> BatteryReading:
+        """Draw `power_w` watts for `dt` seconds, as current at the last terminal voltage."""
+        if not (math.isfinite(power_w) and power_w >= 0.0):
+            raise ValueError(f"power must be finite and >= 0 W, got {power_w}")
+        return self.draw_current(power_w / self.reading.voltage, dt)
+
+    def draw_current(self, current_a: float, dt: float) -> BatteryReading:
+        """Draw a constant `current_a` amperes out of the pack for `dt` seconds."""
+        if not (math.isfinite(current_a) and current_a >= 0.0):
+            raise ValueError(f"current must be finite and >= 0 A (no charging), got {current_a}")
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0 s, got {dt}")
+        if self.reading.depleted:
+            self.reading = replace(self.reading, current=0.0)
+            return self.reading
+        try:
+            sol = self._sim.step(dt, inputs={_CURRENT: current_a}, save=False)
+        except pybamm.SolverError as err:
+            if "event" not in str(err).lower():
+                raise
+            # The load pulls the voltage under cut-off at the very start of the step.
+            self.reading = replace(self.reading, current=0.0, depleted=True)
+            return self.reading
+        self.time_s += float(sol.t[-1] - sol.t[0])
+        charge = float(sol[_CHARGE].entries[-1])
+        self.reading = BatteryReading(
+            soc=max(0.0, self.initial_soc - charge / self.capacity_ah),
+            voltage=CELLS_SERIES * float(sol[_VOLTAGE].entries[-1]),
+            current=current_a,
+            energy_wh=CELLS_SERIES * float(sol[_ENERGY].entries[-1]),
+            depleted=sol.termination != "final time",
+        )
+        return self.reading
