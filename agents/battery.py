@@ -88,16 +88,17 @@ class Battery:
         self.initial_soc = initial_soc
         cell = MODELS[model](options={"calculate discharge energy": "true"})
         values = cell_parameters()
+        idle = {_CURRENT: 0.0}  # the state-of-health solves see every input, though unused
         esoh = pybamm.lithium_ion.ElectrodeSOHSolver(values, param=cell.param)
-        x_0, x_100, _, _ = esoh.get_min_max_stoichiometries()
+        x_0, x_100, _, _ = esoh.get_min_max_stoichiometries(inputs=idle)
         #: Ah between 0 and 100 % state of charge (cells in series share one current).
         self.capacity_ah = float(values.evaluate(cell.param.n.Q_init) * (x_100 - x_0))
-        u_n, u_p = esoh.get_initial_ocps(initial_soc)
+        u_n, u_p = esoh.get_initial_ocps(initial_soc, inputs=idle)
         self.cutoff_v = CELLS_SERIES * float(values["Lower voltage cut-off [V]"])
         solver = pybamm.IDAKLUSolver(options={"num_threads": 1},
                                      output_variables=[_VOLTAGE, _CHARGE, _ENERGY])
         self._sim = pybamm.Simulation(cell, parameter_values=values, solver=solver)
-        self._sim.build(initial_soc=initial_soc)
+        self._sim.build(initial_soc=initial_soc, inputs=idle)
         self.reading = BatteryReading(soc=initial_soc, voltage=CELLS_SERIES * float(u_p - u_n),
                                       current=0.0, energy_wh=0.0, depleted=False)
         self.time_s = 0.0
