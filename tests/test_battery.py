@@ -1,0 +1,142 @@
+"""The battery: a real PyBaMM pack fed by the power model, driven by scripted paths in the world core.
+
+Fast tests use the SPM (a step costs well under a millisecond); the DFN's 900 s discharge is slow.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import pytest
+
+from agents import battery_cli
+from agents.battery import CELLS_SERIES, Battery, nominal_current
+from agents.power import K_OMEGA, K_V, P_IDLE, nominal_power, power
+from protocol.messages import Pose2D
+from world import scenario
+from world.core import World
+from world.robot import DT, OMEGA_MAX, V_MAX
+from world.scenario import Level
+
+
+def test_power_model_is_idle_plus_motion() -> None:
+    assert power(0.0, 0.0) == P_IDLE
+    assert power(V_MAX, 0.0) == pytest.approx(P_IDLE + K_V * V_MAX)
+    assert power(0.0, -OMEGA_MAX) == power(0.0, OMEGA_MAX) == pytest.approx(P_IDLE + K_OMEGA * OMEGA_MAX)
+    assert P_IDLE < nominal_power() < power(V_MAX, OMEGA_MAX)
+
+
+def test_soc_never_rises_while_drawing_current() -> None:
+    battery = Battery("spm")
+    readings = [battery.reading]
+    for k in range(300):
+        readings.append(battery.draw(power(V_MAX * (k % 7) / 6, OMEGA_MAX * (k % 3 - 1)), DT))
+    socs = [r.soc for r in readings]
+    assert all(b < a for a, b in zip(socs, socs[1:]))
+    assert all(r.current > 0 for r in readings[1:])
+    energies = [r.energy_wh for r in readings]
+    assert all(b > a for a, b in zip(energies, energies[1:]))
+
+
+def test_energy_drawn_grows_with_power() -> None:
+    low, high = Battery("spm"), Battery("spm")
+    for _ in range(200):
+        a, b = low.draw(30.0, DT), high.draw(60.0, DT)
+    # 20 s at 30 W is 0.1667 Wh; the model's energy is the integral of the pack's V·I.
+    assert a.energy_wh == pytest.approx(30.0 * 20 / 3600, rel=0.02)
+    assert b.energy_wh == pytest.approx(2 * a.energy_wh, rel=0.02)
+    assert b.soc < a.soc
+
+
+def test_depleted_at_cutoff_and_draw_is_safe_afterwards() -> None:
+    battery = Battery("spm", initial_soc=0.05)
+    for _ in range(2000):
+        reading = battery.draw(nominal_power(), DT)
+        if reading.depleted:
+            break
+    assert reading.depleted
+    assert reading.voltage == pytest.approx(battery.cutoff_v, abs=0.01)
+    assert 0.0 <= reading.soc < 0.05
+    for _ in range(3):
+        after = battery.draw(nominal_power(), DT)
+        assert after.depleted and after.current == 0.0
+        assert (after.soc, after.voltage, after.energy_wh) == (reading.soc, reading.voltage, reading.energy_wh)
+
+
+def test_empty_pack_is_depleted_at_the_first_load() -> None:
+    reading = Battery("spm", initial_soc=0.0).draw(nominal_power(), DT)
+    assert reading.depleted and reading.soc == 0.0
+
+
+def test_initial_soc_is_respected() -> None:
+    full, half = Battery("spm", initial_soc=1.0), Battery("spm", initial_soc=0.5)
+    assert (full.reading.soc, half.reading.soc) == (1.0, 0.5)
+    assert half.reading.voltage < full.reading.voltage  # open-circuit voltage falls with charge
+    r = half.draw_current(2.0, 1.0)
+    assert r.soc == pytest.approx(0.5 - 2.0 / 3600 / half.capacity_ah, rel=1e-3)
+
+
+def test_bad_inputs_are_refused() -> None:
+    with pytest.raises(ValueError):
+        Battery("lead-acid")
+    with pytest.raises(ValueError):
+        Battery("spm", initial_soc=1.5)
+    battery = Battery("spm")
+    for bad in (-1.0, math.nan):
+        with pytest.raises(ValueError):
+            battery.draw(bad, DT)
+    with pytest.raises(ValueError):
+        battery.draw(10.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def world() -> World:
+    with World(scenario.generate(robots=1, seed=0, level=Level(obstacles=0))) as w:
+        yield w
+
+
+def drive(world: World, v: float, omega: float, seconds: float) -> tuple[float, float]:
+    """Drive a fresh pack from the arena centre with a constant command: (distance m, energy Wh)."""
+    world.place_robot(0, Pose2D(x=0.0, y=0.0, yaw=0.0))
+    battery = Battery("spm")
+    for _ in range(round(seconds / world.dt)):
+        world.step({0: (v, omega)})
+        robot = world.robots[0]
+        reading = battery.draw(power(robot.v, robot.omega), world.dt)
+    assert world.robots[0].collisions == 0
+    return world.robots[0].distance, reading.energy_wh
+
+
+def test_driving_farther_and_turning_cost_more_energy(world: World) -> None:
+    still = drive(world, 0.0, 0.0, 6.0)
+    slow = drive(world, 0.25 * V_MAX, 0.0, 6.0)
+    fast = drive(world, V_MAX, 0.0, 6.0)
+    longer = drive(world, V_MAX, 0.0, 7.0)
+    turning = drive(world, V_MAX, 0.5 * OMEGA_MAX, 6.0)
+    assert still[0] == 0.0 < slow[0] < fast[0] < longer[0]
+    assert still[1] < slow[1] < fast[1] < longer[1]
+    assert turning[0] == pytest.approx(fast[0], rel=1e-3)
+    assert turning[1] > fast[1]
+
+
+def test_discharge_command_writes_json_and_plot(tmp_path) -> None:
+    parser = argparse.ArgumentParser()
+    battery_cli.build_parser(parser)
+    out, png = tmp_path / "d.json", tmp_path / "d.png"
+    args = parser.parse_args(["--model", "spm", "--soc", "0.05", "--json", str(out), "--plot", str(png)])
+    assert battery_cli.main(args) == 0
+    result = json.loads(out.read_text())
+    assert {"model", "time_to_cutoff_s", "capacity_ah", "energy_wh", "step_ms_p50", "step_ms_p95"} <= set(result)
+    assert result["model"] == "spm"
+    assert 0 < result["time_to_cutoff_s"] < 0.05 * result["pack_capacity_ah"] * 3600 / result["current_a"]
+    assert png.stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_dfn_nominal_discharge_lasts_about_900_s() -> None:
+    result = battery_cli.discharge("dfn", nominal_current(), progress=False).summary
+    assert 810 <= result["time_to_cutoff_s"] <= 990
+    # The pack's voltage lies between cut-off and a full cell's 4.1 V during the whole discharge.
+    assert result["cutoff_v"] < result["energy_wh"] / result["capacity_ah"] < CELLS_SERIES * 4.1
