@@ -1,0 +1,58 @@
+"""The trained navigation policy as one plain function, for use outside this simulator.
+
+    from agents.policy_api import load_policy
+    act = load_policy()                      # the shipped RTD3 actor
+    v_cmd, omega_cmd = act(ranges, goal_distance, goal_angle, v, omega)
+
+Needs only torch and NumPy: no Zenoh, no PyBullet. The raw ranges go through
+`agents.observation` -- the very reduction (30 sector minima) and normalisation that the agents
+and the training environment use -- so the policy sees here exactly what it saw in training.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agents.observation import Observation
+from agents.rtd3.networks import build, to_command
+
+#: The shipped actor, trained by `dream train policy` (command and seed in docs/policy.md).
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "rtd3" / "weights" / "rtd3_actor.pt"
+
+Act = Callable[[np.ndarray, float, float, float, float], tuple[float, float]]
+
+
+def load_actor(weights_path: str | Path | None = None) -> torch.nn.Module:
+    """The actor network of an actor file (`{"arch": ..., "state_dict": ...}`), in eval mode."""
+    path = Path(weights_path) if weights_path is not None else DEFAULT_WEIGHTS
+    if not path.is_file():
+        raise FileNotFoundError(f"no policy weights at {path}")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    actor, _ = build(state.get("arch", "rtd3"))
+    actor.load_state_dict(state["state_dict"])
+    return actor.eval()
+
+
+def load_policy(weights_path: str | Path | None = None) -> Act:
+    """Load an actor (default: the shipped RTD3 weights) and return `act`.
+
+    `act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd)`, all SI units:
+    `ranges` the 180 raw lidar ranges in metres over 180°, from the robot's right (-90°) to its
+    left (+90°), non-finite readings treated as 0 m; `goal_distance` in metres; `goal_angle` in
+    radians relative to the heading, positive to the left; `v` (m/s) and `omega` (rad/s) the
+    current velocities. Returns v_cmd in [0, 0.5] m/s and omega_cmd in [-1, 1] rad/s.
+    """
+    actor = load_actor(weights_path)
+
+    def act(ranges: np.ndarray, goal_distance: float, goal_angle: float, v: float, omega: float
+            ) -> tuple[float, float]:
+        x = Observation.from_raw(ranges, goal_distance, goal_angle, v, omega).vector()
+        with torch.no_grad():
+            a = actor(torch.from_numpy(x).unsqueeze(0))[0].numpy()
+        return to_command(a)
+
+    return act

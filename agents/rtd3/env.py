@@ -1,0 +1,184 @@
+"""A Gymnasium env for one robot navigating to a goal, over the fleet's own world core.
+
+The paper trains one robot and deploys its policy on many, so training sees the very lidar,
+collision test and kinematics of `world.core.World` that the world process runs.
+
+Reward (the paper's): +200 on reaching the goal, -100 on a collision, otherwise v - |omega|.
+Collision is the world core's contact test by default: it is what the fleet counts as a collision.
+`collision="lidar"` also ends the episode when the closest lidar return is under
+`collision_distance` (the paper's definition, a safety margin in front of the robot; the lidar
+sees only the front half, so contact still counts as a collision behind it).
+
+Step limit: 250 ticks, raised for far goals to twice the straight-line driving time so that an
+8 m goal (16 s at full speed) leaves as much slack for detours as a 4 m one.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from agents.observation import SECTORS, Observation, goal_polar
+from agents.rtd3.networks import to_command
+from protocol.messages import MissionSpec
+from world.core import World
+from world.robot import DT, V_MAX
+from world.scenario import CLUTTER, CURRICULUM, Level, generate
+
+GOAL_REWARD = 200.0
+COLLISION_REWARD = -100.0
+MAX_STEPS = 250
+#: Layout seeds: training draws below VALIDATION_SEED_BASE, training's own progress checks use
+#: [VALIDATION_SEED_BASE, EVAL_SEED_BASE), `dream eval policy` from EVAL_SEED_BASE up; never shared.
+VALIDATION_SEED_BASE = 2**30
+EVAL_SEED_BASE = 2**31
+
+
+def resolve_level(level: int | str | Level) -> Level:
+    """A curriculum index, "top", "clutter", or a `Level` itself."""
+    if isinstance(level, Level):
+        return level
+    if level == "top":
+        return CURRICULUM[-1]
+    if level == "clutter":
+        return CLUTTER
+    return CURRICULUM[int(level)]
+
+
+def step_reward(v: float, omega: float) -> float:
+    """The paper's per-tick reward: go fast, do not turn."""
+    return v - abs(omega)
+
+
+def observation_space() -> gym.spaces.Box:
+    """Bounds of `Observation.vector()`: ranges and goal distance in [0, 1], v in [0, 1], angles in [-1, 1]."""
+    low = np.zeros(SECTORS + 4, dtype=np.float32)
+    low[SECTORS + 1] = low[SECTORS + 3] = -1.0
+    return gym.spaces.Box(low, np.ones(SECTORS + 4, dtype=np.float32), dtype=np.float32)
+
+
+def action_space() -> gym.spaces.Box:
+    return gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+
+def step_limit(distance: float, base: int = MAX_STEPS) -> int:
+    """`base` ticks, or twice the straight-line driving time to the goal if that is longer."""
+    return max(base, math.ceil(2.0 * distance / (V_MAX * DT)))
+
+
+class WorldCache:
+    """Holds one `World` and rebuilds it only when the obstacles change (≈17 ms a build);
+    a fixed layout is then a teleport, not a new PyBullet scene."""
+
+    def __init__(self) -> None:
+        self.world: World | None = None
+
+    def get(self, spec: MissionSpec) -> World:
+        w = self.world
+        if w is not None and w.spec.obstacles == spec.obstacles and len(w.robots) == len(spec.starts):
+            for k, pose in enumerate(spec.starts):
+                w.place_robot(k, pose)
+            w.spec = spec
+            w.tick = 0
+            return w
+        self.close()
+        self.world = World(spec)
+        return self.world
+
+    def close(self) -> None:
+        if self.world is not None:
+            self.world.close()
+            self.world = None
+
+
+class NavEnv(gym.Env):
+    """One robot, one goal, a random arena of the chosen curriculum level per episode.
+
+    `reset(options={"layout_seed": s})` fixes the arena (validation and evaluation do this with
+    their own seed ranges); otherwise the layout seed is drawn from the env's RNG, below them.
+    `options={"level": L}` or `set_level(L)` changes the curriculum level.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, level: int | str | Level = 0, *, collision: str = "contact",
+                 collision_distance: float = 0.35, max_steps: int = MAX_STEPS, scale_steps: bool = True,
+                 arena: float = 10.0) -> None:
+        if collision not in ("contact", "lidar"):
+            raise ValueError(f"collision must be 'contact' or 'lidar', not {collision!r}")
+        self.level = resolve_level(level)
+        self.collision = collision
+        self.collision_distance = collision_distance
+        self.max_steps = max_steps
+        self.scale_steps = scale_steps
+        self.arena = arena
+        self.observation_space = observation_space()
+        self.action_space = action_space()
+        self._cache = WorldCache()
+        self.mission: MissionSpec | None = None
+        self.steps = 0
+        self.limit = max_steps
+        self.start_distance = 0.0
+        self._ranges = np.zeros(0)
+
+    def set_level(self, level: int | str | Level) -> None:
+        self.level = resolve_level(level)
+
+    @property
+    def world(self) -> World:
+        assert self._cache.world is not None, "call reset() first"
+        return self._cache.world
+
+    def raw_observation(self) -> Observation:
+        """The observation in SI units (what a non-learned controller such as the reactive one takes)."""
+        r = self.world.robots[0]
+        g = self.mission.goals[0]
+        d, a = goal_polar(r.x, r.y, r.yaw, g.x, g.y)
+        return Observation.from_raw(self._ranges, d, a, r.v, r.omega)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        if "level" in options:
+            self.set_level(options["level"])
+        layout_seed = options.get("layout_seed")
+        if layout_seed is None:
+            layout_seed = int(self.np_random.integers(0, VALIDATION_SEED_BASE))
+        spec = generate(1, int(layout_seed), self.level, arena=self.arena)
+        self.mission = spec
+        world = self._cache.get(spec)
+        self.steps = 0
+        s, g = spec.starts[0], spec.goals[0]
+        self.start_distance = math.hypot(g.x - s.x, g.y - s.y)
+        self.limit = step_limit(self.start_distance, self.max_steps) if self.scale_steps else self.max_steps
+        self._ranges = world.scans([0])[0]
+        return self.raw_observation().vector(), {"layout_seed": int(layout_seed), "level": self.level}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        v, omega = to_command(action)
+        hit = bool(self.world.step({0: (v, omega)}))
+        self.steps += 1
+        self._ranges = self.world.scans([0])[0]
+        obs = self.raw_observation()
+        if self.collision == "lidar" and float(self._ranges.min()) < self.collision_distance:
+            hit = True
+        if obs.goal_distance <= self.mission.goal_radius:
+            reward, outcome = GOAL_REWARD, "goal"
+        elif hit:
+            reward, outcome = COLLISION_REWARD, "collision"
+        else:
+            r = self.world.robots[0]
+            reward, outcome = step_reward(r.v, r.omega), None
+        truncated = outcome is None and self.steps >= self.limit
+        if truncated:
+            outcome = "timeout"
+        info = {"outcome": outcome, "path_length": self.world.robots[0].distance,
+                "start_distance": self.start_distance}
+        return obs.vector(), float(reward), outcome in ("goal", "collision"), truncated, info
+
+    def close(self) -> None:
+        self._cache.close()

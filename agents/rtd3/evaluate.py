@@ -1,0 +1,133 @@
+"""`dream eval policy`: a navigation policy on arenas that training never saw.
+
+Layout seeds start at `EVAL_SEED_BASE` (training draws its layouts below `VALIDATION_SEED_BASE`),
+so `--seed S` picks a set of unseen arenas; the RTD3 and the reactive policy meet the very same
+arenas for the same seed. `mean_path_ratio` (path length over the start-goal distance) is over the
+successful episodes only: a path that ends at an obstacle says nothing about efficiency.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agents.observation import Observation
+from agents.rtd3.env import EVAL_SEED_BASE, NavEnv, resolve_level
+from agents.rtd3.networks import Actor, parameter_counts
+from world.robot import OMEGA_MAX, V_MAX
+
+log = logging.getLogger(__name__)
+
+#: obs vector -> action in [-1, 1]^2; a fresh one per episode (controllers may keep state).
+Controller = Callable[[np.ndarray], np.ndarray]
+
+
+def actor_controller(actor: torch.nn.Module) -> Callable[[NavEnv], Controller]:
+    """A deterministic controller from an actor network (in eval mode: no dropout)."""
+    actor.eval()
+
+    def make(env: NavEnv) -> Controller:
+        def control(obs: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                return actor(torch.from_numpy(obs).unsqueeze(0))[0].numpy()
+        return control
+    return make
+
+
+def reactive_controller() -> Callable[[NavEnv], Controller]:
+    """The reactive baseline of `agents.reactive`, fed the SI observation of the same env."""
+    try:
+        from agents.reactive import ReactivePolicy
+    except ImportError as e:
+        raise RuntimeError("--policy reactive needs agents/reactive.py with class ReactivePolicy") from e
+
+    def make(env: NavEnv) -> Controller:
+        policy = ReactivePolicy()
+
+        def control(obs: np.ndarray) -> np.ndarray:
+            return from_command(*policy.act(env.raw_observation()))
+        return control
+    return make
+
+
+def from_command(v: float, omega: float) -> np.ndarray:
+    """(v, omega) in SI units -> the env's action in [-1, 1]^2 (the inverse of `to_command`)."""
+    return np.array([2.0 * v / V_MAX - 1.0, omega / OMEGA_MAX], dtype=np.float32)
+
+
+def run_episode(env: NavEnv, control: Controller, layout_seed: int) -> dict:
+    """One episode on one layout; returns its outcome, steps and path ratio."""
+    obs, _ = env.reset(options={"layout_seed": layout_seed})
+    while True:
+        obs, _, terminated, truncated, info = env.step(control(obs))
+        if terminated or truncated:
+            break
+    return {"layout_seed": layout_seed, "outcome": info["outcome"], "steps": env.steps,
+            "path_ratio": info["path_length"] / max(info["start_distance"], 1e-9)}
+
+
+def evaluate(env: NavEnv, make: Callable[[NavEnv], Controller], seeds: list[int]) -> dict:
+    """Rates over the episodes on `seeds`."""
+    runs = [run_episode(env, make(env), s) for s in seeds]
+    n = len(runs)
+    rate = {k: sum(r["outcome"] == k for r in runs) / n for k in ("goal", "collision", "timeout")}
+    ratios = [r["path_ratio"] for r in runs if r["outcome"] == "goal"]
+    return {"episodes": n, "success_rate": rate["goal"], "collision_rate": rate["collision"],
+            "timeout_rate": rate["timeout"], "mean_steps": float(np.mean([r["steps"] for r in runs])),
+            "mean_path_ratio": float(np.mean(ratios)) if ratios else float("nan")}
+
+
+def eval_seeds(seed: int, episodes: int) -> list[int]:
+    """The layout seeds of `dream eval policy --seed seed`: disjoint from training's and per seed."""
+    return [EVAL_SEED_BASE + seed * 1_000_000 + i for i in range(episodes)]
+
+
+def build_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--weights", type=Path, default=None, help="actor file (default: the shipped RTD3 weights)")
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=0, help="picks the set of unseen arenas")
+    parser.add_argument("--level", default=None, help="curriculum level index (default: the top level)")
+    parser.add_argument("--setting", choices=("top", "clutter"), default="top",
+                        help="top: the curriculum's last level; clutter: 30 obstacles")
+    parser.add_argument("--obstacles", type=int, default=None, help="override the number of obstacles")
+    parser.add_argument("--policy", choices=("rtd3", "reactive"), default="rtd3")
+    parser.add_argument("--collision", choices=("contact", "lidar"), default="contact",
+                        help="what ends an episode as a collision (see agents.rtd3.env)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+
+
+def main(args: argparse.Namespace) -> int:
+    torch.set_num_threads(1)
+    level = resolve_level(args.level if args.level is not None else args.setting)
+    if args.obstacles is not None:
+        level = replace(level, obstacles=args.obstacles)
+    if args.episodes < 1 or args.seed < 0:
+        raise SystemExit("--episodes must be >= 1 and --seed >= 0")
+    if args.policy == "rtd3":
+        from agents.policy_api import load_actor
+        actor = load_actor(args.weights)
+        make = actor_controller(actor)
+        counts = parameter_counts("rtd3" if isinstance(actor, Actor) else "td3")
+    else:
+        make = reactive_controller()
+        counts = {"actor_params": 0, "critic_params": 0}
+    env = NavEnv(level, collision=args.collision)
+    try:
+        result = {"policy": args.policy, "seed": args.seed, "level": vars(level), **evaluate(
+            env, make, eval_seeds(args.seed, args.episodes)), **counts}
+    finally:
+        env.close()
+    for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "mean_steps", "mean_path_ratio",
+                "actor_params", "critic_params"):
+        print(f"{key:16s} {result[key]:.4g}" if isinstance(result[key], float) else f"{key:16s} {result[key]}")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
