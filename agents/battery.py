@@ -77,9 +77,13 @@ class Battery:
     between 0 and 100 % (PyBaMM's electrode state-of-health window, the same one that
     `initial_soc` is defined on), so it never rises while current flows out. Once the terminal
     voltage reaches cut-off the pack is depleted: `draw` then returns that state and never raises.
+
+    `mesh_points` sets the finite-volume points in every electrode, the separator and each
+    particle (PyBaMM's default is 20). With 10 a DFN step costs about half as much, the 900 s
+    discharge ends 1 s later and the voltage differs by at most about 30 mV from a 40-point mesh.
     """
 
-    def __init__(self, model: str = "dfn", initial_soc: float = 1.0) -> None:
+    def __init__(self, model: str = "dfn", initial_soc: float = 1.0, mesh_points: int | None = None) -> None:
         if model not in MODELS:
             raise ValueError(f"unknown battery model {model!r}; choose from {sorted(MODELS)}")
         if not 0.0 <= initial_soc <= 1.0:
@@ -97,7 +101,9 @@ class Battery:
         self.cutoff_v = CELLS_SERIES * float(values["Lower voltage cut-off [V]"])
         solver = pybamm.IDAKLUSolver(options={"num_threads": 1},
                                      output_variables=[_VOLTAGE, _CHARGE, _ENERGY])
-        self._sim = pybamm.Simulation(cell, parameter_values=values, solver=solver)
+        domains = ("x_n", "x_s", "x_p", "r_n", "r_p")
+        var_pts = None if mesh_points is None else dict.fromkeys(domains, mesh_points)
+        self._sim = pybamm.Simulation(cell, parameter_values=values, solver=solver, var_pts=var_pts)
         self._sim.build(initial_soc=initial_soc, inputs=idle)
         self.reading = BatteryReading(soc=initial_soc, voltage=CELLS_SERIES * float(u_p - u_n),
                                       current=0.0, energy_wh=0.0, depleted=False)

@@ -56,17 +56,18 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--current", type=_current, default="nominal",
                         help="'nominal' (the robot's nominal power over the nominal pack voltage) or A")
     parser.add_argument("--soc", type=_soc, default=1.0, help="initial state of charge, 0..1")
+    parser.add_argument("--mesh-points", type=int, help="mesh points per domain (PyBaMM's default: 20)")
     parser.add_argument("--max-time", type=float, default=7200.0,
                         help="give up after this much simulated time (s) if cut-off is not reached")
     parser.add_argument("--json", metavar="PATH", help="write the result as JSON here")
     parser.add_argument("--plot", metavar="PATH.png", help="plot voltage and state of charge here")
 
 
-def discharge(model: str, current_a: float, soc: float = 1.0, dt: float = DT,
-              max_time_s: float = 7200.0, progress: bool = True) -> Discharge:
+def discharge(model: str, current_a: float, soc: float = 1.0, dt: float = DT, max_time_s: float = 7200.0,
+              mesh_points: int | None = None, progress: bool = True) -> Discharge:
     """Draw `current_a` from a fresh pack in steps of `dt` until cut-off or `max_time_s`."""
     t0 = time.perf_counter()
-    battery = Battery(model, initial_soc=soc)
+    battery = Battery(model, initial_soc=soc, mesh_points=mesh_points)
     setup_s = time.perf_counter() - t0
     reading = battery.reading
     times, volts, socs, step_ms = [0.0], [reading.voltage], [reading.soc], []
@@ -87,6 +88,7 @@ def discharge(model: str, current_a: float, soc: float = 1.0, dt: float = DT,
         "model": model,
         "current_a": current_a,
         "initial_soc": soc,
+        "mesh_points": mesh_points,
         "time_to_cutoff_s": battery.time_s if reading.depleted else None,
         "capacity_ah": current_a * battery.time_s / 3600,
         "energy_wh": reading.energy_wh,
@@ -127,7 +129,8 @@ def plot(result: Discharge, path: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    result = discharge(args.model, args.current, args.soc, max_time_s=args.max_time)
+    result = discharge(args.model, args.current, args.soc, max_time_s=args.max_time,
+                       mesh_points=args.mesh_points)
     s = result.summary
     if s["time_to_cutoff_s"] is None:
         log.warning("no cut-off within %.0f s of simulated time", args.max_time)

@@ -62,7 +62,8 @@ def test_depleted_at_cutoff_and_draw_is_safe_afterwards() -> None:
     for _ in range(3):
         after = battery.draw(nominal_power(), DT)
         assert after.depleted and after.current == 0.0
-        assert (after.soc, after.voltage, after.energy_wh) == (reading.soc, reading.voltage, reading.energy_wh)
+        assert (after.soc, after.voltage) == (reading.soc, reading.voltage)
+        assert after.energy_wh == reading.energy_wh
 
 
 def test_empty_pack_is_depleted_at_the_first_load() -> None:
@@ -76,6 +77,14 @@ def test_initial_soc_is_respected() -> None:
     assert half.reading.voltage < full.reading.voltage  # open-circuit voltage falls with charge
     r = half.draw_current(2.0, 1.0)
     assert r.soc == pytest.approx(0.5 - 2.0 / 3600 / half.capacity_ah, rel=1e-3)
+
+
+def test_dfn_on_a_coarse_mesh_steps_like_the_default() -> None:
+    coarse, default = Battery("dfn", mesh_points=10), Battery("dfn")
+    for _ in range(20):
+        a, b = coarse.draw(nominal_power(), DT), default.draw(nominal_power(), DT)
+    assert a.soc < 1.0 and a.soc == pytest.approx(b.soc, rel=1e-3)
+    assert a.voltage == pytest.approx(b.voltage, abs=0.1)
 
 
 def test_bad_inputs_are_refused() -> None:
@@ -128,7 +137,8 @@ def test_discharge_command_writes_json_and_plot(tmp_path) -> None:
     args = parser.parse_args(["--model", "spm", "--soc", "0.05", "--json", str(out), "--plot", str(png)])
     assert battery_cli.main(args) == 0
     result = json.loads(out.read_text())
-    assert {"model", "time_to_cutoff_s", "capacity_ah", "energy_wh", "step_ms_p50", "step_ms_p95"} <= set(result)
+    keys = {"model", "time_to_cutoff_s", "capacity_ah", "energy_wh", "step_ms_p50", "step_ms_p95"}
+    assert keys <= set(result)
     assert result["model"] == "spm"
     assert 0 < result["time_to_cutoff_s"] < 0.05 * result["pack_capacity_ah"] * 3600 / result["current_a"]
     assert png.stat().st_size > 10_000
