@@ -2,8 +2,9 @@
 
 Each model is stepped as an agent steps it (`Battery.draw` at the nominal power, one 0.1 s tick a
 step) on fresh packs; repeats are interleaved across models so that load from other processes on
-a shared machine falls on all of them alike. Reported per model: the median over repeats of each
-repeat's p50 and p95, with the spread (min to max) over repeats.
+a shared machine falls on all of them alike. Reported per model, for wall time and for the CPU
+time of the stepping thread: the median over repeats of each repeat's p50 and p95, with the
+spread (min to max) over repeats.
 """
 
 from __future__ import annotations
@@ -40,50 +41,59 @@ def _loadavg() -> str:
 CASES = (("DFN", "dfn", None), ("SPMe", "spme", None), ("SPM", "spm", None), ("DFN, 10-point mesh", "dfn", 10))
 
 
-def step_times_ms(model: str, steps: int, mesh_points: int | None = None) -> np.ndarray:
-    """Wall time of `steps` nominal-power ticks on a fresh pack, after the solver's set-up step."""
+def step_times_ms(model: str, steps: int, mesh_points: int | None = None) -> dict[str, np.ndarray]:
+    """Wall and CPU time of `steps` nominal-power ticks on a fresh pack, after the set-up step.
+
+    The CPU time of this thread is what the step itself costs; wall time adds the waits for a
+    core that other processes hold, which is what an agent on a loaded machine sees.
+    """
     battery = Battery(model, mesh_points=mesh_points)
     battery.draw(nominal_power(), DT)
-    times = np.empty(steps)
+    wall, cpu = np.empty(steps), np.empty(steps)
     for k in range(steps):
-        start = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.thread_time()
         battery.draw(nominal_power(), DT)
-        times[k] = time.perf_counter() - start
-    return times * 1e3
+        wall[k], cpu[k] = time.perf_counter() - w0, time.thread_time() - c0
+    return {"wall": wall * 1e3, "cpu": cpu * 1e3}
+
+
+def _cell(stats: dict[str, float], key: str) -> str:
+    return f"{stats[key]:.2f} [{stats[key + '_min']:.2f}, {stats[key + '_max']:.2f}]"
 
 
 def run(out_md: str | None, steps: int = 400, repeats: int = 3, command: str | None = None) -> dict:
-    """Measure every model, print the markdown table and write it to `out_md` if given."""
+    """Measure every case, print the markdown table and write it to `out_md` if given."""
     if command is None:
         prog = "dream" if sys.argv[0].endswith("dream") else "python -m benchmarks.battery"
         command = " ".join([prog, *sys.argv[1:]])
     load_start = _loadavg()
-    per_case: dict[str, list[tuple[float, float]]] = {label: [] for label, _, _ in CASES}
+    per_case: dict[str, list[dict[str, float]]] = {label: [] for label, _, _ in CASES}
     for _ in range(repeats):
         for label, model, mesh_points in CASES:
             t = step_times_ms(model, steps, mesh_points)
-            per_case[label].append((float(np.percentile(t, 50)), float(np.percentile(t, 95))))
+            per_case[label].append({f"{clock}_p{q}": float(np.percentile(t[clock], q))
+                                    for clock in ("wall", "cpu") for q in (50, 95)})
     results = {}
     for label, runs in per_case.items():
-        p50, p95 = np.array(runs).T
-        results[label] = {
-            "p50_ms": float(np.median(p50)), "p50_min": float(p50.min()), "p50_max": float(p50.max()),
-            "p95_ms": float(np.median(p95)), "p95_min": float(p95.min()), "p95_max": float(p95.max()),
-        }
+        results[label] = {}
+        for key in runs[0]:
+            values = np.array([r[key] for r in runs])
+            results[label].update({key: float(np.median(values)), f"{key}_min": float(values.min()),
+                                   f"{key}_max": float(values.max())})
     lines = [
         f"`{command}`",
         "",
         f"Machine: {os.cpu_count()} CPUs ({len(os.sched_getaffinity(0))} usable), {_cpu_model()}; "
         f"load average {load_start} at start, {_loadavg()} at end (the machine is shared).",
         f"{steps} steps of {DT} s at the nominal {nominal_power():.0f} W per repeat, {repeats} repeats; "
-        "median over repeats [min, max].",
+        "milliseconds per step, median over repeats [min, max].",
         "",
-        "| model | step p50 (ms) | step p95 (ms) |",
-        "|---|---|---|",
+        "| model | wall p50 | wall p95 | CPU p50 | CPU p95 |",
+        "|---|---|---|---|---|",
     ]
     for label, r in results.items():
-        lines.append(f"| {label} | {r['p50_ms']:.2f} [{r['p50_min']:.2f}, {r['p50_max']:.2f}] "
-                     f"| {r['p95_ms']:.2f} [{r['p95_min']:.2f}, {r['p95_max']:.2f}] |")
+        cells = " | ".join(_cell(r, key) for key in ("wall_p50", "wall_p95", "cpu_p50", "cpu_p95"))
+        lines.append(f"| {label} | {cells} |")
     table = "\n".join(lines) + "\n"
     print(table)
     if out_md:
