@@ -1,0 +1,53 @@
+"""An agent's mission: visit its goals in order, then drive home and stay there."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from protocol.messages import MissionSpec
+
+
+@dataclass
+class TaskFollower:
+    """Which point the robot is heading for, and what it has done so far."""
+
+    goals: list[tuple[int, float, float]]        # (goal id, x, y), in visiting order
+    home: tuple[float, float]
+    radius: float = 0.3
+    reached: list[int] = field(default_factory=list)
+    phase: str = "to_goal"
+
+    @classmethod
+    def for_robot(cls, spec: MissionSpec, robot: int) -> TaskFollower:
+        ids = [g for g, r in enumerate(spec.assignment) if r == robot] if spec.assignment else []
+        home = spec.homes[robot]
+        return cls([(g, spec.goals[g].x, spec.goals[g].y) for g in ids], (home.x, home.y), spec.goal_radius,
+                   phase="to_goal" if ids else "to_home")
+
+    def assign(self, goals: list[tuple[int, float, float]]) -> None:
+        """Replace the goals still to visit (a new allocation); reached goals stay reached."""
+        self.goals = [g for g in goals if g[0] not in self.reached]
+        self.phase = "to_goal" if self.goals else "to_home"
+
+    @property
+    def target(self) -> tuple[int, float, float]:
+        """(goal id or -1 for home, x, y) of the point to drive to now."""
+        if self.phase == "to_goal":
+            return self.goals[0]
+        return -1, *self.home
+
+    def update(self, x: float, y: float) -> bool:
+        """Advance on arrival at the current target; True when the phase changed."""
+        if self.phase == "home":
+            return False
+        goal, tx, ty = self.target
+        if math.hypot(tx - x, ty - y) > self.radius:
+            return False
+        if self.phase == "to_goal":
+            self.reached.append(goal)
+            self.goals.pop(0)
+            self.phase = "to_goal" if self.goals else "to_home"
+        else:
+            self.phase = "home"
+        return True
