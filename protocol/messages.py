@@ -25,6 +25,8 @@ SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024
 MAX_STR = 256
 MAX_ARRAY = 4096
+VERSION_KEY = "_v"   # envelope keys: underscored so that no message field can clash with them
+TYPE_KEY = "_type"
 
 
 class DecodeError(ValueError):
@@ -220,10 +222,10 @@ def _to_wire(obj: Any) -> Any:
 
 
 def encode(msg: Message) -> bytes:
-    """The wire bytes of `msg`: a msgpack map with `v` (schema version) and `type`."""
+    """The wire bytes of `msg`: a msgpack map of its fields plus the schema version and type name."""
     body = _to_wire(msg)
-    body["v"] = SCHEMA_VERSION
-    body["type"] = msg.TYPE
+    body[VERSION_KEY] = SCHEMA_VERSION
+    body[TYPE_KEY] = msg.TYPE
     return msgpack.packb(body, use_bin_type=True)
 
 
@@ -317,12 +319,12 @@ def decode(data: bytes, expected: type[M] | None = None) -> M:
         raise DecodeError(f"not msgpack: {type(exc).__name__}: {exc}") from None
     if not isinstance(body, dict):
         raise DecodeError(f"expected a map at the top, got {type(body).__name__}")
-    version = body.get("v")
+    version = body.get(VERSION_KEY)
     if version != SCHEMA_VERSION:
         raise DecodeError(f"unknown schema version {version!r} (this build speaks {SCHEMA_VERSION})")
-    cls = MESSAGE_TYPES.get(body.get("type"))  # type: ignore[arg-type]
+    cls = MESSAGE_TYPES.get(body.get(TYPE_KEY))  # type: ignore[arg-type]
     if cls is None:
-        raise DecodeError(f"unknown message type {body.get('type')!r}")
+        raise DecodeError(f"unknown message type {body.get(TYPE_KEY)!r}")
     if expected is not None and cls is not expected:
         raise DecodeError(f"expected a {expected.TYPE!r} message, got {cls.TYPE!r}")
-    return _build(cls.TYPE, cls, body, skip=("v", "type"))
+    return _build(cls.TYPE, cls, body, skip=(VERSION_KEY, TYPE_KEY))

@@ -1,0 +1,188 @@
+"""`dream agent --id K`: one robot's process, a small loop over clearly named parts.
+
+    scan + odometry of tick t  ->  task follower (where to go)  ->  policy (how)  ->  command for tick t
+
+The Zenoh callbacks only put messages into the inbox; all work happens in the loop. A watchdog
+commands a stop when scans have not arrived for a while (the world died, or the link did).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+
+from agents.observation import Observation, goal_polar
+from agents.tasks import TaskFollower
+from dream.runtime import stop_event
+from protocol.bus import Bus
+from protocol.keys import Keys
+from protocol.messages import (DecodeError, LidarScan, Message, MissionSpec, Odometry, RobotStatus, TaskState,
+                               VelocityCommand, decode)
+from protocol.session import add_arguments, open_session, options_from_args
+
+log = logging.getLogger(__name__)
+Policy = Callable[[Observation], tuple[float, float]]
+TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
+
+
+def make_policy(name: str) -> Policy:
+    if name == "reactive":
+        from agents.reactive import ReactivePolicy
+        return ReactivePolicy().act
+    raise ValueError(f"unknown policy {name!r}")
+
+
+class Watchdog:
+    """Trips when no scan has arrived for `timeout` seconds of wall time."""
+
+    def __init__(self, timeout: float) -> None:
+        self.timeout = timeout
+        self.last = time.monotonic()
+
+    def feed(self) -> None:
+        self.last = time.monotonic()
+
+    @property
+    def tripped(self) -> bool:
+        return time.monotonic() - self.last > self.timeout
+
+
+class Agent:
+    def __init__(self, bus: Bus, robot: int, spec: MissionSpec, policy: Policy, watchdog: float = 0.5) -> None:
+        self.bus, self.keys, self.robot = bus, bus.keys, robot
+        self.policy = policy
+        self.tasks = TaskFollower.for_robot(spec, robot)
+        self.watchdog = Watchdog(watchdog)
+        self.inbox: queue.SimpleQueue[Message] = queue.SimpleQueue()
+        self.scan: LidarScan | None = None
+        self.odom: Odometry | None = None
+        self.odom_prev: Odometry | None = None
+        self.answered = -1
+        self.distance = 0.0
+        self.state = "ok"
+
+    def subscribe(self) -> None:
+        self.bus.subscribe(self.keys.scan(self.robot), LidarScan, self.inbox.put)
+        self.bus.subscribe(self.keys.odom(self.robot), Odometry, self.inbox.put)
+
+    # ------------------------------------------------------------ publishing
+    def publish_task(self, stamp: float) -> None:
+        goal, tx, ty = self.tasks.target
+        self.bus.publish(self.keys.task(self.robot), TaskState(
+            stamp=stamp, robot=self.robot, phase=self.tasks.phase, goal=goal, target_x=tx, target_y=ty,
+            goals_reached=tuple(self.tasks.reached), distance_m=self.distance))
+
+    def set_state(self, state: str, stamp: float, detail: str = "") -> None:
+        if state != self.state:
+            self.state = state
+            self.bus.publish(self.keys.status(self.robot), RobotStatus(
+                stamp=stamp, robot=self.robot, state=state, rejected=self.bus.rejected, detail=detail))
+            log.log(logging.WARNING if state != "ok" else logging.INFO, "robot %d: %s %s", self.robot, state, detail)
+
+    def command(self, tick: int, stamp: float, v: float, omega: float) -> None:
+        self.bus.publish(self.keys.cmd_vel(self.robot), VelocityCommand(
+            stamp=stamp, robot=self.robot, tick=tick, v=v, omega=omega))
+
+    # ------------------------------------------------------------ loop
+    def step(self, scan: LidarScan, odom: Odometry) -> None:
+        """Answer one tick: follow the task, ask the policy, command."""
+        if self.odom_prev is not None:
+            self.distance += ((odom.x - self.odom_prev.x) ** 2 + (odom.y - self.odom_prev.y) ** 2) ** 0.5
+        self.odom_prev = odom
+        changed = self.tasks.update(odom.x, odom.y)
+        if changed or scan.tick % TASK_EVERY == 0:
+            self.publish_task(scan.stamp)
+        if self.tasks.phase == "home":
+            v, omega = 0.0, 0.0
+        else:
+            _, gx, gy = self.tasks.target
+            dist, angle = goal_polar(odom.x, odom.y, odom.yaw, gx, gy)
+            v, omega = self.policy(Observation.from_raw(scan.ranges, dist, angle, odom.v, odom.omega))
+        self.command(scan.tick, scan.stamp, v, omega)
+        self.answered = scan.tick
+
+    def handle(self, msg: Message) -> None:
+        if isinstance(msg, LidarScan):
+            self.scan = msg
+            self.watchdog.feed()
+        elif isinstance(msg, Odometry):
+            self.odom = msg
+        scan, odom = self.scan, self.odom
+        if scan and odom and scan.tick == odom.tick and scan.tick > self.answered:
+            self.set_state("ok", scan.stamp)
+            self.step(scan, odom)
+
+    def run(self, stop: threading.Event) -> None:
+        self.publish_task(0.0)
+        while not stop.is_set():
+            try:
+                self.handle(self.inbox.get(timeout=0.05))
+            except queue.Empty:
+                pass
+            if self.watchdog.tripped and self.state == "ok":
+                stamp = self.scan.stamp if self.scan else 0.0
+                self.command(self.answered, stamp, 0.0, 0.0)
+                self.set_state("watchdog", stamp, f"no scan for {self.watchdog.timeout} s: stopping")
+        self.publish_task(self.scan.stamp if self.scan else 0.0)
+
+
+def fetch_mission(bus: Bus, stop: threading.Event, timeout: float) -> MissionSpec | None:
+    """Ask the world for the mission until it answers (it may start after us)."""
+    deadline = time.monotonic() + timeout
+    while not stop.is_set() and time.monotonic() < deadline:
+        for reply in bus.session.get(bus.keys.mission, timeout=1.0):
+            if reply.ok is None:
+                continue
+            try:
+                return decode(reply.ok.payload.to_bytes(), MissionSpec)
+            except DecodeError as err:
+                bus.reject(bus.keys.mission, err)
+        stop.wait(0.2)
+    return None
+
+
+def wait_alive(bus: Bus, role: str, stop: threading.Event, timeout: float) -> bool:
+    seen = threading.Event()
+    bus.watch_alive(role, lambda k, alive: seen.set() if alive else None)
+    deadline = time.monotonic() + timeout
+    while not stop.is_set() and time.monotonic() < deadline:
+        if seen.wait(0.1):
+            return True
+    return False
+
+
+def build_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--id", type=int, required=True, help="robot index K")
+    parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
+    parser.add_argument("--policy", choices=("reactive",), default="reactive", help="navigation policy")
+    parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
+    parser.add_argument("--expect-logger", action="store_true", help="wait for the logger before joining")
+    parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for the world")
+    add_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    stop = stop_event()
+    policy = make_policy(args.policy)
+    with open_session(options_from_args(args)) as session:
+        bus = Bus(session, Keys(args.run), f"agent/{args.id}")
+        spec = fetch_mission(bus, stop, args.startup_timeout)
+        if spec is None:
+            log.error("robot %d: no world answered within %.0f s", args.id, args.startup_timeout)
+            return 1
+        if not 0 <= args.id < len(spec.starts):
+            log.error("robot %d: the mission has only %d robots", args.id, len(spec.starts))
+            return 2
+        agent = Agent(bus, args.id, spec, policy, args.watchdog)
+        agent.subscribe()
+        if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):
+            log.warning("robot %d: no logger seen; going on", args.id)
+        bus.declare_alive("agent", args.id)
+        agent.run(stop)
+        bus.report("agent", args.id)
+        bus.close()
+    return 0

@@ -1,0 +1,296 @@
+"""`dream run`: start the logger, the world and N agents as separate processes, fly, stop, summarise.
+
+The children are spawned (fork + exec of a fresh interpreter: no Zenoh session is ever inherited)
+in their own session, so that a Ctrl-C reaches only this process, which then stops them in order:
+world and agents first (each publishes its last report), the logger once it has everything.
+Every child connects to this process's Zenoh endpoint; gossip then links the peers directly, so
+the fleet keeps talking if this process dies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shlex
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+from dream.runtime import stop_event
+from logs.logger import default_path
+from protocol.bus import Bus
+from protocol.keys import Keys
+from protocol.messages import ClockTick, ProcessReport, TaskState
+from protocol.session import ZenohOptions, open_session
+
+log = logging.getLogger(__name__)
+GRACE_S = 5.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class FleetConfig:
+    robots: int = 3
+    seed: int = 0
+    clock: str = "lockstep"
+    policy: str = "reactive"
+    max_sim_time: float = 600.0
+    out: Path = field(default_factory=default_path)
+    run: str = field(default_factory=lambda: f"r{os.getpid()}x{time.time_ns() % 10**6}")
+    endpoint: str = "tcp/127.0.0.1:7447"
+    obstacles: int | None = None
+
+    def commands(self) -> dict[str, list[str]]:
+        """Role name -> the command line of each process of the fleet."""
+        dream = [sys.executable, "-m", "dream.cli"]
+        common = ["--run", self.run, "--connect", self.endpoint]
+        world = ["--robots", str(self.robots), "--seed", str(self.seed), "--clock", self.clock, "--expect-logger"]
+        if self.obstacles is not None:
+            world += ["--obstacles", str(self.obstacles)]
+        cmds = {"logger": dream + ["logger", "--out", str(self.out)] + common,
+                "world": dream + ["world"] + world + common}
+        for k in range(self.robots):
+            cmds[f"agent/{k}"] = dream + ["agent", "--id", str(k), "--policy", self.policy,
+                                          "--expect-logger"] + common
+        return cmds
+
+
+class Monitor:
+    """What `dream run` watches on the bus: the clock, every task state and the final reports."""
+
+    def __init__(self, bus: Bus, robots: int) -> None:
+        self.robots = robots
+        self.sim_time = 0.0
+        self.tasks: dict[int, TaskState] = {}
+        self.reports: dict[str, ProcessReport] = {}
+        self.changed = threading.Event()
+        bus.subscribe(bus.keys.clock, ClockTick, self.on_clock)
+        bus.subscribe(bus.keys.robots("task"), TaskState, self.on_task)
+        bus.subscribe(bus.keys.reports, ProcessReport, self.on_report)
+
+    def on_clock(self, msg: ClockTick) -> None:
+        self.sim_time = msg.stamp
+
+    def on_task(self, msg: TaskState) -> None:
+        self.tasks[msg.robot] = msg
+        self.changed.set()
+
+    def on_report(self, msg: ProcessReport) -> None:
+        self.reports[f"{msg.role}/{msg.index}" if msg.role == "agent" else msg.role] = msg
+        self.changed.set()
+
+    @property
+    def goals_reached(self) -> int:
+        return sum(len(t.goals_reached) for t in self.tasks.values())
+
+    @property
+    def complete(self) -> bool:
+        return len(self.tasks) == self.robots and all(t.phase == "home" for t in self.tasks.values())
+
+
+class Fleet:
+    """The child processes of one run."""
+
+    def __init__(self, commands: dict[str, list[str]]) -> None:
+        self.commands = commands
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, role: str) -> None:
+        env = {**os.environ, "DREAM_PARENT_PID": str(os.getpid())}
+        self.procs[role] = subprocess.Popen(self.commands[role], env=env, start_new_session=True,
+                                            stdin=subprocess.DEVNULL)
+
+    def alive(self, role: str) -> bool:
+        return role in self.procs and self.procs[role].poll() is None
+
+    def interrupt(self, roles: list[str]) -> None:
+        for role in roles:
+            if self.alive(role):
+                self.procs[role].send_signal(signal.SIGINT)
+
+    def wait(self, roles: list[str], timeout: float) -> None:
+        """Wait for `roles` to exit; SIGKILL whatever is left after `timeout`."""
+        deadline = time.monotonic() + timeout
+        for role in roles:
+            proc = self.procs.get(role)
+            if proc is None:
+                continue
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop in time: killing it", role)
+                proc.kill()
+                proc.wait()
+
+
+def count_mcap(path: Path) -> tuple[int, set[str]]:
+    """(messages, channel topics) of an MCAP file, read with a stream reader so that a file
+    without a footer (a killed logger) still reads."""
+    from mcap.stream_reader import StreamReader
+    from mcap.records import Channel, Message
+
+    n, topics = 0, set()
+    with path.open("rb") as f:
+        for record in StreamReader(f, skip_magic=False).records:
+            if isinstance(record, Message):
+                n += 1
+            elif isinstance(record, Channel):
+                topics.add(record.topic)
+    return n, topics
+
+
+def fly(cfg: FleetConfig, progress: bool = True) -> dict:
+    """Run one mission end to end and return its summary."""
+    keys = Keys(cfg.run)
+    fleet = Fleet(cfg.commands())
+    stop = stop_event(watch_parent=False)
+    t0 = time.monotonic()
+    with open_session(ZenohOptions(listen=[cfg.endpoint])) as session:
+        bus = Bus(session, keys, "run")
+        monitor = Monitor(bus, cfg.robots)
+        logger_up = threading.Event()
+        bus.watch_alive("logger", lambda k, alive: logger_up.set() if alive else None)
+        fleet.start("logger")
+        if not logger_up.wait(60):
+            raise RuntimeError("the logger did not come up within 60 s")
+        for role in fleet.commands:
+            if role != "logger":
+                fleet.start(role)
+        bar = tqdm(total=round(cfg.max_sim_time), unit="sim s", disable=not progress, file=sys.stderr,
+                   desc=f"{cfg.robots} robots")
+        try:
+            while not stop.is_set() and not monitor.complete and monitor.sim_time < cfg.max_sim_time:
+                if not fleet.alive("world"):
+                    log.error("the world process exited")
+                    break
+                monitor.changed.wait(0.2)
+                monitor.changed.clear()
+                bar.n = min(round(monitor.sim_time), bar.total)
+                bar.set_postfix(goals=f"{monitor.goals_reached}/{cfg.robots}",
+                                home=sum(t.phase == "home" for t in monitor.tasks.values()))
+        finally:
+            bar.close()
+            movers = [r for r in fleet.commands if r != "logger"]
+            fleet.interrupt(movers)
+            deadline = time.monotonic() + GRACE_S
+            while time.monotonic() < deadline and not all(r in monitor.reports for r in movers
+                                                          if r in fleet.procs):
+                monitor.changed.wait(0.1)
+                monitor.changed.clear()
+            fleet.wait(movers, GRACE_S)
+            expected = sum(r.published for r in monitor.reports.values())
+            wait_logged(session, keys, expected, GRACE_S)
+            fleet.interrupt(["logger"])
+            fleet.wait(["logger"], GRACE_S)
+    wall = time.monotonic() - t0
+    return summarize(cfg, monitor, wall)
+
+
+def wait_logged(session, keys: Keys, expected: int, timeout: float) -> int:
+    """Ask the logger until it has written `expected` messages (or time is up)."""
+    deadline = time.monotonic() + timeout
+    written = -1
+    while time.monotonic() < deadline:
+        for reply in session.get(keys.ctl("logger"), timeout=1.0):
+            if reply.ok is not None:
+                written = json.loads(reply.ok.payload.to_bytes())["written"]
+        if written >= expected:
+            break
+        time.sleep(0.05)
+    return written
+
+
+def summarize(cfg: FleetConfig, monitor: Monitor, wall: float) -> dict:
+    world_report = monitor.reports.get("world")
+    world = json.loads(world_report.extra) if world_report else {"per_robot": [], "sim_time_s": monitor.sim_time}
+    by_id = {r["id"]: r for r in world["per_robot"]}
+    logged, topics = count_mcap(cfg.out) if cfg.out.exists() else (0, set())
+    per_robot = []
+    for k in range(cfg.robots):
+        task = monitor.tasks.get(k)
+        w = by_id.get(k, {})
+        per_robot.append({"id": k, "goals_reached": len(task.goals_reached) if task else 0,
+                          "distance_m": w.get("distance_m", task.distance_m if task else 0.0),
+                          "collisions": w.get("collisions", 0), "home": bool(task and task.phase == "home")})
+    return {
+        "robots": cfg.robots, "seed": cfg.seed, "clock": cfg.clock, "policy": cfg.policy,
+        "goals_total": cfg.robots,
+        "goals_reached": sum(r["goals_reached"] for r in per_robot),
+        "robots_home": sum(r["home"] for r in per_robot),
+        "collisions": sum(r["collisions"] for r in per_robot),
+        "stranded": 0,
+        "sim_time_s": round(world.get("sim_time_s", monitor.sim_time), 3),
+        "wall_time_s": round(wall, 3),
+        "messages_published": sum(r.published for r in monitor.reports.values()),
+        "messages_logged": logged,
+        "mcap": str(cfg.out),
+        "channels": len(topics),
+        "reports": sorted(monitor.reports),
+        "world": {k: v for k, v in world.items() if k != "per_robot"},
+        "per_robot": per_robot,
+    }
+
+
+def print_summary(summary: dict) -> None:
+    print(f"\nmission: {summary['goals_reached']}/{summary['goals_total']} goals, "
+          f"{summary['robots_home']}/{summary['robots']} home, {summary['collisions']} collisions, "
+          f"{summary['sim_time_s']:.1f} s sim in {summary['wall_time_s']:.1f} s wall")
+    print(f"{'robot':>5} {'goals':>5} {'distance m':>10} {'collisions':>10} {'home':>5}")
+    for r in summary["per_robot"]:
+        print(f"{r['id']:>5} {r['goals_reached']:>5} {r['distance_m']:>10.2f} {r['collisions']:>10} "
+              f"{'yes' if r['home'] else 'no':>5}")
+    print(f"messages: {summary['messages_published']} published, {summary['messages_logged']} logged "
+          f"in {summary['channels']} channels -> {summary['mcap']}")
+
+
+def build_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--robots", type=int, default=3, help="number of robots (one agent process each)")
+    parser.add_argument("--seed", type=int, default=0, help="layout seed: obstacles, starts, goals")
+    parser.add_argument("--obstacles", type=int, default=None, help="number of obstacles (default: the fleet arena's)")
+    parser.add_argument("--out", type=Path, default=None, help="MCAP file (default logs/<time>.mcap)")
+    parser.add_argument("--summary", type=Path, default=None, help="write the summary as JSON here")
+    parser.add_argument("--max-sim-time", type=float, default=600.0, help="end the mission after this much sim time (s)")
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                        help="lockstep: as fast as the agents answer, reproducible; realtime: 10 Hz wall clock")
+    parser.add_argument("--policy", choices=("reactive",), default="reactive", help="navigation policy of every agent")
+    parser.add_argument("--listen", default=None, metavar="ENDPOINT",
+                        help="Zenoh endpoint of this process that the children connect to (default: a free loopback port)")
+    parser.add_argument("--print-commands", action="store_true",
+                        help="print the commands that start the same fleet by hand, and exit")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = FleetConfig(robots=args.robots, seed=args.seed, clock=args.clock, policy=args.policy,
+                      max_sim_time=args.max_sim_time, out=args.out or default_path(), obstacles=args.obstacles)
+    if args.print_commands:
+        # By hand the world is the meeting point: it listens, every other process connects to it.
+        cfg.endpoint = args.listen or "tcp/127.0.0.1:7447"
+        cmds = cfg.commands()
+        cmds["world"] = [c for c in cmds["world"] if c != "--connect" and c != cfg.endpoint] + ["--listen", cfg.endpoint]
+        print("# start each in its own terminal (or machine), the world first:")
+        for role in ["world", "logger"] + [r for r in cmds if r.startswith("agent")]:
+            print(shlex.join(["dream"] + cmds[role][3:]))
+        return 0
+    cfg.endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
+    summary = fly(cfg, progress=not args.quiet)
+    print_summary(summary)
+    if args.summary:
+        args.summary.parent.mkdir(parents=True, exist_ok=True)
+        args.summary.write_text(json.dumps(summary, indent=2))
+    ok = summary["goals_reached"] == summary["goals_total"] and summary["robots_home"] == summary["robots"]
+    return 0 if ok else 1

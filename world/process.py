@@ -1,0 +1,178 @@
+"""`dream world`: the world core on the bus.
+
+Each tick it publishes the clock and every robot's odometry and scan, then applies each robot's
+latest command. In `lockstep` it waits for every live agent's answer to the tick (with a timeout, so
+that a dead or slow agent cannot stall the others); in `realtime` it ticks on the wall clock at 10 Hz
+and counts the ticks it could not finish in time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import threading
+import time
+
+import zenoh
+
+from dream.runtime import stop_event
+from protocol.bus import Bus
+from protocol.keys import Keys
+from protocol.messages import ClockTick, LidarScan, MissionSpec, Odometry, VelocityCommand, encode
+from protocol.session import add_arguments, open_session, options_from_args
+from world.core import World
+from world.scenario import FLEET, generate
+
+log = logging.getLogger(__name__)
+STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
+
+
+class WorldNode:
+    def __init__(self, bus: Bus, world: World, clock: str = "lockstep", lockstep_timeout: float = 0.5) -> None:
+        self.bus, self.world, self.keys = bus, world, bus.keys
+        self.lockstep = clock == "lockstep"
+        self.lockstep_timeout = lockstep_timeout
+        self.n = len(world.robots)
+        self._cond = threading.Condition()
+        self._commands: dict[int, VelocityCommand] = {}
+        self._received_at: dict[int, float] = {}
+        self.live: set[int] = set()
+        self.logger_live = False
+        self.late_ticks = 0
+        self.timeouts = 0
+        self.tick_ms: list[float] = []
+
+    # ------------------------------------------------------------ inputs (Zenoh threads)
+    def on_command(self, cmd: VelocityCommand) -> None:
+        if 0 <= cmd.robot < self.n:
+            with self._cond:
+                self._commands[cmd.robot] = cmd
+                self._received_at[cmd.robot] = time.monotonic()
+                self._cond.notify_all()
+
+    def on_agent(self, k: int, alive: bool) -> None:
+        with self._cond:
+            (self.live.add if alive else self.live.discard)(k)
+            self._cond.notify_all()
+        log.info("agent %d %s", k, "joined" if alive else "is gone")
+
+    def on_logger(self, k: int, alive: bool) -> None:
+        with self._cond:
+            self.logger_live = alive
+            self._cond.notify_all()
+
+    def on_query(self, query: zenoh.Query) -> None:
+        query.reply(self.keys.mission, encode(self.world.spec))
+
+    # ------------------------------------------------------------ loop
+    def wait_for_fleet(self, expect_logger: bool, timeout: float, stop: threading.Event) -> None:
+        """Hold tick 0 until every agent (and the logger) is up, so that nothing is missed."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not stop.is_set() and time.monotonic() < deadline:
+                if len(self.live) == self.n and (self.logger_live or not expect_logger):
+                    return
+                self._cond.wait(0.1)
+        log.warning("starting with agents %s of %d%s", sorted(self.live), self.n,
+                    "" if self.logger_live or not expect_logger else ", without the logger")
+
+    def publish_tick(self) -> None:
+        w, t, stamp = self.world, self.world.tick, self.world.sim_time
+        self.bus.publish(self.keys.clock, ClockTick(stamp=stamp, tick=t, dt=w.dt, lockstep=self.lockstep),
+                         reliable=False)
+        scans = w.scans()
+        lidar = w.lidar
+        for k, r in enumerate(w.robots):
+            self.bus.publish(self.keys.odom(k), Odometry(stamp=stamp, robot=k, tick=t, x=r.x, y=r.y, yaw=r.yaw,
+                                                         v=r.v, omega=r.omega, collisions=r.collisions),
+                             reliable=False)
+            self.bus.publish(self.keys.scan(k), LidarScan(stamp=stamp, robot=k, tick=t, angle_min=lidar.angle_min,
+                                                          angle_increment=lidar.increment,
+                                                          range_max=lidar.range_max, ranges=tuple(scans[k])),
+                             reliable=False)
+
+    def commands_for_tick(self, tick: int, deadline: float) -> dict[int, tuple[float, float]]:
+        with self._cond:
+            if self.lockstep:
+                def answered() -> bool:
+                    return all(k in self._commands and self._commands[k].tick >= tick for k in self.live)
+                while not answered():
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        self.timeouts += 1
+                        break
+                    self._cond.wait(left)
+                fresh = {k: c for k, c in self._commands.items() if c.tick >= tick and k in self.live}
+            else:
+                now = time.monotonic()
+                fresh = {k: c for k, c in self._commands.items()
+                         if k in self.live and now - self._received_at[k] < STALE_COMMAND_S}
+        return {k: (c.v, c.omega) for k, c in fresh.items()}
+
+    def run(self, stop: threading.Event) -> None:
+        period = self.world.dt
+        next_tick = time.monotonic()
+        while not stop.is_set():
+            start = time.monotonic()
+            self.publish_tick()
+            if self.lockstep:
+                commands = self.commands_for_tick(self.world.tick, start + self.lockstep_timeout)
+            else:
+                next_tick += period
+                if stop.wait(max(0.0, next_tick - time.monotonic() - 0.002)):
+                    break
+                commands = self.commands_for_tick(self.world.tick, next_tick)
+                if time.monotonic() > next_tick + 0.1 * period:
+                    self.late_ticks += 1
+                    next_tick = time.monotonic()  # do not try to catch up in a burst
+            self.world.step(commands)
+            self.tick_ms.append((time.monotonic() - start) * 1000)
+
+    def summary(self) -> dict:
+        ms = sorted(self.tick_ms) or [0.0]
+        return {"ticks": self.world.tick, "sim_time_s": self.world.sim_time, "late_ticks": self.late_ticks,
+                "lockstep_timeouts": self.timeouts, "tick_ms_p50": ms[len(ms) // 2],
+                "tick_ms_p99": ms[int(len(ms) * 0.99)],
+                "per_robot": [{"id": k, "collisions": r.collisions, "distance_m": round(r.distance, 3)}
+                              for k, r in enumerate(self.world.robots)]}
+
+
+def build_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
+    parser.add_argument("--robots", type=int, default=3, help="number of robots")
+    parser.add_argument("--seed", type=int, default=0, help="layout seed")
+    parser.add_argument("--obstacles", type=int, default=FLEET.obstacles, help="number of random obstacles")
+    parser.add_argument("--arena", type=float, default=10.0, help="side of the square arena (m)")
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
+    parser.add_argument("--lockstep-timeout", type=float, default=0.5,
+                        help="seconds of wall time to wait for an agent's answer before ticking without it")
+    parser.add_argument("--startup-timeout", type=float, default=60.0,
+                        help="seconds to wait for every agent before the first tick")
+    parser.add_argument("--expect-logger", action="store_true", help="hold the first tick until the logger is up")
+    add_arguments(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    stop = stop_event()
+    level = dataclasses.replace(FLEET, obstacles=args.obstacles)
+    spec: MissionSpec = generate(args.robots, args.seed, level, arena=args.arena)
+    keys = Keys(args.run)
+    with open_session(options_from_args(args)) as session, World(spec) as world:
+        bus = Bus(session, keys, "world", block_all=args.clock == "lockstep")
+        node = WorldNode(bus, world, args.clock, args.lockstep_timeout)
+        queryable = session.declare_queryable(keys.mission, node.on_query)
+        bus.subscribe(keys.robots("cmd_vel"), VelocityCommand, node.on_command)
+        bus.watch_alive("agent", node.on_agent)
+        bus.watch_alive("logger", node.on_logger)
+        bus.declare_alive("world")
+        node.wait_for_fleet(args.expect_logger, args.startup_timeout, stop)
+        bus.publish(keys.mission, spec)
+        log.info("mission seed %d: %d robots, %d obstacles, clock %s", spec.seed, len(spec.starts),
+                 len(spec.obstacles), args.clock)
+        node.run(stop)
+        bus.report("world", 0, extra=json.dumps(node.summary()))
+        queryable.undeclare()
+        bus.close()
+    return 0
