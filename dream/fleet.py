@@ -227,7 +227,7 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float) -> dict:
                           "distance_m": w.get("distance_m", task.distance_m if task else 0.0),
                           "collisions": w.get("collisions", 0), "home": bool(task and task.phase == "home")})
     return {
-        "robots": cfg.robots, "seed": cfg.seed, "clock": cfg.clock, "policy": cfg.policy,
+        "run": cfg.run, "robots": cfg.robots, "seed": cfg.seed, "clock": cfg.clock, "policy": cfg.policy,
         "goals_total": cfg.robots,
         "goals_reached": sum(r["goals_reached"] for r in per_robot),
         "robots_home": sum(r["home"] for r in per_robot),

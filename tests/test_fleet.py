@@ -1,0 +1,122 @@
+"""Whole fleets: real processes, real Zenoh on loopback, a real PyBullet world, MCAP read back."""
+
+from __future__ import annotations
+
+import shlex
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from conftest import DREAM, ROOT, dream_run, spawn
+from protocol.bus import Bus
+from protocol.keys import Keys
+from protocol.messages import RobotStatus, TaskState, VelocityCommand, decode
+from protocol.session import ZenohOptions, open_session
+
+SUMMARY_KEYS = {"robots", "goals_total", "goals_reached", "robots_home", "collisions", "stranded", "sim_time_s",
+                "wall_time_s", "messages_published", "messages_logged", "mcap", "per_robot"}
+ROBOT_TOPICS = ("scan", "odom", "cmd_vel", "task")
+
+
+def check_mission(summary: dict, robots: int) -> None:
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["robots"] == robots == len(summary["per_robot"])
+    assert summary["goals_reached"] == summary["goals_total"] == robots
+    assert summary["robots_home"] == robots
+    assert summary["collisions"] == 0 and summary["stranded"] == 0
+    assert summary["messages_logged"] == summary["messages_published"] > 0
+    assert {"id", "goals_reached", "distance_m", "collisions", "home"} <= set(summary["per_robot"][0])
+    assert all(r["distance_m"] > 1.0 for r in summary["per_robot"])
+
+
+def check_log(path: Path, keys: Keys, robots: int, expected: int) -> None:
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None, "the MCAP file is not complete"
+        topics = [c.topic for c in summary.channels.values()]
+        counts = summary.statistics.channel_message_counts
+        messages = list(reader.iter_messages())
+    assert len(topics) == len(set(topics)), "one channel per key"
+    assert sum(counts.values()) == len(messages) == expected
+    for k in range(robots):
+        for topic in ROBOT_TOPICS:
+            assert keys.robot(k, topic) in topics
+    assert keys.clock in topics and keys.mission in topics
+    assert all(t.startswith(keys.prefix + "/") for t in topics)
+    for _, channel, message in messages[:200]:
+        assert message.log_time >= message.publish_time - 50_000_000  # clocks of one machine
+        decode(message.data)  # the exact wire bytes: they decode
+
+
+@pytest.mark.parametrize("seed", [0, 17])
+def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int) -> None:
+    summary = dream_run(tmp_path, "--robots", "3", "--seed", str(seed))
+    check_mission(summary, 3)
+    assert summary["clock"] == "lockstep"
+    assert summary["world"]["lockstep_timeouts"] == 0  # every agent answered every tick
+    check_log(Path(summary["mcap"]), Keys(summary["run"]), 3, summary["messages_published"])
+
+
+def test_printed_commands_start_a_working_fleet(tmp_path: Path, endpoint: str) -> None:
+    """`dream run --print-commands` gives command lines that fly the mission when started by hand."""
+    out = subprocess.run(DREAM + ["run", "--print-commands", "--robots", "2", "--seed", "4", "--listen", endpoint,
+                                  "--out", str(tmp_path / "hand.mcap")],
+                         cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    lines = [shlex.split(line) for line in out.splitlines() if line.startswith("dream ")]
+    assert [line[1] for line in lines] == ["world", "logger", "agent", "agent"]
+    run = Keys(lines[0][lines[0].index("--run") + 1])
+    procs = [spawn(*line[1:]) for line in lines]
+    try:
+        with open_session(ZenohOptions(connect=[endpoint])) as session:
+            home: set[int] = set()
+            done = threading.Event()
+
+            def on_task(t: TaskState) -> None:
+                if t.phase == "home":
+                    home.add(t.robot)
+                    if len(home) == 2:
+                        done.set()
+            bus = Bus(session, run, "test")
+            bus.subscribe(run.robots("task"), TaskState, on_task)
+            assert done.wait(120), f"robots home: {sorted(home)}"
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            assert p.wait(20) == 0
+
+
+def test_watchdog_stops_the_robot_when_the_world_dies(tmp_path: Path, endpoint: str, hub) -> None:
+    run = Keys("watchdog")
+    with open_session(hub) as session:
+        bus = Bus(session, run, "test")
+        commands: list[tuple[float, VelocityCommand]] = []
+        statuses: list[tuple[float, RobotStatus]] = []
+        bus.subscribe(run.cmd_vel(0), VelocityCommand, lambda m: commands.append((time.monotonic(), m)))
+        bus.subscribe(run.status(0), RobotStatus, lambda m: statuses.append((time.monotonic(), m)))
+        world = spawn("world", "--run", run.run, "--robots", "1", "--seed", "2", "--connect", endpoint)
+        agent = spawn("agent", "--id", "0", "--run", run.run, "--connect", endpoint)
+        try:
+            deadline = time.monotonic() + 60
+            while len(commands) < 20 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert len(commands) >= 20 and any(c.v > 0 for _, c in commands)
+            world.send_signal(signal.SIGKILL)
+            killed = time.monotonic()
+            world.wait()
+            time.sleep(1.5)
+            trips = [(t, s) for t, s in statuses if s.state == "watchdog"]
+            assert trips, "the agent never reported its watchdog"
+            assert 0.4 < trips[0][0] - killed < 1.2
+            after = [c for t, c in commands if t > killed + 0.3]
+            assert after and all(c.v == 0.0 and c.omega == 0.0 for c in after)
+            assert agent.poll() is None, "the agent must outlive the world"
+        finally:
+            agent.send_signal(signal.SIGINT)
+            assert agent.wait(20) == 0
