@@ -1,0 +1,69 @@
+"""The bus over real Zenoh sessions on loopback: exact counts, rejected garbage, liveliness."""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+
+import zenoh
+
+from conftest import spawn
+from protocol.bus import Bus
+from protocol.keys import Keys
+from protocol.messages import Odometry, VelocityCommand
+from protocol.session import ZenohOptions, open_session
+
+KEYS = Keys("bus-test")
+BLOCK = zenoh.CongestionControl.BLOCK  # exact counts: nothing may be dropped
+
+
+def wait_for(cond, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return cond()
+
+
+def test_valid_messages_arrive_in_order_and_garbage_is_counted(hub, endpoint) -> None:
+    with open_session(hub) as rx_session, open_session(ZenohOptions(connect=[endpoint])) as tx_session:
+        rx = Bus(rx_session, KEYS, "rx")
+        tx = Bus(tx_session, KEYS, "tx")
+        got: list[VelocityCommand] = []
+        rx.subscribe(KEYS.cmd_vel(1), VelocityCommand, got.append)
+        ready = threading.Event()
+        rx.watch_alive("agent", lambda k, alive: None)
+        tx.watch_alive("logger", lambda k, alive: ready.set())
+        rx.declare_alive("logger")          # the token follows the subscriber: routes are in place
+        assert ready.wait(10)
+        for i in range(50):
+            tx.publish(KEYS.cmd_vel(1), VelocityCommand(robot=1, tick=i, v=0.1))
+            tx_session.put(KEYS.cmd_vel(1), b"\x93garbage" * (i % 5), congestion_control=BLOCK)
+        tx.publish(KEYS.cmd_vel(1), Odometry(robot=1))                   # valid, but not a command
+        assert wait_for(lambda: len(got) == 50 and rx.rejected == 51), (len(got), rx.rejected)
+        assert [m.tick for m in got] == list(range(50))
+        assert [m.seq for m in got] == list(range(50)) and {m.sender for m in got} == {"tx"}
+        assert tx.published == 51
+        time.sleep(0.2)
+        assert len(got) == 50 and rx.rejected == 51
+
+
+def test_a_killed_process_vanishes_for_its_peers(hub, endpoint) -> None:
+    with open_session(hub) as session:
+        bus = Bus(session, KEYS, "test")
+        events: list[tuple[float, int, bool]] = []
+        bus.watch_alive("world", lambda k, alive: events.append((time.monotonic(), k, alive)))
+        world = spawn("world", "--run", KEYS.run, "--robots", "1", "--connect", endpoint,
+                      "--startup-timeout", "600")
+        try:
+            assert wait_for(lambda: any(alive for _, _, alive in events), 60)
+            world.send_signal(signal.SIGKILL)
+            killed = time.monotonic()
+            assert wait_for(lambda: any(not alive for _, _, alive in events), 5)
+            gone = next(t for t, _, alive in events if not alive)
+            assert gone - killed < 1.0
+        finally:
+            world.kill()
+            world.wait()
