@@ -9,8 +9,8 @@ that current as an input parameter (PyBaMM's stepping pattern: model -> paramete
 The pack is three cells in series (a 12 V class pack, as the P3-DX's) of one cell chemistry,
 Marquis2019: a Kokam SLPB 75106100 LCO/graphite pouch cell, PyBaMM's default parameter set for
 its lithium-ion models. A robot that empties its pack in 900 s discharges it at about 4C; this
-high-power cell delivers over 90 % of its capacity at 4C in the DFN model, where energy cells such
-as Chen2020's LG M50 are cut off by electrolyte depletion within a few minutes.
+high-power cell delivers about 90 % of its capacity at 4C in the DFN model, where energy cells
+such as Chen2020's LG M50 are cut off by electrolyte depletion within three minutes.
 """
 
 from __future__ import annotations
@@ -27,12 +27,16 @@ from agents.power import nominal_power  # noqa: E402
 PARAMETER_SET = "Marquis2019"
 #: Cells in series: 3 x 3.7 V nominal, the P3-DX's 12 V bus. One string, no parallel cells.
 CELLS_SERIES = 3
-#: Kokam datasheet nominal voltage of the cell; the nominal current is nominal power over it.
-NOMINAL_CELL_VOLTAGE = 3.7
 #: The cell is the Marquis2019 pouch with its electrode width (so its area and capacity) scaled by
-#: this factor, so that a DFN constant-current discharge at `nominal_current()` reaches cut-off in
-#: about 900 s. Calibrated by bisection on `dream battery discharge --model dfn`; docs/battery.md.
-AREA_SCALE = 1.054
+#: this factor, so that the DFN drawing the nominal power at constant power (a PyBaMM experiment,
+#: "Discharge at 12.33 W until 3.105 V" a cell) reaches cut-off at 900 s. Found by bisection;
+#: docs/battery.md.
+AREA_SCALE = 1.139
+#: V. Mean terminal voltage of one cell over that 900 s discharge (its Wh over its Ah), not the
+#: 3.7 V of the datasheet: at 4C the cell sits well below its rest voltage. The nominal current is
+#: the nominal power over this, so a constant-current test draws the nominal power on average and
+#: lasts as long as the robot does.
+LOADED_CELL_VOLTAGE = 3.47
 
 MODELS: dict[str, type[pybamm.lithium_ion.BaseModel]] = {
     "dfn": pybamm.lithium_ion.DFN,
@@ -55,8 +59,8 @@ def cell_parameters() -> pybamm.ParameterValues:
 
 
 def nominal_current() -> float:
-    """Pack current in A at the robot's nominal power and the pack's nominal voltage."""
-    return nominal_power() / (CELLS_SERIES * NOMINAL_CELL_VOLTAGE)
+    """Pack current in A that draws the robot's nominal power at the pack's mean loaded voltage."""
+    return nominal_power() / (CELLS_SERIES * LOADED_CELL_VOLTAGE)
 
 
 @dataclass(frozen=True)

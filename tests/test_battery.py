@@ -150,3 +150,11 @@ def test_dfn_nominal_discharge_lasts_about_900_s() -> None:
     assert 810 <= result["time_to_cutoff_s"] <= 990
     # The pack's voltage lies between cut-off and a full cell's 4.1 V during the whole discharge.
     assert result["cutoff_v"] < result["energy_wh"] / result["capacity_ah"] < CELLS_SERIES * 4.1
+
+
+@pytest.mark.slow
+def test_dfn_at_constant_nominal_power_lasts_about_900_s() -> None:
+    battery = Battery("dfn")
+    while not battery.draw(nominal_power(), DT).depleted:
+        assert battery.time_s < 1200
+    assert 810 <= battery.time_s <= 990
