@@ -23,9 +23,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import psutil
 from tqdm import tqdm
 
 from dream.runtime import stop_event
+from dream.stats import percentiles
 from logs.logger import default_path
 from protocol.bus import Bus
 from protocol.keys import Keys
@@ -53,12 +55,14 @@ class FleetConfig:
     run: str = field(default_factory=lambda: f"r{os.getpid()}x{time.time_ns() % 10**6}")
     endpoint: str = "tcp/127.0.0.1:7447"
     obstacles: int | None = None
+    arena: float = 10.0
 
     def commands(self) -> dict[str, list[str]]:
         """Role name -> the command line of each process of the fleet."""
         dream = [sys.executable, "-m", "dream.cli"]
         common = ["--run", self.run, "--connect", self.endpoint]
-        world = ["--robots", str(self.robots), "--seed", str(self.seed), "--clock", self.clock, "--expect-logger"]
+        world = ["--robots", str(self.robots), "--seed", str(self.seed), "--clock", self.clock, "--arena",
+                 str(self.arena), "--expect-logger"]
         if self.obstacles is not None:
             world += ["--obstacles", str(self.obstacles)]
         cmds = {"logger": dream + ["logger", "--out", str(self.out)] + common,
@@ -77,10 +81,16 @@ class Monitor:
         self.sim_time = 0.0
         self.tasks: dict[int, TaskState] = {}
         self.reports: dict[str, ProcessReport] = {}
+        self.joined_at: dict[int, float] = {}
         self.changed = threading.Event()
+        bus.watch_alive("agent", self.on_agent)
         bus.subscribe(bus.keys.clock, ClockTick, self.on_clock)
         bus.subscribe(bus.keys.robots("task"), TaskState, self.on_task)
         bus.subscribe(bus.keys.reports, ProcessReport, self.on_report)
+
+    def on_agent(self, k: int, alive: bool) -> None:
+        if alive:
+            self.joined_at.setdefault(k, time.monotonic())
 
     def on_clock(self, msg: ClockTick) -> None:
         self.sim_time = msg.stamp
@@ -108,11 +118,23 @@ class Fleet:
     def __init__(self, commands: dict[str, list[str]]) -> None:
         self.commands = commands
         self.procs: dict[str, subprocess.Popen] = {}
+        self.started_at: dict[str, float] = {}
 
     def start(self, role: str) -> None:
         env = {**os.environ, "DREAM_PARENT_PID": str(os.getpid())}
+        self.started_at[role] = time.monotonic()
         self.procs[role] = subprocess.Popen(self.commands[role], env=env, start_new_session=True,
                                             stdin=subprocess.DEVNULL)
+
+    def rss_mb(self) -> dict[str, float]:
+        """Resident memory of each live child, in MB."""
+        out = {}
+        for role, proc in self.procs.items():
+            try:
+                out[role] = psutil.Process(proc.pid).memory_info().rss / 1e6
+            except psutil.Error:
+                pass
+        return out
 
     def alive(self, role: str) -> bool:
         return role in self.procs and self.procs[role].poll() is None
@@ -184,6 +206,7 @@ def fly(cfg: FleetConfig, progress: bool = True) -> dict:
                                 home=sum(t.phase == "home" for t in monitor.tasks.values()))
         finally:
             bar.close()
+            rss = fleet.rss_mb()
             movers = [r for r in fleet.commands if r != "logger"]
             fleet.interrupt(movers)
             deadline = time.monotonic() + GRACE_S
@@ -197,7 +220,8 @@ def fly(cfg: FleetConfig, progress: bool = True) -> dict:
             fleet.interrupt(["logger"])
             fleet.wait(["logger"], GRACE_S)
     wall = time.monotonic() - t0
-    return summarize(cfg, monitor, wall)
+    startup = [monitor.joined_at[k] - fleet.started_at[f"agent/{k}"] for k in monitor.joined_at]
+    return summarize(cfg, monitor, wall, rss, startup)
 
 
 def wait_logged(session, keys: Keys, expected: int, timeout: float) -> int:
@@ -214,7 +238,7 @@ def wait_logged(session, keys: Keys, expected: int, timeout: float) -> int:
     return written
 
 
-def summarize(cfg: FleetConfig, monitor: Monitor, wall: float) -> dict:
+def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, float], startup: list[float]) -> dict:
     world_report = monitor.reports.get("world")
     world = json.loads(world_report.extra) if world_report else {"per_robot": [], "sim_time_s": monitor.sim_time}
     by_id = {r["id"]: r for r in world["per_robot"]}
@@ -241,6 +265,9 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float) -> dict:
         "channels": len(topics),
         "reports": sorted(monitor.reports),
         "world": {k: v for k, v in world.items() if k != "per_robot"},
+        "processes": {"agent_rss_mb": percentiles([v for r, v in rss.items() if r.startswith("agent")]),
+                      "world_rss_mb": round(rss.get("world", 0.0), 1),
+                      "agent_startup_s": percentiles(startup)},
         "per_robot": per_robot,
     }
 
@@ -261,6 +288,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", type=int, default=3, help="number of robots (one agent process each)")
     parser.add_argument("--seed", type=int, default=0, help="layout seed: obstacles, starts, goals")
     parser.add_argument("--obstacles", type=int, default=None, help="number of obstacles (default: the fleet arena's)")
+    parser.add_argument("--arena", type=float, default=10.0, help="side of the square arena (m)")
     parser.add_argument("--out", type=Path, default=None, help="MCAP file (default logs/<time>.mcap)")
     parser.add_argument("--summary", type=Path, default=None, help="write the summary as JSON here")
     parser.add_argument("--max-sim-time", type=float, default=600.0, help="end the mission after this much sim time (s)")
@@ -276,7 +304,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     cfg = FleetConfig(robots=args.robots, seed=args.seed, clock=args.clock, policy=args.policy,
-                      max_sim_time=args.max_sim_time, out=args.out or default_path(), obstacles=args.obstacles)
+                      max_sim_time=args.max_sim_time, out=args.out or default_path(), obstacles=args.obstacles,
+                      arena=args.arena)
     if args.print_commands:
         # By hand the world is the meeting point: it listens, every other process connects to it.
         cfg.endpoint = args.listen or "tcp/127.0.0.1:7447"

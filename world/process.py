@@ -18,6 +18,7 @@ import time
 import zenoh
 
 from dream.runtime import stop_event
+from dream.stats import percentiles
 from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.messages import ClockTick, LidarScan, MissionSpec, Odometry, VelocityCommand, encode
@@ -43,11 +44,16 @@ class WorldNode:
         self.late_ticks = 0
         self.timeouts = 0
         self.tick_ms: list[float] = []
+        self.latency_ms: list[float] = []     # scan published -> that tick's command received
+        self._scan_sent: dict[int, float] = {}
+        self.wall_s = 0.0
 
     # ------------------------------------------------------------ inputs (Zenoh threads)
     def on_command(self, cmd: VelocityCommand) -> None:
         if 0 <= cmd.robot < self.n:
             with self._cond:
+                if cmd.tick == self.world.tick and cmd.robot in self._scan_sent:
+                    self.latency_ms.append((time.monotonic() - self._scan_sent.pop(cmd.robot)) * 1000)
                 self._commands[cmd.robot] = cmd
                 self._received_at[cmd.robot] = time.monotonic()
                 self._cond.notify_all()
@@ -88,6 +94,8 @@ class WorldNode:
             self.bus.publish(self.keys.odom(k), Odometry(stamp=stamp, robot=k, tick=t, x=r.x, y=r.y, yaw=r.yaw,
                                                          v=r.v, omega=r.omega, collisions=r.collisions),
                              reliable=False)
+            with self._cond:
+                self._scan_sent[k] = time.monotonic()
             self.bus.publish(self.keys.scan(k), LidarScan(stamp=stamp, robot=k, tick=t, angle_min=lidar.angle_min,
                                                           angle_increment=lidar.increment,
                                                           range_max=lidar.range_max, ranges=tuple(scans[k])),
@@ -113,7 +121,7 @@ class WorldNode:
 
     def run(self, stop: threading.Event) -> None:
         period = self.world.dt
-        next_tick = time.monotonic()
+        next_tick = t0 = time.monotonic()
         while not stop.is_set():
             start = time.monotonic()
             self.publish_tick()
@@ -129,12 +137,12 @@ class WorldNode:
                     next_tick = time.monotonic()  # do not try to catch up in a burst
             self.world.step(commands)
             self.tick_ms.append((time.monotonic() - start) * 1000)
+        self.wall_s = time.monotonic() - t0
 
     def summary(self) -> dict:
-        ms = sorted(self.tick_ms) or [0.0]
-        return {"ticks": self.world.tick, "sim_time_s": self.world.sim_time, "late_ticks": self.late_ticks,
-                "lockstep_timeouts": self.timeouts, "tick_ms_p50": ms[len(ms) // 2],
-                "tick_ms_p99": ms[int(len(ms) * 0.99)],
+        return {"ticks": self.world.tick, "sim_time_s": round(self.world.sim_time, 3), "wall_s": round(self.wall_s, 3),
+                "late_ticks": self.late_ticks, "lockstep_timeouts": self.timeouts,
+                "tick_ms": percentiles(self.tick_ms), "scan_to_command_ms": percentiles(self.latency_ms),
                 "per_robot": [{"id": k, "collisions": r.collisions, "distance_m": round(r.distance, 3)}
                               for k, r in enumerate(self.world.robots)]}
 

@@ -1,0 +1,192 @@
+"""`dream bench system`: the fleet's latency, speed, real-time load and memory, beside raw Zenoh.
+
+Everything is measured in one run on this machine, and the report carries the command and the
+machine, so that ratios can be compared across machines:
+- raw Zenoh round trip between two processes, next to the fleet's scan -> command latency;
+- world tick time (lidar + step) for 1, 3, 8, 16 robots, in-process;
+- lockstep speed (sim seconds per wall second) for 3 and 8 robots;
+- real time at 10 Hz with 16 and 32 agent processes: the share of late ticks;
+- agent start-up time and resident memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from dream.fleet import free_port
+from protocol.session import ZenohOptions, open_session
+
+PING, PONG = "bench/ping", "bench/pong"
+
+
+def machine() -> str:
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor())
+    zenoh_version = importlib.metadata.version("eclipse-zenoh")
+    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}, eclipse-zenoh {zenoh_version}"
+
+
+def spread(values: list[float]) -> str:
+    """median [min-max] of a handful of runs."""
+    return f"{np.median(values):.3g} [{min(values):.3g}-{max(values):.3g}]"
+
+
+def zenoh_round_trip(pings: int = 2000, size: int = 200) -> dict[str, float]:
+    """Ping-pong with an echo process: two sessions, two processes, loopback TCP."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    echo = subprocess.Popen([sys.executable, "-m", "benchmarks.echo", endpoint], stdin=subprocess.DEVNULL)
+    try:
+        with open_session(ZenohOptions(listen=[endpoint])) as session:
+            got = threading.Event()
+            sub = session.declare_subscriber(PONG, lambda s: got.set())
+            pub = session.declare_publisher(PING, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            payload = bytes(size)
+            deadline = time.monotonic() + 30
+            while not got.is_set() and time.monotonic() < deadline:  # until the echo is up
+                pub.put(payload)
+                got.wait(0.1)
+            rtts = []
+            for _ in range(pings):
+                got.clear()
+                t = time.perf_counter()
+                pub.put(payload)
+                if got.wait(1.0):
+                    rtts.append((time.perf_counter() - t) * 1e3)
+            sub.undeclare()
+            pub.undeclare()
+    finally:
+        echo.terminate()
+        echo.wait()
+    p50, p99 = np.percentile(rtts, [50, 99])
+    return {"p50_ms": float(p50), "p99_ms": float(p99), "n": len(rtts), "lost": pings - len(rtts)}
+
+
+def world_tick_ms(robots: int, ticks: int = 200) -> dict[str, float]:
+    from world.core import World
+    from world.scenario import generate
+
+    arena = 10.0 if robots <= 8 else 15.0
+    with World(generate(robots, 0, arena=arena)) as w:
+        times = []
+        for _ in range(ticks):
+            t = time.perf_counter()
+            w.scans()
+            w.step({k: (0.3, 0.2) for k in range(robots)})
+            times.append((time.perf_counter() - t) * 1e3)
+    p50, p99 = np.percentile(times, [50, 99])
+    return {"robots": robots, "arena": arena, "p50_ms": float(p50), "p99_ms": float(p99)}
+
+
+def fleet(tmp: Path, *args: str) -> dict:
+    """One `dream run` as a user starts it; its summary."""
+    summary = tmp / f"summary-{time.time_ns()}.json"
+    cmd = [sys.executable, "-m", "dream.cli", "run", "--quiet", "--out", str(tmp / "bench.mcap"),
+           "--summary", str(summary), *args]
+    subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=900)
+    return json.loads(summary.read_text())
+
+
+def run(args: argparse.Namespace) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix="dream-bench-"))
+    results: dict = {"machine": machine(), "command": "dream bench system " + shlex.join(sys.argv[3:])}
+    print("zenoh round trip ...", file=sys.stderr)
+    results["zenoh_rtt"] = zenoh_round_trip()
+    print("world tick ...", file=sys.stderr)
+    results["world_tick"] = [world_tick_ms(n) for n in (1, 3, 8, 16)]
+    results["lockstep"] = {}
+    for robots in (3, 8):
+        runs = []
+        for seed in range(args.runs):
+            print(f"lockstep {robots} robots, seed {seed} ...", file=sys.stderr)
+            runs.append(fleet(tmp, "--robots", str(robots), "--seed", str(seed)))
+        results["lockstep"][robots] = {
+            "speed": [r["sim_time_s"] / r["world"]["wall_s"] for r in runs],
+            "scan_to_command_p50_ms": [r["world"]["scan_to_command_ms"]["p50"] for r in runs],
+            "scan_to_command_p99_ms": [r["world"]["scan_to_command_ms"]["p99"] for r in runs],
+            "complete": [r["robots_home"] == robots and r["collisions"] == 0 for r in runs],
+            "agent_rss_mb": [r["processes"]["agent_rss_mb"]["p50"] for r in runs],
+            "agent_startup_s": [r["processes"]["agent_startup_s"]["p50"] for r in runs],
+        }
+    results["realtime"] = {}
+    for robots, arena in ((16, 15), (32, 20)):
+        print(f"realtime {robots} agents ...", file=sys.stderr)
+        r = fleet(tmp, "--robots", str(robots), "--arena", str(arena), "--clock", "realtime",
+                  "--max-sim-time", str(args.realtime_s))
+        results["realtime"][robots] = {
+            "ticks": r["world"]["ticks"], "late_ticks": r["world"]["late_ticks"],
+            "late_share": r["world"]["late_ticks"] / max(1, r["world"]["ticks"]),
+            "tick_p99_ms": r["world"]["tick_ms"]["p99"],
+            "scan_to_command_ms": r["world"]["scan_to_command_ms"],
+            "agent_rss_mb": r["processes"]["agent_rss_mb"]["p50"],
+            "agent_startup_s": r["processes"]["agent_startup_s"],
+        }
+    return results
+
+
+def markdown(r: dict) -> str:
+    rtt = r["zenoh_rtt"]
+    lines = [
+        "## System benchmark", "",
+        f"Command: `{r['command']}`  ", f"Machine: {r['machine']}  ",
+        "Figures: median [min-max] over the runs of one invocation; percentiles within a run.", "",
+        "### Latency", "",
+        "| what | p50 ms | p99 ms |", "|---|---|---|",
+        f"| raw Zenoh round trip, two processes, 200 B ({rtt['n']} pings) | {rtt['p50_ms']:.3f} | {rtt['p99_ms']:.3f} |",
+    ]
+    for n, v in r["lockstep"].items():
+        lines.append(f"| fleet scan -> command, lockstep, {n} robots | {spread(v['scan_to_command_p50_ms'])} | "
+                     f"{spread(v['scan_to_command_p99_ms'])} |")
+    worst_p99 = max(max(v["scan_to_command_p99_ms"]) for v in r["lockstep"].values())
+    lines += ["", f"scan -> command p99 / raw round trip p99 (worst run): {worst_p99 / rtt['p99_ms']:.1f}x "
+                  "(target: within 10x)", "",
+              "### World tick (lidar of every robot + one step, in-process)", "",
+              "| robots | arena m | p50 ms | p99 ms |", "|---|---|---|---|"]
+    lines += [f"| {t['robots']} | {t['arena']:.0f} | {t['p50_ms']:.2f} | {t['p99_ms']:.2f} |" for t in r["world_tick"]]
+    lines += ["", "### Lockstep speed", "", "| robots | sim s per wall s | missions complete | agent RSS MB | agent start-up s |",
+              "|---|---|---|---|---|"]
+    for n, v in r["lockstep"].items():
+        lines.append(f"| {n} | {spread(v['speed'])} | {sum(v['complete'])}/{len(v['complete'])} | "
+                     f"{spread(v['agent_rss_mb'])} | {spread(v['agent_startup_s'])} |")
+    lines += ["", "Target: at least 5x real time for 3 robots.", "",
+              "### Real time (10 Hz)", "",
+              "| agents | ticks | late ticks | late share | world tick p99 ms | scan -> command p99 ms | agent RSS MB | agent start-up s p50 / p99 |",
+              "|---|---|---|---|---|---|---|---|"]
+    for n, v in r["realtime"].items():
+        lines.append(f"| {n} | {v['ticks']} | {v['late_ticks']} | {100 * v['late_share']:.2f} % | {v['tick_p99_ms']:.1f} | "
+                     f"{v['scan_to_command_ms']['p99']:.1f} | {v['agent_rss_mb']:.0f} | "
+                     f"{v['agent_startup_s']['p50']:.2f} / {v['agent_startup_s']['p99']:.2f} |")
+    lines += ["", "Target: 32 agents with under 1 % late ticks.", ""]
+    return "\n".join(lines)
+
+
+def build_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runs", type=int, default=3, help="lockstep missions per fleet size")
+    parser.add_argument("--realtime-s", type=float, default=30.0, help="sim seconds of each real-time run")
+    parser.add_argument("--out", type=Path, default=None, help="write the markdown report here")
+    parser.add_argument("--json", type=Path, default=None, help="write the raw figures as JSON here")
+
+
+def main(args: argparse.Namespace) -> int:
+    results = run(args)
+    report = markdown(results)
+    print(report)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(report)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
