@@ -120,3 +120,17 @@ def test_watchdog_stops_the_robot_when_the_world_dies(tmp_path: Path, endpoint: 
         finally:
             agent.send_signal(signal.SIGINT)
             assert agent.wait(20) == 0
+
+
+def test_eight_robot_mission(tmp_path: Path) -> None:
+    summary = dream_run(tmp_path, "--robots", "8", "--seed", "3")
+    check_mission(summary, 8)
+    check_log(Path(summary["mcap"]), Keys(summary["run"]), 8, summary["messages_published"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robots", [3, 8])
+@pytest.mark.parametrize("seed", range(50))
+def test_every_seed_completes(tmp_path: Path, robots: int, seed: int) -> None:
+    summary = dream_run(tmp_path, "--robots", str(robots), "--seed", str(seed))
+    check_mission(summary, robots)
