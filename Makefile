@@ -28,7 +28,7 @@ test-slow: setup
 	$(PY) -m pytest -q -m slow
 
 bench: setup
-	$(DREAM) bench system --out docs/bench-system.md
+	$(DREAM) bench system
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -13,7 +13,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from agents.observation import Observation, goal_polar
 from agents.tasks import TaskFollower
@@ -25,15 +25,22 @@ from protocol.messages import (DecodeError, LidarScan, Message, MissionSpec, Odo
 from protocol.session import add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
-Policy = Callable[[Observation], tuple[float, float]]
+#: act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd), SI units, as in agents.policy_api
+Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
+POLICIES = ("reactive", "rtd3")
 TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 
 
-def make_policy(name: str) -> Policy:
+def make_policy(name: str, weights: str | None = None) -> Policy:
+    """The named policy behind the one interface that also serves users outside the fleet."""
+    if name == "rtd3":
+        from agents.policy_api import load_policy
+        return load_policy(weights)
     if name == "reactive":
         from agents.reactive import ReactivePolicy
-        return ReactivePolicy().act
-    raise ValueError(f"unknown policy {name!r}")
+        reactive = ReactivePolicy()
+        return lambda ranges, d, a, v, w: reactive.act(Observation.from_raw(ranges, d, a, v, w))
+    raise ValueError(f"unknown policy {name!r}; choose from {POLICIES}")
 
 
 class Watchdog:
@@ -101,7 +108,7 @@ class Agent:
         else:
             _, gx, gy = self.tasks.target
             dist, angle = goal_polar(odom.x, odom.y, odom.yaw, gx, gy)
-            v, omega = self.policy(Observation.from_raw(scan.ranges, dist, angle, odom.v, odom.omega))
+            v, omega = self.policy(scan.ranges, dist, angle, odom.v, odom.omega)
         self.command(scan.tick, scan.stamp, v, omega)
         self.answered = scan.tick
 
@@ -158,7 +165,8 @@ def wait_alive(bus: Bus, role: str, stop: threading.Event, timeout: float) -> bo
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--id", type=int, required=True, help="robot index K")
     parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
-    parser.add_argument("--policy", choices=("reactive",), default="reactive", help="navigation policy")
+    parser.add_argument("--policy", choices=POLICIES, default="reactive", help="navigation policy")
+    parser.add_argument("--weights", default=None, help="actor weights for --policy rtd3 (default: the shipped ones)")
     parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
     parser.add_argument("--expect-logger", action="store_true", help="wait for the logger before joining")
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for the world")
@@ -167,7 +175,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     stop = stop_event()
-    policy = make_policy(args.policy)
+    policy = make_policy(args.policy, args.weights)
     with open_session(options_from_args(args)) as session:
         bus = Bus(session, Keys(args.run), f"agent/{args.id}")
         spec = fetch_mission(bus, stop, args.startup_timeout)

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from benchmarks.report import DEFAULT, write_section
 from dream.fleet import free_port
 from protocol.session import ZenohOptions, open_session
 
@@ -176,7 +177,8 @@ def markdown(r: dict) -> str:
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=3, help="lockstep missions per fleet size")
     parser.add_argument("--realtime-s", type=float, default=30.0, help="sim seconds of each real-time run")
-    parser.add_argument("--out", type=Path, default=None, help="write the markdown report here")
+    parser.add_argument("--out", type=Path, default=DEFAULT,
+                        help="markdown file whose 'system' section gets the report")
     parser.add_argument("--json", type=Path, default=None, help="write the raw figures as JSON here")
 
 
@@ -184,9 +186,7 @@ def main(args: argparse.Namespace) -> int:
     results = run(args)
     report = markdown(results)
     print(report)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(report)
+    write_section("system", report, args.out)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0
