@@ -29,6 +29,7 @@ from tqdm import tqdm
 from dream.runtime import stop_event
 from dream.stats import percentiles
 from logs.logger import default_path
+from logs.stream import read_stream
 from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.messages import ClockTick, ProcessReport, TaskState
@@ -159,22 +160,6 @@ class Fleet:
                 proc.wait()
 
 
-def count_mcap(path: Path) -> tuple[int, set[str]]:
-    """(messages, channel topics) of an MCAP file, read with a stream reader so that a file
-    without a footer (a killed logger) still reads."""
-    from mcap.stream_reader import StreamReader
-    from mcap.records import Channel, Message
-
-    n, topics = 0, set()
-    with path.open("rb") as f:
-        for record in StreamReader(f, skip_magic=False).records:
-            if isinstance(record, Message):
-                n += 1
-            elif isinstance(record, Channel):
-                topics.add(record.topic)
-    return n, topics
-
-
 def fly(cfg: FleetConfig, progress: bool = True) -> dict:
     """Run one mission end to end and return its summary."""
     keys = Keys(cfg.run)
@@ -242,7 +227,9 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
     world_report = monitor.reports.get("world")
     world = json.loads(world_report.extra) if world_report else {"per_robot": [], "sim_time_s": monitor.sim_time}
     by_id = {r["id"]: r for r in world["per_robot"]}
-    logged, topics = count_mcap(cfg.out) if cfg.out.exists() else (0, set())
+    log_info = read_stream(cfg.out) if cfg.out.exists() else None
+    logged = log_info.messages if log_info else 0
+    channels = len(log_info.channels) if log_info else 0
     per_robot = []
     for k in range(cfg.robots):
         task = monitor.tasks.get(k)
@@ -262,7 +249,7 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         "messages_published": sum(r.published for r in monitor.reports.values()),
         "messages_logged": logged,
         "mcap": str(cfg.out),
-        "channels": len(topics),
+        "channels": channels,
         "reports": sorted(monitor.reports),
         "world": {k: v for k, v in world.items() if k != "per_robot"},
         "processes": {"agent_rss_mb": percentiles([v for r, v in rss.items() if r.startswith("agent")]),

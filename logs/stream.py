@@ -1,0 +1,94 @@
+"""Reading a run's MCAP file as a stream, and rewriting a broken one whole.
+
+Both read the file as a stream, record by record, so they work on a file whose writer was killed
+(no footer, a torn last chunk): everything up to the damage is read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+
+@dataclass
+class ChannelInfo:
+    topic: str
+    encoding: str
+    schema: str
+    messages: int = 0
+
+
+@dataclass
+class LogInfo:
+    path: str
+    complete: bool = False
+    error: str = ""
+    messages: int = 0
+    start_ns: int | None = None
+    end_ns: int | None = None
+    channels: dict[int, ChannelInfo] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return 0.0 if self.start_ns is None else (self.end_ns - self.start_ns) / 1e9
+
+
+def read_stream(path: Path, on_message=None) -> LogInfo:
+    """Walk every readable record; `on_message(schema, channel, message)` sees each message."""
+    info = LogInfo(str(path))
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with path.open("rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel) and record.id not in channels:  # the summary repeats them
+                    channels[record.id] = record
+                    schema = schemas.get(record.schema_id)
+                    info.channels[record.id] = ChannelInfo(record.topic, record.message_encoding,
+                                                           schema.name if schema else "")
+                elif isinstance(record, Message):
+                    info.messages += 1
+                    info.channels[record.channel_id].messages += 1
+                    t = record.log_time
+                    info.start_ns = t if info.start_ns is None else min(info.start_ns, t)
+                    info.end_ns = t if info.end_ns is None else max(info.end_ns, t)
+                    if on_message:
+                        channel = channels[record.channel_id]
+                        on_message(schemas.get(channel.schema_id), channel, record)
+                elif isinstance(record, Footer):
+                    info.complete = True
+        except (McapError, EOFError, ValueError, KeyError) as err:  # a torn tail: stop at the damage
+            info.error = f"{type(err).__name__}: {err}"
+    return info
+
+
+def recover(broken: Path, fixed: Path) -> LogInfo:
+    """Rewrite every message that can be read from `broken` into a complete file `fixed`."""
+    fixed.parent.mkdir(parents=True, exist_ok=True)
+    with fixed.open("wb") as out:
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="dream log recover")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+
+        def copy(schema: Schema | None, channel: Channel, msg: Message) -> None:
+            if channel.id not in channel_ids:
+                sid = 0
+                if schema is not None:
+                    if schema.id not in schema_ids:
+                        schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                    sid = schema_ids[schema.id]
+                channel_ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, sid,
+                                                                  channel.metadata)
+            writer.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
+
+        info = read_stream(broken, copy)
+        writer.finish()
+    return info

@@ -1,0 +1,69 @@
+"""The logger and the log tools on real files: a SIGKILLed logger's file is recovered up to its last chunk."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+from conftest import DREAM, ROOT, dream_run, spawn
+from logs.logger import CHUNK_BYTES
+from logs.stream import read_stream
+from protocol.bus import Bus
+from protocol.keys import Keys
+from protocol.messages import VelocityCommand, decode, encode
+from protocol.session import open_session
+
+KEYS = Keys("logs-test")
+
+
+def logger_written(session) -> int:
+    for reply in session.get(KEYS.ctl("logger"), timeout=2.0):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())["written"]
+    return -1
+
+
+def test_killed_logger_loses_at_most_its_last_chunk(tmp_path: Path, hub, endpoint) -> None:
+    path = tmp_path / "killed.mcap"
+    logger = spawn("logger", "--run", KEYS.run, "--out", str(path), "--connect", endpoint)
+    with open_session(hub) as session:
+        bus = Bus(session, KEYS, "test")
+        up = threading.Event()
+        bus.watch_alive("logger", lambda k, alive: up.set() if alive else None)
+        assert up.wait(60)
+        sent = 3000
+        for i in range(sent):
+            bus.publish(KEYS.cmd_vel(0), VelocityCommand(robot=0, tick=i, v=0.1))
+        deadline = time.monotonic() + 20
+        while logger_written(session) < sent and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert logger_written(session) == sent
+        logger.send_signal(signal.SIGKILL)
+        logger.wait()
+    info = read_stream(path)
+    assert not info.complete
+    fixed = tmp_path / "fixed.mcap"
+    out = subprocess.run(DREAM + ["log", "recover", str(path), str(fixed)], cwd=ROOT, capture_output=True,
+                         text=True, check=True).stdout
+    recovered: list[int] = []
+    fixed_info = read_stream(fixed, lambda schema, channel, msg: recovered.append(decode(msg.data).seq))
+    assert fixed_info.complete and f"saved {len(recovered)} messages" in out
+    assert recovered == list(range(len(recovered))), "a prefix of what was sent, in order, nothing skipped"
+    wire = len(encode(VelocityCommand(robot=0, tick=0, v=0.1, sender="test")))
+    assert sent - len(recovered) <= CHUNK_BYTES // wire + 1, "lost more than one chunk"
+    assert len(recovered) > 0
+
+
+def test_log_info_reports_channels_and_completeness(tmp_path: Path) -> None:
+    summary = dream_run(tmp_path, "--robots", "1", "--seed", "1")
+    out = subprocess.run(DREAM + ["log", "info", summary["mcap"], "--json"], cwd=ROOT, capture_output=True,
+                         text=True, check=True).stdout
+    info = json.loads(out)
+    assert info["complete"] and info["messages"] == summary["messages_logged"]
+    assert len(info["channels"]) == summary["channels"]
+    assert sum(c["messages"] for c in info["channels"]) == info["messages"]
+    assert {c["encoding"] for c in info["channels"]} == {"msgpack"}
