@@ -42,7 +42,9 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray, done: bool) -> None:
+    def add(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray, done: bool,
+            key: float | None = None) -> None:
+        """Store a transition (`key` is for the categorized buffer's interface and ignored here)."""
         i = self.pos
         self.obs[i], self.actions[i], self.rewards[i] = obs, action, reward
         self.next_obs[i], self.dones[i] = next_obs, float(done)
@@ -135,8 +137,11 @@ class CategorizedReplayBuffer:
         """0 for B+, 1 for B0, 2 for B-."""
         return 0 if reward > self.high else 2 if reward < self.low else 1
 
-    def add(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray, done: bool) -> None:
-        self.parts[self.category(reward)].add(obs, action, reward, next_obs, done)
+    def add(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray, done: bool,
+            key: float | None = None) -> None:
+        """Store a transition in the buffer of `key`, by default its reward (with reward shaping on,
+        pass the unshaped reward: the categories are goal, collision and the rest)."""
+        self.parts[self.category(reward if key is None else key)].add(obs, action, reward, next_obs, done)
 
     def sample(self, b: int, rng: np.random.Generator) -> Batch:
         counts = self.split(self.sizes(), b)

@@ -9,6 +9,13 @@ Collision is the world core's contact test by default: it is what the fleet coun
 `collision_distance` (the paper's definition, a safety margin in front of the robot; the lidar
 sees only the front half, so contact still counts as a collision behind it).
 
+`shaping=k` adds k * (progress toward the goal in metres) each tick: the potential-based shaping
+of Ng, Harada and Russell (1999) with Phi = -k * distance, taken undiscounted. Undiscounted, its
+sum over an episode is k * (start distance - end distance), so the robot hears at once which way
+the goal is. (The exactly invariant discounted form, gamma * Phi(s') - Phi(s), pays k(1 - gamma)d
+per tick for standing still far away, and in tests here the policy learned to stand still.)
+Off (k = 0) by default: the reward is then exactly the paper's.
+
 Step limit: 250 ticks, raised for far goals to twice the straight-line driving time so that an
 8 m goal (16 s at full speed) leaves as much slack for detours as a 4 m one.
 """
@@ -106,7 +113,7 @@ class NavEnv(gym.Env):
 
     def __init__(self, level: int | str | Level = 0, *, collision: str = "contact",
                  collision_distance: float = 0.35, max_steps: int = MAX_STEPS, scale_steps: bool = True,
-                 arena: float = 10.0) -> None:
+                 arena: float = 10.0, shaping: float = 0.0) -> None:
         if collision not in ("contact", "lidar"):
             raise ValueError(f"collision must be 'contact' or 'lidar', not {collision!r}")
         self.level = resolve_level(level)
@@ -115,6 +122,7 @@ class NavEnv(gym.Env):
         self.max_steps = max_steps
         self.scale_steps = scale_steps
         self.arena = arena
+        self.shaping = shaping
         self.observation_space = observation_space()
         self.action_space = action_space()
         self._cache = WorldCache()
@@ -122,6 +130,7 @@ class NavEnv(gym.Env):
         self.steps = 0
         self.limit = max_steps
         self.start_distance = 0.0
+        self._goal_distance = 0.0
         self._ranges = np.zeros(0)
 
     def set_level(self, level: int | str | Level) -> None:
@@ -156,6 +165,7 @@ class NavEnv(gym.Env):
         self.start_distance = math.hypot(g.x - s.x, g.y - s.y)
         self.limit = step_limit(self.start_distance, self.max_steps) if self.scale_steps else self.max_steps
         self._ranges = world.scans([0])[0]
+        self._goal_distance = self.start_distance
         return self.raw_observation().vector(), {"layout_seed": int(layout_seed), "level": self.level}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -173,12 +183,16 @@ class NavEnv(gym.Env):
         else:
             r = self.world.robots[0]
             reward, outcome = step_reward(r.v, r.omega), None
-        truncated = outcome is None and self.steps >= self.limit
+        terminated = outcome is not None
+        paper_reward = reward
+        reward += self.shaping * (self._goal_distance - obs.goal_distance)
+        self._goal_distance = obs.goal_distance
+        truncated = not terminated and self.steps >= self.limit
         if truncated:
             outcome = "timeout"
-        info = {"outcome": outcome, "path_length": self.world.robots[0].distance,
+        info = {"outcome": outcome, "paper_reward": paper_reward, "path_length": self.world.robots[0].distance,
                 "start_distance": self.start_distance}
-        return obs.vector(), float(reward), outcome in ("goal", "collision"), truncated, info
+        return obs.vector(), float(reward), terminated, truncated, info
 
     def close(self) -> None:
         self._cache.close()

@@ -20,20 +20,23 @@ import torch
 
 from agents.observation import Observation
 from agents.rtd3.env import EVAL_SEED_BASE, NavEnv, resolve_level
+from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
 from world.robot import OMEGA_MAX, V_MAX
 
 log = logging.getLogger(__name__)
 
-#: obs vector -> action in [-1, 1]^2; a fresh one per episode (controllers may keep state).
+#: obs vector -> action in [-1, 1]^2; a fresh one per robot and episode (controllers may keep state).
 Controller = Callable[[np.ndarray], np.ndarray]
+#: Makes a controller, given a function that returns the robot's current SI observation.
+Factory = Callable[[Callable[[], Observation]], Controller]
 
 
-def actor_controller(actor: torch.nn.Module) -> Callable[[NavEnv], Controller]:
+def actor_controller(actor: torch.nn.Module) -> Factory:
     """A deterministic controller from an actor network (in eval mode: no dropout)."""
     actor.eval()
 
-    def make(env: NavEnv) -> Controller:
+    def make(raw: Callable[[], Observation]) -> Controller:
         def control(obs: np.ndarray) -> np.ndarray:
             with torch.no_grad():
                 return actor(torch.from_numpy(obs).unsqueeze(0))[0].numpy()
@@ -41,18 +44,18 @@ def actor_controller(actor: torch.nn.Module) -> Callable[[NavEnv], Controller]:
     return make
 
 
-def reactive_controller() -> Callable[[NavEnv], Controller]:
-    """The reactive baseline of `agents.reactive`, fed the SI observation of the same env."""
+def reactive_controller() -> Factory:
+    """The reactive baseline of `agents.reactive`, fed the SI observation of the same robot."""
     try:
         from agents.reactive import ReactivePolicy
     except ImportError as e:
         raise RuntimeError("--policy reactive needs agents/reactive.py with class ReactivePolicy") from e
 
-    def make(env: NavEnv) -> Controller:
+    def make(raw: Callable[[], Observation]) -> Controller:
         policy = ReactivePolicy()
 
         def control(obs: np.ndarray) -> np.ndarray:
-            return from_command(*policy.act(env.raw_observation()))
+            return from_command(*policy.act(raw()))
         return control
     return make
 
@@ -73,9 +76,24 @@ def run_episode(env: NavEnv, control: Controller, layout_seed: int) -> dict:
             "path_ratio": info["path_length"] / max(info["start_distance"], 1e-9)}
 
 
-def evaluate(env: NavEnv, make: Callable[[NavEnv], Controller], seeds: list[int]) -> dict:
-    """Rates over the episodes on `seeds`."""
-    runs = [run_episode(env, make(env), s) for s in seeds]
+def run_multi_episode(env: MultiNavEnv, make: Factory, layout_seed: int) -> list[dict]:
+    """One episode of all robots on one layout; one result per robot."""
+    obs, _ = env.reset(options={"layout_seed": layout_seed})
+    controls = {a: make(lambda k=k: env.raw_observation(k)) for k, a in enumerate(env.possible_agents)}
+    steps: dict[str, int] = {}
+    while env.agents:
+        obs, _, terms, truncs, _ = env.step({a: controls[a](obs[a]) for a in env.agents})
+        steps.update({a: env.steps for a in terms if terms[a] or truncs[a]})
+    return [{"layout_seed": layout_seed, "outcome": env.outcomes[a], "steps": steps[a],
+             "path_ratio": env.path_ratio(k)} for k, a in enumerate(env.possible_agents)]
+
+
+def evaluate(env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int]) -> dict:
+    """Rates over the episodes on `seeds` (over robot-episodes in a multi-robot env)."""
+    if isinstance(env, MultiNavEnv):
+        runs = [r for s in seeds for r in run_multi_episode(env, make, s)]
+    else:
+        runs = [run_episode(env, make(env.raw_observation), s) for s in seeds]
     n = len(runs)
     rate = {k: sum(r["outcome"] == k for r in runs) / n for k in ("goal", "collision", "timeout")}
     ratios = [r["path_ratio"] for r in runs if r["outcome"] == "goal"]
@@ -98,6 +116,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
                         help="top: the curriculum's last level; clutter: 30 obstacles")
     parser.add_argument("--obstacles", type=int, default=None, help="override the number of obstacles")
     parser.add_argument("--policy", choices=("rtd3", "reactive"), default="rtd3")
+    parser.add_argument("--robots", type=int, default=1,
+                        help="robots per arena; more than 1 runs the policy on each in the ParallelEnv, "
+                             "where the others are moving obstacles (rates are per robot-episode)")
     parser.add_argument("--collision", choices=("contact", "lidar"), default="contact",
                         help="what ends an episode as a collision (see agents.rtd3.env)")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
@@ -108,8 +129,8 @@ def main(args: argparse.Namespace) -> int:
     level = resolve_level(args.level if args.level is not None else args.setting)
     if args.obstacles is not None:
         level = replace(level, obstacles=args.obstacles)
-    if args.episodes < 1 or args.seed < 0:
-        raise SystemExit("--episodes must be >= 1 and --seed >= 0")
+    if args.episodes < 1 or args.seed < 0 or args.robots < 1:
+        raise SystemExit("--episodes and --robots must be >= 1 and --seed >= 0")
     if args.policy == "rtd3":
         from agents.policy_api import load_actor
         actor = load_actor(args.weights)
@@ -118,10 +139,11 @@ def main(args: argparse.Namespace) -> int:
     else:
         make = reactive_controller()
         counts = {"actor_params": 0, "critic_params": 0}
-    env = NavEnv(level, collision=args.collision)
+    env = NavEnv(level, collision=args.collision) if args.robots == 1 else MultiNavEnv(args.robots, level)
     try:
-        result = {"policy": args.policy, "seed": args.seed, "level": vars(level), **evaluate(
-            env, make, eval_seeds(args.seed, args.episodes)), **counts}
+        rates = evaluate(env, make, eval_seeds(args.seed, args.episodes))
+        result = {"policy": args.policy, "seed": args.seed, "robots": args.robots, "arenas": args.episodes,
+                  "level": vars(level), **rates, **counts}
     finally:
         env.close()
     for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "mean_steps", "mean_path_ratio",

@@ -68,6 +68,11 @@ class MultiNavEnv(ParallelEnv):
         d, a = goal_polar(r.x, r.y, r.yaw, g.x, g.y)
         return Observation.from_raw(self._ranges[k], d, a, r.v, r.omega)
 
+    def path_ratio(self, k: int) -> float:
+        """Robot `k`'s path length so far over its start-goal distance."""
+        s, g = self.mission.starts[k], self.mission.goals[k]
+        return self.world.robots[k].distance / max(math.hypot(g.x - s.x, g.y - s.y), 1e-9)
+
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         if seed is not None:

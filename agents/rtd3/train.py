@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from agents.rtd3.buffers import make_buffer
 from agents.rtd3.env import VALIDATION_SEED_BASE, NavEnv
-from agents.rtd3.evaluate import actor_controller, evaluate
+from agents.rtd3.evaluate import actor_controller, evaluate, reactive_controller
 from agents.rtd3.networks import ACT_DIM, OBS_DIM, build
 from agents.rtd3.td3 import TD3, TD3Config
 from world.scenario import CURRICULUM
@@ -49,16 +49,23 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--buffer-size", type=int, default=300_000)
-    parser.add_argument("--learning-starts", type=int, default=2_000, help="random actions before learning")
+    parser.add_argument("--learning-starts", type=int, default=2_000, help="steps before the first update")
+    parser.add_argument("--warmup", choices=("random", "reactive"), default="random",
+                        help="who acts in the first --warmup-steps: uniform random actions, or the reactive "
+                             "controller with exploration noise (its episodes seed the replay buffer)")
+    parser.add_argument("--warmup-steps", type=int, default=None, help="default: --learning-starts")
     parser.add_argument("--utd", type=float, default=1.0, help="gradient updates per environment step")
     parser.add_argument("--expl-noise", type=float, default=0.3, help="action noise std at the start")
     parser.add_argument("--expl-noise-end", type=float, default=0.05, help="... decayed linearly to this")
     parser.add_argument("--gamma", type=float, default=0.99)
+    parser.add_argument("--tau", type=float, default=0.005, help="Polyak factor of the target networks")
     parser.add_argument("--window", type=int, default=50, help="episodes in the success window")
     parser.add_argument("--promote", type=float, default=0.85, help="window success rate that promotes")
     parser.add_argument("--eval-every", type=int, default=5_000, help="steps between validations")
     parser.add_argument("--eval-episodes", type=int, default=30, help="validation episodes (top level)")
     parser.add_argument("--collision", choices=("contact", "lidar"), default="contact")
+    parser.add_argument("--shaping", type=float, default=0.0,
+                        help="reward per metre of progress toward the goal (0: the paper's reward alone)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
 
 
@@ -69,12 +76,12 @@ class Run:
         self.args = args
         torch.manual_seed(args.seed)
         actor, critic = build(args.arch)
-        self.agent = TD3(actor, critic, TD3Config(gamma=args.gamma))
+        self.agent = TD3(actor, critic, TD3Config(gamma=args.gamma, tau=args.tau))
         self.buffer = make_buffer(args.buffer, args.buffer_size, OBS_DIM, ACT_DIM)
         self.rng = np.random.default_rng(args.seed)
         self.top = len(CURRICULUM) - 1
         self.level = 0 if args.curriculum else self.top
-        self.env = NavEnv(self.level, collision=args.collision)
+        self.env = NavEnv(self.level, collision=args.collision, shaping=args.shaping)
         self.env.reset(seed=args.seed)
         self.step = self.episode = 0
         self.window: deque[bool] = deque(maxlen=args.window)
@@ -170,17 +177,23 @@ def main(args: argparse.Namespace) -> int:
             csv.writer(f).writerow(CURVE_FIELDS)
     val_env = NavEnv(CURRICULUM[-1], collision=args.collision)
     obs, _ = run.env.reset()
+    warmup_steps = args.learning_starts if args.warmup_steps is None else args.warmup_steps
+    reactive = reactive_controller() if args.warmup == "reactive" else None
+    warmup = reactive(run.env.raw_observation) if reactive else None
     credit, t0 = 0.0, time.perf_counter()
     bar = tqdm(total=args.steps, initial=run.step, unit="step", mininterval=1.0, dynamic_ncols=True)
     try:
         while run.step < args.steps:
-            if run.step < args.learning_starts:
+            if run.step < warmup_steps and warmup is None:
                 action = run.rng.uniform(-1.0, 1.0, ACT_DIM).astype(np.float32)
+            elif run.step < warmup_steps:
+                a = warmup(obs)
+                action = np.clip(a + run.rng.normal(0.0, run.noise(), ACT_DIM), -1.0, 1.0).astype(np.float32)
             else:
                 a = run.agent.act(torch.from_numpy(obs).unsqueeze(0))[0].numpy()
                 action = np.clip(a + run.rng.normal(0.0, run.noise(), ACT_DIM), -1.0, 1.0).astype(np.float32)
             next_obs, reward, terminated, truncated, info = run.env.step(action)
-            run.buffer.add(obs, action, reward, next_obs, terminated)
+            run.buffer.add(obs, action, reward, next_obs, terminated, key=info["paper_reward"])
             obs = next_obs
             run.step += 1
             bar.update(1)
@@ -194,6 +207,7 @@ def main(args: argparse.Namespace) -> int:
                     run.env.set_level(run.level)
                     log.info("step %d: promoted to level %d", run.step, run.level)
                 obs, _ = run.env.reset()
+                warmup = reactive(run.env.raw_observation) if reactive else None
                 bar.set_postfix(ep=run.episode, succ=f"{np.mean(run.window) if run.window else 0:.2f}",
                                 lvl=run.level, refresh=False)
             if run.step >= args.learning_starts:
