@@ -199,7 +199,8 @@ def main(args: argparse.Namespace) -> int:
             bar.update(1)
             if terminated or truncated:
                 run.episode += 1
-                run.window.append(info["outcome"] == "goal")
+                if run.step > warmup_steps:   # the curriculum follows the learner, not the warm-up controller
+                    run.window.append(info["outcome"] == "goal")
                 if (run.level < run.top and len(run.window) == args.window
                         and np.mean(run.window) >= args.promote):
                     run.level += 1
