@@ -81,9 +81,11 @@ class Battery:
     between 0 and 100 % (PyBaMM's electrode state-of-health window, the same one that
     `initial_soc` is defined on), so it never rises while current flows out. Once the terminal
     voltage reaches cut-off the pack is depleted: `draw` then returns that state and never raises.
+    `reading` is the last state, `time_s` the simulated time drawn so far, `capacity_ah` the
+    pack's charge between 0 and 100 % and `cutoff_v` its cut-off voltage.
 
     `mesh_points` sets the finite-volume points in every electrode, the separator and each
-    particle (PyBaMM's default is 20). With 10 a DFN step costs about half as much, the 900 s
+    particle (PyBaMM's default is 20). With 10 a DFN step costs 40 % less, the 900 s
     discharge ends 1 s later and the voltage differs by at most about 30 mV from a 40-point mesh.
     """
 
@@ -131,9 +133,9 @@ class Battery:
         try:
             sol = self._sim.step(dt, inputs={_CURRENT: current_a}, save=False)
         except pybamm.SolverError as err:
-            if "event" not in str(err).lower():
+            if "non-positive at initial conditions" not in str(err):
                 raise
-            # The load pulls the voltage under cut-off at the very start of the step.
+            # The load pulls the voltage under cut-off at once: IDAKLU refuses to start the step.
             self.reading = replace(self.reading, current=0.0, depleted=True)
             return self.reading
         stepped = float(sol.t[-1] - sol.t[0])

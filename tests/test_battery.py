@@ -69,6 +69,10 @@ def test_depleted_at_cutoff_and_draw_is_safe_afterwards() -> None:
 def test_empty_pack_is_depleted_at_the_first_load() -> None:
     reading = Battery("spm", initial_soc=0.0).draw(nominal_power(), DT)
     assert reading.depleted and reading.soc == 0.0
+    # A load that pulls a nearly empty pack under cut-off at once: the solver cannot even start.
+    overloaded = Battery("spm", initial_soc=0.01)
+    assert overloaded.draw_current(100.0, DT).depleted
+    assert overloaded.draw(nominal_power(), DT).depleted
 
 
 def test_initial_soc_is_respected() -> None:
