@@ -54,7 +54,7 @@ def _soc(text: str) -> float:
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=sorted(MODELS), default="dfn", help="PyBaMM cell model")
     parser.add_argument("--current", type=_current, default="nominal",
-                        help="'nominal' (the robot's nominal power over the nominal pack voltage) or A")
+                        help="'nominal' (the robot's nominal power over the pack's mean loaded voltage) or A")
     parser.add_argument("--soc", type=_soc, default=1.0, help="initial state of charge, 0..1")
     parser.add_argument("--mesh-points", type=int, help="mesh points per domain (PyBaMM's default: 20)")
     parser.add_argument("--max-time", type=float, default=7200.0,
