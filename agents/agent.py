@@ -1,6 +1,7 @@
 """`dream agent --id K`: one robot's process, a small loop over clearly named parts.
 
     scan + odometry of tick t  ->  task follower (where to go)  ->  policy (how)  ->  command for tick t
+                               ->  battery (what the last tick drew)  ->  battery state
 
 The Zenoh callbacks only put messages into the inbox; all work happens in the loop. A watchdog
 commands a stop when scans have not arrived for a while (the world died, or the link did).
@@ -15,13 +16,16 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
+from agents.battery import MODELS as BATTERY_MODELS
+from agents.battery import Battery
 from agents.observation import Observation, goal_polar
+from agents.power import power
 from agents.tasks import TaskFollower
 from dream.runtime import stop_event
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import (DecodeError, LidarScan, Message, MissionSpec, Odometry, RobotStatus, TaskState,
-                               VelocityCommand, decode)
+from protocol.messages import (BatteryState, DecodeError, LidarScan, Message, MissionSpec, Odometry, RobotStatus,
+                               TaskState, VelocityCommand, decode)
 from protocol.session import add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
@@ -59,9 +63,12 @@ class Watchdog:
 
 
 class Agent:
-    def __init__(self, bus: Bus, robot: int, spec: MissionSpec, policy: Policy, watchdog: float = 0.5) -> None:
+    def __init__(self, bus: Bus, robot: int, spec: MissionSpec, policy: Policy, battery: Battery,
+                 watchdog: float = 0.5) -> None:
         self.bus, self.keys, self.robot = bus, bus.keys, robot
         self.policy = policy
+        self.battery = battery
+        self.dt = spec.dt
         self.tasks = TaskFollower.for_robot(spec, robot)
         self.watchdog = Watchdog(watchdog)
         self.inbox: queue.SimpleQueue[Message] = queue.SimpleQueue()
@@ -94,6 +101,18 @@ class Agent:
         self.bus.publish(self.keys.cmd_vel(self.robot), VelocityCommand(
             stamp=stamp, robot=self.robot, tick=tick, v=v, omega=omega))
 
+    def drain_battery(self, odom: Odometry) -> None:
+        """Draw what the robot used over the last tick (the speeds the world applied), and report it."""
+        was_depleted = self.battery.reading.depleted
+        r = self.battery.draw(power(odom.v, odom.omega), self.dt)
+        self.bus.publish(self.keys.battery(self.robot), BatteryState(
+            stamp=odom.stamp, robot=self.robot, soc=r.soc, voltage=r.voltage, current=r.current,
+            energy_wh=r.energy_wh, depleted=r.depleted))
+        if r.depleted and not was_depleted:
+            self.tasks.stop()
+            self.publish_task(odom.stamp)
+            self.set_state("depleted", odom.stamp, f"battery at cut-off ({r.voltage:.2f} V): stopped where it is")
+
     # ------------------------------------------------------------ loop
     def step(self, scan: LidarScan, odom: Odometry) -> None:
         """Answer one tick: follow the task, ask the policy, command."""
@@ -103,7 +122,7 @@ class Agent:
         changed = self.tasks.update(odom.x, odom.y)
         if changed or scan.tick % TASK_EVERY == 0:
             self.publish_task(scan.stamp)
-        if self.tasks.phase == "home":
+        if self.tasks.phase in ("home", "stopped"):
             v, omega = 0.0, 0.0
         else:
             _, gx, gy = self.tasks.target
@@ -111,6 +130,7 @@ class Agent:
             v, omega = self.policy(scan.ranges, dist, angle, odom.v, odom.omega)
         self.command(scan.tick, scan.stamp, v, omega)
         self.answered = scan.tick
+        self.drain_battery(odom)  # after the command, so that the battery adds nothing to latency
 
     def handle(self, msg: Message) -> None:
         if isinstance(msg, LidarScan):
@@ -120,7 +140,8 @@ class Agent:
             self.odom = msg
         scan, odom = self.scan, self.odom
         if scan and odom and scan.tick == odom.tick and scan.tick > self.answered:
-            self.set_state("ok", scan.stamp)
+            if self.state == "watchdog":
+                self.set_state("ok", scan.stamp)
             self.step(scan, odom)
 
     def run(self, stop: threading.Event) -> None:
@@ -168,6 +189,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", choices=POLICIES, default="reactive", help="navigation policy")
     parser.add_argument("--weights", default=None, help="actor weights for --policy rtd3 (default: the shipped ones)")
     parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
+    parser.add_argument("--battery-model", choices=BATTERY_MODELS, default="dfn", help="PyBaMM battery model")
+    parser.add_argument("--soc", type=float, default=1.0, help="initial state of charge, 0..1")
     parser.add_argument("--expect-logger", action="store_true", help="wait for the logger before joining")
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for the world")
     add_arguments(parser)
@@ -185,7 +208,7 @@ def main(args: argparse.Namespace) -> int:
         if not 0 <= args.id < len(spec.starts):
             log.error("robot %d: the mission has only %d robots", args.id, len(spec.starts))
             return 2
-        agent = Agent(bus, args.id, spec, policy, args.watchdog)
+        agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), args.watchdog)
         agent.subscribe()
         if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):
             log.warning("robot %d: no logger seen; going on", args.id)

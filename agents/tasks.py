@@ -35,11 +35,16 @@ class TaskFollower:
         """(goal id or -1 for home, x, y) of the point to drive to now."""
         if self.phase == "to_goal":
             return self.goals[0]
-        return -1, *self.home
+        return -1, *self.home  # heading home, home, or stopped: home is the point that matters
+
+    def stop(self) -> None:
+        """Give up where the robot is (an empty battery); a stop short of home leaves it stranded."""
+        if self.phase != "home":
+            self.phase = "stopped"
 
     def update(self, x: float, y: float) -> bool:
         """Advance on arrival at the current target; True when the phase changed."""
-        if self.phase == "home":
+        if self.phase in ("home", "stopped"):
             return False
         goal, tx, ty = self.target
         if math.hypot(tx - x, ty - y) > self.radius:

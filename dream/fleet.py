@@ -23,16 +23,19 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import psutil
 from tqdm import tqdm
 
+from agents.agent import POLICIES
+from agents.battery import MODELS as BATTERY_MODELS
 from dream.runtime import stop_event
 from dream.stats import percentiles
 from logs.logger import default_path
 from logs.stream import read_stream
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import ClockTick, ProcessReport, TaskState
+from protocol.messages import BatteryState, ClockTick, ProcessReport, TaskState
 from protocol.session import ZenohOptions, open_session
 
 log = logging.getLogger(__name__)
@@ -57,6 +60,8 @@ class FleetConfig:
     endpoint: str = "tcp/127.0.0.1:7447"
     obstacles: int | None = None
     arena: float = 10.0
+    battery_model: str = "dfn"
+    soc: list[float] = field(default_factory=list)  # initial state of charge per robot (default full)
 
     def commands(self) -> dict[str, list[str]]:
         """Role name -> the command line of each process of the fleet."""
@@ -69,8 +74,9 @@ class FleetConfig:
         cmds = {"logger": dream + ["logger", "--out", str(self.out)] + common,
                 "world": dream + ["world"] + world + common}
         for k in range(self.robots):
-            cmds[f"agent/{k}"] = dream + ["agent", "--id", str(k), "--policy", self.policy,
-                                          "--expect-logger"] + common
+            soc = self.soc[k] if self.soc else 1.0
+            cmds[f"agent/{k}"] = dream + ["agent", "--id", str(k), "--policy", self.policy, "--battery-model",
+                                          self.battery_model, "--soc", f"{soc:g}", "--expect-logger"] + common
         return cmds
 
 
@@ -81,6 +87,8 @@ class Monitor:
         self.robots = robots
         self.sim_time = 0.0
         self.tasks: dict[int, TaskState] = {}
+        self.battery_first: dict[int, BatteryState] = {}
+        self.battery: dict[int, BatteryState] = {}
         self.reports: dict[str, ProcessReport] = {}
         self.joined_at: dict[int, float] = {}
         self.changed = threading.Event()
@@ -88,6 +96,7 @@ class Monitor:
         bus.subscribe(bus.keys.clock, ClockTick, self.on_clock)
         bus.subscribe(bus.keys.robots("task"), TaskState, self.on_task)
         bus.subscribe(bus.keys.reports, ProcessReport, self.on_report)
+        bus.subscribe(bus.keys.robots("battery"), BatteryState, self.on_battery)
 
     def on_agent(self, k: int, alive: bool) -> None:
         if alive:
@@ -100,6 +109,10 @@ class Monitor:
         self.tasks[msg.robot] = msg
         self.changed.set()
 
+    def on_battery(self, msg: BatteryState) -> None:
+        self.battery_first.setdefault(msg.robot, msg)
+        self.battery[msg.robot] = msg
+
     def on_report(self, msg: ProcessReport) -> None:
         self.reports[f"{msg.role}/{msg.index}" if msg.role == "agent" else msg.role] = msg
         self.changed.set()
@@ -110,7 +123,8 @@ class Monitor:
 
     @property
     def complete(self) -> bool:
-        return len(self.tasks) == self.robots and all(t.phase == "home" for t in self.tasks.values())
+        """Every robot is home, or stopped for good (an empty battery)."""
+        return len(self.tasks) == self.robots and all(t.phase in ("home", "stopped") for t in self.tasks.values())
 
 
 class Fleet:
@@ -234,16 +248,23 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
     for k in range(cfg.robots):
         task = monitor.tasks.get(k)
         w = by_id.get(k, {})
+        first, last = monitor.battery_first.get(k), monitor.battery.get(k)
+        home = bool(task and task.phase == "home")
         per_robot.append({"id": k, "goals_reached": len(task.goals_reached) if task else 0,
                           "distance_m": w.get("distance_m", task.distance_m if task else 0.0),
-                          "collisions": w.get("collisions", 0), "home": bool(task and task.phase == "home")})
+                          "collisions": w.get("collisions", 0), "home": home,
+                          "soc_start": cfg.soc[k] if cfg.soc else 1.0,
+                          "soc_end": round(last.soc, 4) if last else None,
+                          "energy_wh": round(last.energy_wh, 4) if last else 0.0,
+                          "stranded": bool(last and last.depleted and not home)})
     return {
         "run": cfg.run, "robots": cfg.robots, "seed": cfg.seed, "clock": cfg.clock, "policy": cfg.policy,
         "goals_total": cfg.robots,
         "goals_reached": sum(r["goals_reached"] for r in per_robot),
         "robots_home": sum(r["home"] for r in per_robot),
         "collisions": sum(r["collisions"] for r in per_robot),
-        "stranded": 0,
+        "stranded": sum(r["stranded"] for r in per_robot),
+        "energy_wh": round(sum(r["energy_wh"] for r in per_robot), 4),
         "sim_time_s": round(world.get("sim_time_s", monitor.sim_time), 3),
         "wall_time_s": round(wall, 3),
         "messages_published": sum(r.published for r in monitor.reports.values()),
@@ -263,12 +284,34 @@ def print_summary(summary: dict) -> None:
     print(f"\nmission: {summary['goals_reached']}/{summary['goals_total']} goals, "
           f"{summary['robots_home']}/{summary['robots']} home, {summary['collisions']} collisions, "
           f"{summary['sim_time_s']:.1f} s sim in {summary['wall_time_s']:.1f} s wall")
-    print(f"{'robot':>5} {'goals':>5} {'distance m':>10} {'collisions':>10} {'home':>5}")
+    print(f"{'robot':>5} {'goals':>5} {'distance m':>10} {'collisions':>10} {'home':>5} {'SoC start':>9} "
+          f"{'SoC end':>7} {'energy Wh':>9} {'stranded':>8}")
     for r in summary["per_robot"]:
+        soc_end = f"{r['soc_end']:.3f}" if r["soc_end"] is not None else "-"
         print(f"{r['id']:>5} {r['goals_reached']:>5} {r['distance_m']:>10.2f} {r['collisions']:>10} "
-              f"{'yes' if r['home'] else 'no':>5}")
+              f"{'yes' if r['home'] else 'no':>5} {r['soc_start']:>9.3f} {soc_end:>7} {r['energy_wh']:>9.3f} "
+              f"{'YES' if r['stranded'] else 'no':>8}")
+    print(f"energy drawn: {summary['energy_wh']:.3f} Wh in all, {summary['stranded']} robots stranded")
     print(f"messages: {summary['messages_published']} published, {summary['messages_logged']} logged "
           f"in {summary['channels']} channels -> {summary['mcap']}")
+
+
+def parse_soc(text: str | None, robots: int, seed: int) -> list[float]:
+    """`--soc`: nothing (all full), one value, one value per robot, or `random` by seed."""
+    if text is None:
+        return []
+    if text == "random":
+        rng = np.random.default_rng([seed, 0x50C])  # its own stream: the layout's draws stay as they are
+        return [round(float(s), 3) for s in rng.uniform(0.3, 1.0, robots)]
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise SystemExit(f"--soc: expected numbers separated by commas or 'random', got {text!r}") from None
+    if len(values) == 1:
+        values *= robots
+    if len(values) != robots or not all(0.0 <= v <= 1.0 for v in values):
+        raise SystemExit(f"--soc: give one value or {robots} values, each in 0..1; got {text!r}")
+    return values
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
@@ -281,7 +324,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-sim-time", type=float, default=600.0, help="end the mission after this much sim time (s)")
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep: as fast as the agents answer, reproducible; realtime: 10 Hz wall clock")
-    parser.add_argument("--policy", choices=("reactive",), default="reactive", help="navigation policy of every agent")
+    parser.add_argument("--policy", choices=POLICIES, default="reactive", help="navigation policy of every agent")
+    parser.add_argument("--battery-model", choices=sorted(BATTERY_MODELS), default="dfn",
+                        help="PyBaMM model of every agent's battery")
+    parser.add_argument("--soc", default=None, metavar="S1,S2,...|random",
+                        help="initial state of charge: one value for all, one per robot, or 'random' "
+                             "(uniform in 0.3..1, by seed); default full")
     parser.add_argument("--listen", default=None, metavar="ENDPOINT",
                         help="Zenoh endpoint of this process that the children connect to (default: a free loopback port)")
     parser.add_argument("--print-commands", action="store_true",
@@ -292,7 +340,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     cfg = FleetConfig(robots=args.robots, seed=args.seed, clock=args.clock, policy=args.policy,
                       max_sim_time=args.max_sim_time, out=args.out or default_path(), obstacles=args.obstacles,
-                      arena=args.arena)
+                      arena=args.arena, battery_model=args.battery_model,
+                      soc=parse_soc(args.soc, args.robots, args.seed))
     if args.print_commands:
         # By hand the world is the meeting point: it listens, every other process connects to it.
         cfg.endpoint = args.listen or "tcp/127.0.0.1:7447"

@@ -20,7 +20,7 @@ from protocol.session import ZenohOptions, open_session
 
 SUMMARY_KEYS = {"robots", "goals_total", "goals_reached", "robots_home", "collisions", "stranded", "sim_time_s",
                 "wall_time_s", "messages_published", "messages_logged", "mcap", "per_robot"}
-ROBOT_TOPICS = ("scan", "odom", "cmd_vel", "task")
+ROBOT_TOPICS = ("scan", "odom", "cmd_vel", "task", "battery")
 
 
 def check_mission(summary: dict, robots: int) -> None:
@@ -30,8 +30,11 @@ def check_mission(summary: dict, robots: int) -> None:
     assert summary["robots_home"] == robots
     assert summary["collisions"] == 0 and summary["stranded"] == 0
     assert summary["messages_logged"] == summary["messages_published"] > 0
-    assert {"id", "goals_reached", "distance_m", "collisions", "home"} <= set(summary["per_robot"][0])
+    assert {"id", "goals_reached", "distance_m", "collisions", "home", "soc_start", "soc_end", "energy_wh",
+            "stranded"} <= set(summary["per_robot"][0])
     assert all(r["distance_m"] > 1.0 for r in summary["per_robot"])
+    assert all(0 < r["soc_end"] < r["soc_start"] and r["energy_wh"] > 0 for r in summary["per_robot"])
+    assert summary["energy_wh"] == pytest.approx(sum(r["energy_wh"] for r in summary["per_robot"]), abs=1e-3)
 
 
 def check_log(path: Path, keys: Keys, robots: int, expected: int) -> None:
@@ -134,3 +137,13 @@ def test_eight_robot_mission(tmp_path: Path) -> None:
 def test_every_seed_completes(tmp_path: Path, robots: int, seed: int) -> None:
     summary = dream_run(tmp_path, "--robots", str(robots), "--seed", str(seed))
     check_mission(summary, robots)
+
+
+def test_a_robot_too_low_to_come_back_is_stranded(tmp_path: Path) -> None:
+    """Robot 1 starts with 10 % charge: enough to reach its goal, not to drive home (issue 4)."""
+    summary = dream_run(tmp_path, "--robots", "3", "--seed", "0", "--soc", "1,0.1,1")
+    low, *others = [summary["per_robot"][i] for i in (1, 0, 2)]
+    assert low["stranded"] and not low["home"] and low["soc_start"] == 0.1
+    assert summary["stranded"] == 1
+    assert all(r["home"] and not r["stranded"] for r in others)
+    assert summary["messages_logged"] == summary["messages_published"]
