@@ -77,6 +77,7 @@ class Agent:
         self.odom_prev: Odometry | None = None
         self.answered = -1
         self.distance = 0.0
+        self.turned = 0.0
         self.state = "ok"
 
     def subscribe(self) -> None:
@@ -88,7 +89,8 @@ class Agent:
         goal, tx, ty = self.tasks.target
         self.bus.publish(self.keys.task(self.robot), TaskState(
             stamp=stamp, robot=self.robot, phase=self.tasks.phase, goal=goal, target_x=tx, target_y=ty,
-            goals_reached=tuple(self.tasks.reached), distance_m=self.distance))
+            goals_reached=tuple(self.tasks.reached), distance_m=self.distance, turn_rad=self.turned,
+            energy_wh=self.battery.reading.energy_wh))
 
     def set_state(self, state: str, stamp: float, detail: str = "") -> None:
         if state != self.state:
@@ -115,13 +117,8 @@ class Agent:
 
     # ------------------------------------------------------------ loop
     def step(self, scan: LidarScan, odom: Odometry) -> None:
-        """Answer one tick: follow the task, ask the policy, command."""
-        if self.odom_prev is not None:
-            self.distance += ((odom.x - self.odom_prev.x) ** 2 + (odom.y - self.odom_prev.y) ** 2) ** 0.5
-        self.odom_prev = odom
+        """Answer one tick: follow the task, ask the policy, command; then the slower bookkeeping."""
         changed = self.tasks.update(odom.x, odom.y)
-        if changed or scan.tick % TASK_EVERY == 0:
-            self.publish_task(scan.stamp)
         if self.tasks.phase in ("home", "stopped"):
             v, omega = 0.0, 0.0
         else:
@@ -130,7 +127,14 @@ class Agent:
             v, omega = self.policy(scan.ranges, dist, angle, odom.v, odom.omega)
         self.command(scan.tick, scan.stamp, v, omega)
         self.answered = scan.tick
-        self.drain_battery(odom)  # after the command, so that the battery adds nothing to latency
+        # after the command, so that neither the battery model nor the reports add to its latency
+        if self.odom_prev is not None:
+            self.distance += ((odom.x - self.odom_prev.x) ** 2 + (odom.y - self.odom_prev.y) ** 2) ** 0.5
+        self.odom_prev = odom
+        self.turned += abs(odom.omega) * self.dt
+        self.drain_battery(odom)
+        if changed or scan.tick % TASK_EVERY == 0:
+            self.publish_task(scan.stamp)
 
     def handle(self, msg: Message) -> None:
         if isinstance(msg, LidarScan):

@@ -29,6 +29,8 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
     }),
     "bench": ("benchmarks", {
         "system": ("benchmarks.system", "latency, tick time, lockstep speed, real-time load, memory"),
+        "battery": ("benchmarks.battery", "step cost of the DFN, SPMe and SPM battery models"),
+        "energy": ("benchmarks.energy_fit", "fit the planning energy model to the batteries' draw, and test it"),
     }),
     "train": ("train a model", {
         "policy": ("agents.rtd3.train", "train the RTD3 navigation policy"),

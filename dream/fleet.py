@@ -87,7 +87,7 @@ class Monitor:
         self.robots = robots
         self.sim_time = 0.0
         self.tasks: dict[int, TaskState] = {}
-        self.battery_first: dict[int, BatteryState] = {}
+        self.arrived: dict[int, TaskState] = {}  # the task state at which each robot got home
         self.battery: dict[int, BatteryState] = {}
         self.reports: dict[str, ProcessReport] = {}
         self.joined_at: dict[int, float] = {}
@@ -107,10 +107,11 @@ class Monitor:
 
     def on_task(self, msg: TaskState) -> None:
         self.tasks[msg.robot] = msg
+        if msg.phase == "home":
+            self.arrived.setdefault(msg.robot, msg)
         self.changed.set()
 
     def on_battery(self, msg: BatteryState) -> None:
-        self.battery_first.setdefault(msg.robot, msg)
         self.battery[msg.robot] = msg
 
     def on_report(self, msg: ProcessReport) -> None:
@@ -248,7 +249,7 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
     for k in range(cfg.robots):
         task = monitor.tasks.get(k)
         w = by_id.get(k, {})
-        first, last = monitor.battery_first.get(k), monitor.battery.get(k)
+        last, arrived = monitor.battery.get(k), monitor.arrived.get(k)
         home = bool(task and task.phase == "home")
         per_robot.append({"id": k, "goals_reached": len(task.goals_reached) if task else 0,
                           "distance_m": w.get("distance_m", task.distance_m if task else 0.0),
@@ -256,7 +257,13 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
                           "soc_start": cfg.soc[k] if cfg.soc else 1.0,
                           "soc_end": round(last.soc, 4) if last else None,
                           "energy_wh": round(last.energy_wh, 4) if last else 0.0,
-                          "stranded": bool(last and last.depleted and not home)})
+                          "stranded": bool(last and last.depleted and not home),
+                          # what the journey to home cost, and what waiting at home cost after it
+                          "journey": arrived and {"time_s": arrived.stamp, "distance_m": round(arrived.distance_m, 3),
+                                                  "turn_rad": round(arrived.turn_rad, 3),
+                                                  "energy_wh": round(arrived.energy_wh, 5)},
+                          "idle": arrived and last and {"time_s": round(last.stamp - arrived.stamp, 3),
+                                                        "energy_wh": round(last.energy_wh - arrived.energy_wh, 5)}})
     return {
         "run": cfg.run, "robots": cfg.robots, "seed": cfg.seed, "clock": cfg.clock, "policy": cfg.policy,
         "goals_total": cfg.robots,

@@ -121,7 +121,10 @@ class TaskState(Message):
     target_x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
     target_y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
     goals_reached: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=MAX_ARRAY))
+    # the journey so far, for planning-model fits: metres driven, radians turned, Wh drawn
     distance_m: float = field(default=0.0, metadata=_lim(0.0, 1e7))
+    turn_rad: float = field(default=0.0, metadata=_lim(0.0, 1e7))
+    energy_wh: float = field(default=0.0, metadata=_lim(0.0, 1e6))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -23,7 +23,7 @@ SAMPLES = [
     VelocityCommand(**HEADER, robot=2, tick=125, v=0.25, omega=1.0),
     BatteryState(**HEADER, robot=2, soc=0.5, voltage=24.5, current=2.25, energy_wh=3.5, depleted=False),
     TaskState(**HEADER, robot=2, phase="to_home", goal=-1, target_x=1.0, target_y=2.0, goals_reached=(2, 0),
-              distance_m=7.25),
+              distance_m=7.25, turn_rad=3.5, energy_wh=0.25),
     RobotStatus(**HEADER, robot=2, state="watchdog", rejected=3, detail="no scan"),
     MissionSpec(**HEADER, seed=7, arena=10.0, dt=0.1,
                 obstacles=(Obstacle(shape="box", x=1.0, y=2.0, yaw=0.5, size_x=0.5, size_y=0.75),

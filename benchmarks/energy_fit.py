@@ -1,0 +1,127 @@
+"""`dream bench energy`: fit the planning energy model to what the PyBaMM batteries drew, and test it.
+
+Real fleet missions are flown (world, agents with DFN batteries, logger). Each robot's journey
+start -> goal -> home is planned as straight turn-then-drive legs; the battery says what the
+journey really drew (up to the moment the robot got home) and what waiting at home drew after.
+
+- per_s (Wh per second of waiting) is the energy drawn at home over the time spent there;
+- per_m and per_rad come from a non-negative least-squares fit of the drawn Wh on the planned
+  distance and turning of the fitting missions (the time spent driving is paid for in them);
+- the paper's model (E = 10 d/diag + 12.5 theta) is scaled to Wh by one least-squares factor on
+  the same fitting missions, which is the most favourable reading of it.
+Both are then scored on missions not used for fitting: R^2 and mean absolute error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import nnls
+from tqdm import tqdm
+
+from allocator.energy import FITTED_PATH, PAPER_STRAIGHT, PAPER_TURN, EnergyModel, Leg, legs, paper_model
+from benchmarks.report import DEFAULT, write_section
+from benchmarks.system import fleet, machine
+from world.scenario import generate
+
+
+@dataclass(frozen=True)
+class Journey:
+    seed: int
+    robot: int
+    distance_m: float    # planned
+    turn_rad: float      # planned
+    drawn_wh: float      # what the battery drew until the robot was home
+    idle_s: float
+    idle_wh: float
+
+    @property
+    def plan(self) -> Leg:
+        return Leg(self.distance_m, self.turn_rad)
+
+
+def fly_missions(seeds: range, robots: int, tmp: Path, progress: bool) -> list[Journey]:
+    out = []
+    for seed in tqdm(seeds, desc="missions", disable=not progress, file=sys.stderr):
+        summary = fleet(tmp, "--robots", str(robots), "--seed", str(seed))
+        spec = generate(robots, seed)
+        for r in summary["per_robot"]:
+            if not r["journey"] or r["collisions"]:
+                continue  # a robot that never got home, or hit something, has no clean journey
+            k = r["id"]
+            start, goal, home = spec.starts[k], spec.goals[spec.assignment.index(k)], spec.homes[k]
+            plan = legs(start.x, start.y, start.yaw, [(goal.x, goal.y), (home.x, home.y)])
+            out.append(Journey(seed, k, sum(leg.distance_m for leg in plan), sum(leg.turn_rad for leg in plan),
+                               r["journey"]["energy_wh"], r["idle"]["time_s"], r["idle"]["energy_wh"]))
+    return out
+
+
+def fit(journeys: list[Journey]) -> EnergyModel:
+    idle_s = sum(j.idle_s for j in journeys)
+    per_s = sum(j.idle_wh for j in journeys) / idle_s if idle_s > 0 else 0.0
+    a = np.array([[j.distance_m, j.turn_rad] for j in journeys])
+    (per_m, per_rad), _ = nnls(a, np.array([j.drawn_wh for j in journeys]))
+    return EnergyModel("fitted", float(per_m), float(per_rad), float(per_s))
+
+
+def score(pred: np.ndarray, drawn: np.ndarray) -> dict[str, float]:
+    ss_res = float(((drawn - pred) ** 2).sum())
+    ss_tot = float(((drawn - drawn.mean()) ** 2).sum())
+    return {"r2": 1 - ss_res / ss_tot, "mae_wh": float(np.abs(drawn - pred).mean()),
+            "mean_drawn_wh": float(drawn.mean())}
+
+
+def build_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fit-missions", type=int, default=10, help="missions to fit on (seeds 1000...)")
+    parser.add_argument("--test-missions", type=int, default=30, help="missions to test on (seeds 2000...)")
+    parser.add_argument("--robots", type=int, default=3)
+    parser.add_argument("--save", type=Path, default=FITTED_PATH, help="where to write the fitted model")
+    parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'energy' section gets the report")
+    parser.add_argument("--quiet", action="store_true")
+
+
+def main(args: argparse.Namespace) -> int:
+    command = "dream bench energy " + shlex.join(sys.argv[3:])
+    tmp = Path(tempfile.mkdtemp(prefix="dream-energy-"))
+    fit_set = fly_missions(range(1000, 1000 + args.fit_missions), args.robots, tmp, not args.quiet)
+    test_set = fly_missions(range(2000, 2000 + args.test_missions), args.robots, tmp, not args.quiet)
+    fitted = fit(fit_set)
+    paper = paper_model()
+    unit = np.array([paper.leg(j.plan) for j in fit_set])
+    scale = float(unit @ np.array([j.drawn_wh for j in fit_set]) / (unit @ unit))  # Wh per paper unit
+    drawn = np.array([j.drawn_wh for j in test_set])
+    results = {
+        "fitted": score(np.array([fitted.leg(j.plan) for j in test_set]), drawn),
+        "paper": score(scale * np.array([paper.leg(j.plan) for j in test_set]), drawn),
+    }
+    model = {"name": "fitted", "per_m": fitted.per_m, "per_rad": fitted.per_rad, "per_s": fitted.per_s,
+             "unit": "Wh", "command": command, "fit_journeys": len(fit_set), "test_journeys": len(test_set),
+             "paper_wh_per_unit": scale, "date": time.strftime("%Y-%m-%d"), "test": results}
+    args.save.write_text(json.dumps(model, indent=2) + "\n")
+    report = "\n".join([
+        "## Planning energy model vs what the batteries drew", "",
+        f"Command: `{command}`  ", f"Machine: {machine()}  ",
+        f"Fitted on {len(fit_set)} journeys ({args.fit_missions} missions of {args.robots} robots, seeds "
+        f"1000-{999 + args.fit_missions}); tested on {len(test_set)} journeys of {args.test_missions} other missions "
+        f"(seeds 2000-{1999 + args.test_missions}). A journey is start -> goal -> home, planned as straight "
+        "legs; drawn is the DFN battery's Wh until the robot was home.", "",
+        "| model | coefficients | R^2 (test) | MAE Wh (test) |", "|---|---|---|---|",
+        f"| fitted (default for planning) | {fitted.per_m:.4f} Wh/m, {fitted.per_rad:.4f} Wh/rad, "
+        f"{fitted.per_s * 3600:.1f} W waiting | {results['fitted']['r2']:.3f} | {results['fitted']['mae_wh']:.4f} |",
+        f"| paper (10 d/diag + 12.5 theta, x {scale:.4f} Wh/unit) | one radian costs "
+        f"{PAPER_TURN / PAPER_STRAIGHT * paper.distance_scale:.1f} m of driving | {results['paper']['r2']:.3f} | "
+        f"{results['paper']['mae_wh']:.4f} |", "",
+        f"Mean drawn per journey: {results['fitted']['mean_drawn_wh']:.4f} Wh. Target for the fitted model: R^2 >= 0.9.",
+    ])
+    print(report)
+    write_section("energy", report, args.out)
+    return 0
+
