@@ -11,26 +11,18 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from agents.battery import Battery
 from agents.power import nominal_power
+from benchmarks.report import DEFAULT, machine, spread, write_section
+from benchmarks.system import fleet
 from world.robot import DT
-
-
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _loadavg() -> str:
@@ -61,11 +53,11 @@ def _cell(stats: dict[str, float], key: str) -> str:
     return f"{stats[key]:.2f} [{stats[key + '_min']:.2f}, {stats[key + '_max']:.2f}]"
 
 
-def run(out_md: str | None, steps: int = 400, repeats: int = 3, command: str | None = None) -> dict:
-    """Measure every case, print the markdown table and write it to `out_md` if given."""
+def run(out_md: str | None, steps: int = 400, repeats: int = 3, command: str | None = None,
+        fleet_runs: int = 3) -> dict:
+    """Measure every case and the fleet's lockstep speed; print the markdown and write its section."""
     if command is None:
-        prog = "dream" if sys.argv[0].endswith("dream") else "python -m benchmarks.battery"
-        command = " ".join([prog, *sys.argv[1:]])
+        command = " ".join(["dream", *sys.argv[1:]])
     load_start = _loadavg()
     per_case: dict[str, list[dict[str, float]]] = {label: [] for label, _, _ in CASES}
     for _ in range(repeats):
@@ -83,8 +75,7 @@ def run(out_md: str | None, steps: int = 400, repeats: int = 3, command: str | N
     lines = [
         f"`{command}`",
         "",
-        f"Machine: {os.cpu_count()} CPUs ({len(os.sched_getaffinity(0))} usable), {_cpu_model()}; "
-        f"load average {load_start} at start, {_loadavg()} at end (the machine is shared).",
+        f"Machine: {machine()}; load average {load_start} at start, {_loadavg()} at end.",
         f"{steps} steps of {DT} s at the nominal {nominal_power():.0f} W per repeat, {repeats} repeats; "
         "milliseconds per step, median over repeats [min, max].",
         "",
@@ -94,26 +85,39 @@ def run(out_md: str | None, steps: int = 400, repeats: int = 3, command: str | N
     for label, r in results.items():
         cells = " | ".join(_cell(r, key) for key in ("wall_p50", "wall_p95", "cpu_p50", "cpu_p95"))
         lines.append(f"| {label} | {cells} |")
-    table = "\n".join(lines) + "\n"
+    speeds = fleet_speeds(runs=fleet_runs) if fleet_runs else {}
+    if speeds:
+        lines += ["", "Lockstep speed of whole missions with each battery model (sim s per wall s, "
+                  f"median [min-max] over seeds 0-{fleet_runs - 1}):", "",
+                  "| model | 3 robots | 8 robots |", "|---|---|---|"]
+        lines += [f"| {m} | {spread(v[3])} | {spread(v[8])} |" for m, v in speeds.items()]
+    table = "## Battery models\n\n" + "\n".join(lines) + "\n"
     print(table)
-    if out_md:
-        with open(out_md, "w") as f:
-            f.write(table)
-    return {"command": command, "steps": steps, "repeats": repeats, "cases": results}
+    write_section("battery", table, Path(out_md) if out_md else DEFAULT)
+    return {"command": command, "steps": steps, "repeats": repeats, "cases": results, "lockstep": speeds}
+
+
+def fleet_speeds(runs: int) -> dict[str, dict[int, list[float]]]:
+    """Sim seconds per wall second of real missions (world, agents, logger) with each model."""
+    tmp = Path(tempfile.mkdtemp(prefix="dream-battery-"))
+    out: dict[str, dict[int, list[float]]] = {}
+    for model in ("dfn", "spme", "spm"):
+        out[model] = {}
+        for robots in (3, 8):
+            summaries = [fleet(tmp, "--robots", str(robots), "--seed", str(seed), "--battery-model", model)
+                         for seed in range(runs)]
+            out[model][robots] = [s["sim_time_s"] / s["world"]["wall_s"] for s in summaries]
+    return out
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", metavar="PATH.md", help="also write the markdown table here")
+    parser.add_argument("--out", metavar="PATH.md", default=None,
+                        help="markdown file whose 'battery' section gets the report (default docs/benchmarks.md)")
+    parser.add_argument("--fleet-runs", type=int, default=3, help="missions per model and fleet size (0: none)")
     parser.add_argument("--steps", type=int, default=400, help="steps per model and repeat (>= 300)")
     parser.add_argument("--repeats", type=int, default=3, help="fresh packs per model")
 
 
 def main(args: argparse.Namespace) -> int:
-    run(args.out, steps=args.steps, repeats=args.repeats)
+    run(args.out, steps=args.steps, repeats=args.repeats, fleet_runs=args.fleet_runs)
     return 0
-
-
-if __name__ == "__main__":
-    _parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    build_parser(_parser)
-    sys.exit(main(_parser.parse_args()))

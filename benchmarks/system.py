@@ -12,10 +12,7 @@ machine, so that ratios can be compared across machines:
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import json
-import os
-import platform
 import shlex
 import subprocess
 import sys
@@ -27,23 +24,11 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from benchmarks.report import DEFAULT, write_section
+from benchmarks.report import DEFAULT, machine, spread, write_section
 from dream.fleet import free_port
 from protocol.session import ZenohOptions, open_session
 
 PING, PONG = "bench/ping", "bench/pong"
-
-
-def machine() -> str:
-    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")), platform.processor())
-    zenoh_version = importlib.metadata.version("eclipse-zenoh")
-    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}, eclipse-zenoh {zenoh_version}"
-
-
-def spread(values: list[float]) -> str:
-    """median [min-max] of a handful of runs."""
-    return f"{np.median(values):.3g} [{min(values):.3g}-{max(values):.3g}]"
 
 
 def zenoh_round_trip(pings: int = 2000, size: int = 200) -> dict[str, float]:
