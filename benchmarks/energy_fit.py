@@ -28,8 +28,7 @@ from scipy.optimize import nnls
 from tqdm import tqdm
 
 from allocator.energy import FITTED_PATH, PAPER_STRAIGHT, PAPER_TURN, EnergyModel, Leg, legs, paper_model
-from benchmarks.report import DEFAULT, write_section
-from benchmarks.report import machine
+from benchmarks.report import DEFAULT, machine, write_section
 from benchmarks.system import fleet
 from world.scenario import generate
 
