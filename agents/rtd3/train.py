@@ -148,7 +148,7 @@ def plot_curve(csv_path: Path, png_path: Path) -> None:
     ax2.step(steps, [int(r["level"]) for r in rows], where="post", color="grey", ls=":", label="level")
     ax2.set_ylabel("curriculum level")
     ax2.set_yticks(range(len(CURRICULUM)))
-    fig.legend(loc="lower right")
+    fig.legend(loc="upper left", bbox_to_anchor=(0.08, 0.97), fontsize=8)
     fig.tight_layout()
     fig.savefig(png_path, dpi=100)
     plt.close(fig)
