@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shlex
 import signal
 import subprocess
@@ -9,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+import psutil
 import pytest
 from mcap.reader import make_reader
 
@@ -147,3 +149,35 @@ def test_a_robot_too_low_to_come_back_is_stranded(tmp_path: Path) -> None:
     assert summary["stranded"] == 1
     assert all(r["home"] and not r["stranded"] for r in others)
     assert summary["messages_logged"] == summary["messages_published"]
+
+
+def test_no_orphans_when_dream_run_is_killed(tmp_path: Path) -> None:
+    """Children watch their parent: a SIGKILLed `dream run` takes its whole fleet down with it."""
+    run = subprocess.Popen(DREAM + ["run", "--quiet", "--robots", "2", "--clock", "realtime", "--out",
+                                    str(tmp_path / "orphan.mcap")], cwd=ROOT, stdin=subprocess.DEVNULL,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parent = psutil.Process(run.pid)
+    deadline = time.monotonic() + 90
+    while len(parent.children()) < 4 and time.monotonic() < deadline:  # logger, world, 2 agents
+        time.sleep(0.2)
+    children = parent.children()
+    assert len(children) == 4
+    run.kill()
+    run.wait()
+    gone, alive = psutil.wait_procs(children, timeout=15)
+    assert not alive, f"orphans left: {[p.cmdline()[3:5] for p in alive]}"
+
+
+def test_summary_counts_everything_after_a_clean_stop(tmp_path: Path) -> None:
+    """An interrupted mission (Ctrl-C) still stops in order: every report in, nothing lost."""
+    summary_path = tmp_path / "s.json"
+    run = subprocess.Popen(DREAM + ["run", "--quiet", "--robots", "2", "--clock", "realtime", "--out",
+                                    str(tmp_path / "int.mcap"), "--summary", str(summary_path)],
+                           cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(15)
+    run.send_signal(signal.SIGINT)
+    assert run.wait(60) == 1, "interrupted before the robots were home: the run reports failure"
+    summary = json.loads(summary_path.read_text())
+    assert 0 < summary["sim_time_s"] < 15
+    assert summary["reports"] == ["agent/0", "agent/1", "world"]
+    assert summary["messages_logged"] == summary["messages_published"] > 0
