@@ -85,6 +85,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", type=int, default=3)
     parser.add_argument("--save", type=Path, default=FITTED_PATH, help="where to write the fitted model")
     parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'energy' section gets the report")
+    parser.add_argument("--data", type=Path, default=None, help="also write every journey as JSON here")
     parser.add_argument("--quiet", action="store_true")
 
 
@@ -106,6 +107,9 @@ def main(args: argparse.Namespace) -> int:
              "unit": "Wh", "command": command, "fit_journeys": len(fit_set), "test_journeys": len(test_set),
              "paper_wh_per_unit": scale, "date": time.strftime("%Y-%m-%d"), "test": results}
     args.save.write_text(json.dumps(model, indent=2) + "\n")
+    if args.data:
+        args.data.write_text(json.dumps({"fit": [j.__dict__ for j in fit_set],
+                                         "test": [j.__dict__ for j in test_set]}, indent=1))
     report = "\n".join([
         "## Planning energy model vs what the batteries drew", "",
         f"Command: `{command}`  ", f"Machine: {machine()}  ",
