@@ -63,6 +63,24 @@ def test_lone_robot_reaches_goal_and_wall_is_a_collision() -> None:
     env.close()
 
 
+def test_shaping_pays_progress_and_is_off_by_default() -> None:
+    rewards = {}
+    for k in (0.0, 10.0):
+        env = NavEnv(0, shaping=k)
+        env.reset(options={"layout_seed": 5})
+        total, paper = 0.0, 0.0
+        for _ in range(30):
+            _, r, terminated, truncated, info = env.step(np.array([0.5, 0.3]))
+            total, paper = total + r, paper + info["paper_reward"]
+            if terminated or truncated:
+                break
+        rewards[k] = (total, paper, env.start_distance - env.raw_observation().goal_distance)
+        env.close()
+    assert rewards[0.0][0] == pytest.approx(rewards[0.0][1])
+    total, paper, progress = rewards[10.0]
+    assert total - paper == pytest.approx(10.0 * progress, abs=1e-6)
+
+
 def test_step_limit_scales_with_far_goals() -> None:
     assert step_limit(3.0) == 250
     assert step_limit(8.0) == 320
@@ -137,7 +155,8 @@ def _train_args(tmp_path, *more: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
     train.build_parser(parser)
     argv = ["--steps", "300", "--seed", "3", "--out", str(tmp_path), "--learning-starts", "100",
-            "--batch-size", "32", "--eval-every", "150", "--eval-episodes", "2"]
+            "--batch-size", "32", "--eval-every", "150", "--eval-episodes", "2", "--warmup", "reactive",
+            "--warmup-steps", "150", "--shaping", "10"]
     return parser.parse_args(argv + list(more))
 
 
@@ -191,4 +210,5 @@ def test_shipped_weights_pass_a_short_evaluation(tmp_path) -> None:
     out = tmp_path / "eval.json"
     assert rtd3_eval.main(parser.parse_args(["--episodes", "30", "--seed", "7", "--json", str(out)])) == 0
     result = json.loads(out.read_text())
-    assert result["episodes"] == 30 and result["success_rate"] >= 0.9
+    # a regression guard below the measured 90.5 % over 200 episodes (docs/policy.md)
+    assert result["episodes"] == 30 and result["success_rate"] >= 0.8 and result["collision_rate"] <= 0.1
