@@ -1,0 +1,286 @@
+"""The paper's graph network for goal allocation, with a head that scores pairs instead of a fixed 3x2.
+
+Graph: one node per robot, goal and dock. Node features: position / (arena / 2), heading (cos,
+sin; robots only), the robot's energy budget and state of charge, and the node type. Edges join
+robots to goals, goals to docks and robots to docks, weighted by exp(-energy of that leg), so that
+a node listens most to what is cheap to reach. Energies are divided by `energy_scale` (one arena
+side with a quarter turn under the model), which makes the network indifferent to the model's units.
+
+Layers as in the paper: GCNConv(-> 128), ReLU, GCNConv(-> 64), ReLU, dropout 0.5; Xavier-uniform
+init. The paper's linear head gives 3 robots x (goal, home); here two small heads score pairs from
+the node embeddings plus the pair's own energy features, so one network serves any team size:
+
+- robot-goal: how good goal j is for robot i (first leg, best whole journey, battery slack);
+- goal-dock: how good dock k is after goal j for the robot that arrives there (the second leg with
+  its arrival heading, battery slack).
+
+Decoding: the Hungarian method on the robot-goal scores gives each robot a goal; on the goal-dock
+scores of the chosen goals, a dock; then `repair` moves goals and docks only while that reduces
+the number of stranded robots. With fewer goals than robots, each robot also gets a virtual goal at
+its own position (no goal: straight to a dock), taken only once the real goals are all taken.
+
+Decentralized execution: `node_layer` computes one node's next-layer features from its neighbours'
+current ones (with their edge weights and degrees); `embed` is the same computation for every node
+at once, and the tests check that the two agree.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+from torch import Tensor, nn
+from torch_geometric.nn import GCNConv
+
+from allocator.energy import EnergyModel, Leg
+from allocator.problem import Costs, Instance, Plan
+
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "gnn.pt"
+NODE_FEATURES = 9   # x, y, cos yaw, sin yaw, budget, soc, is_robot, is_goal, is_dock
+RG_FEATURES = 4     # first leg, best journey, slack after it, stranded by every journey
+GD_FEATURES = 3     # second leg, slack after the journey, stranded
+HIDDEN = (128, 64)
+BUDGET_CLIP = 4.0   # budgets above 4 reference journeys all read as "plenty"
+SLACK_CLIP = 2.0
+NO_GOAL = 1e6       # score penalty of a virtual goal: real goals are taken first
+
+
+def energy_scale(model: EnergyModel, arena: float) -> float:
+    """Energy of one reference leg (an arena side after a quarter turn): what energies are divided by."""
+    return model.leg(Leg(arena, math.pi / 2))
+
+
+@dataclass
+class Graph:
+    """A batch of B same-size instances: node features of all B graphs stacked, their edges, and the
+    pair features the heads read. N robots, M goals (virtual ones included), D docks per instance."""
+
+    x: Tensor             # (B * (N + M + D), NODE_FEATURES)
+    edge_index: Tensor    # (2, E)
+    edge_weight: Tensor   # (E,)
+    rg: Tensor            # (B, N, M, RG_FEATURES)
+    gd: Tensor            # (B, N, M, D, GD_FEATURES)
+    sizes: tuple[int, int, int, int]
+
+    @property
+    def nodes_per_graph(self) -> int:
+        return sum(self.sizes[1:])
+
+
+@dataclass(frozen=True)
+class Encoded:
+    """One instance's arrays for a `Graph`, with its (normalised) journey energies and budgets."""
+
+    x: np.ndarray         # (N + M + D, NODE_FEATURES)
+    weights: np.ndarray   # edge weights in `template_edges` order (one direction)
+    rg: np.ndarray
+    gd: np.ndarray
+    journey: np.ndarray   # (N, M, D) / scale
+    budget: np.ndarray    # (N,) / scale
+
+
+def encode(instance: Instance, model: EnergyModel, costs: Costs) -> Encoded:
+    """Features of one instance (whose goals may include virtual ones) under `model`; `costs` are its
+    `Costs.of(instance, model)`."""
+    scale = energy_scale(model, instance.arena)
+    n, m, d = len(instance.robots), len(instance.goals), len(instance.docks)
+    first, journey, direct = costs.first / scale, costs.journey / scale, costs.direct / scale
+    budget = costs.budget / scale
+    half = instance.arena / 2
+    x = np.zeros((n + m + d, NODE_FEATURES))
+    x[:n, :2] = instance.robots[:, :2] / half
+    x[:n, 2], x[:n, 3] = np.cos(instance.robots[:, 2]), np.sin(instance.robots[:, 2])
+    x[:n, 4] = np.clip(budget, -1.0, BUDGET_CLIP) / BUDGET_CLIP
+    x[:n, 5] = instance.robots[:, 3]
+    x[n:n + m, :2] = instance.goals / half
+    x[n + m:, :2] = instance.docks / half
+    x[:n, 6], x[n:n + m, 7], x[n + m:, 8] = 1.0, 1.0, 1.0
+    gd_straight = model.per_m * np.hypot(*(instance.goals[:, None, :] - instance.docks[None, :, :]).transpose(2, 0, 1))
+    gd_straight = gd_straight / model.distance_scale / scale
+    weights = np.exp(-np.concatenate([first.ravel(), gd_straight.ravel(), direct.ravel()]))
+    best = journey.min(axis=2)
+    rg = np.stack([first, best, np.clip(budget[:, None] - best, -SLACK_CLIP, SLACK_CLIP),
+                   (best > budget[:, None]).astype(float)], axis=-1)
+    gd = np.stack([journey - first[..., None], np.clip(budget[:, None, None] - journey, -SLACK_CLIP, SLACK_CLIP),
+                   (journey > budget[:, None, None]).astype(float)], axis=-1)
+    return Encoded(x, weights, rg, gd, journey, budget)
+
+
+def template_edges(n: int, m: int, d: int) -> np.ndarray:
+    """Directed edges robot->goal, goal->dock, robot->dock of one graph, (2, E), in `encode`'s weight order."""
+    i, j = np.indices((n, m)).reshape(2, -1)
+    g, k = np.indices((m, d)).reshape(2, -1)
+    r, q = np.indices((n, d)).reshape(2, -1)
+    return np.stack([np.r_[i, n + g, r], np.r_[n + j, n + m + k, n + m + q]])
+
+
+def batch(items: list[Encoded]) -> Graph:
+    """Stack same-size encodings into one `Graph` (edges in both directions)."""
+    b = len(items)
+    n, m, d = items[0].journey.shape
+    per = n + m + d
+    one = template_edges(n, m, d)
+    both = np.concatenate([one, one[::-1]], axis=1)
+    edges = (both[None] + per * np.arange(b)[:, None, None]).transpose(1, 0, 2).reshape(2, -1)
+    w = np.concatenate([np.r_[e.weights, e.weights] for e in items])
+    f32 = torch.float32
+    return Graph(torch.as_tensor(np.concatenate([e.x for e in items]), dtype=f32),
+                 torch.as_tensor(edges, dtype=torch.long), torch.as_tensor(w, dtype=f32),
+                 torch.as_tensor(np.stack([e.rg for e in items]), dtype=f32),
+                 torch.as_tensor(np.stack([e.gd for e in items]), dtype=f32), (b, n, m, d))
+
+
+def _head(inputs: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inputs, 64), nn.ReLU(), nn.Linear(64, 1))
+
+
+class AllocatorGNN(nn.Module):
+    """GCNConv(->128) ReLU, GCNConv(->64) ReLU, dropout 0.5; pair heads robot-goal and goal-dock."""
+
+    def __init__(self, dropout: float = 0.5) -> None:
+        super().__init__()
+        self.convs = nn.ModuleList([GCNConv(NODE_FEATURES, HIDDEN[0]), GCNConv(HIDDEN[0], HIDDEN[1])])
+        self.dropout = nn.Dropout(dropout)
+        self.rg_head = _head(2 * HIDDEN[1] + RG_FEATURES)
+        self.gd_head = _head(2 * HIDDEN[1] + GD_FEATURES)
+        for module in self.modules():
+            if isinstance(module, (nn.Linear, GCNConv)):
+                weight = module.lin.weight if isinstance(module, GCNConv) else module.weight
+                nn.init.xavier_uniform_(weight)
+                nn.init.zeros_(module.bias)
+
+    def embed(self, graph: Graph) -> Tensor:
+        """Node embeddings (B * nodes, 64): both graph layers on every node at once."""
+        h = graph.x
+        for conv in self.convs:
+            h = torch.relu(conv(h, graph.edge_index, graph.edge_weight))
+        return self.dropout(h)
+
+    def node_layer(self, layer: int, x_self: Tensor, x_neighbours: Tensor, w_neighbours: Tensor,
+                   deg_neighbours: Tensor) -> Tensor:
+        """One node's features after graph layer `layer` (0 or 1), from its own and its neighbours'
+        features before it: what an agent computes for its node in each exchange round. `w_neighbours`
+        are the weights of the edges to the neighbours and `deg_neighbours` their `degree`s."""
+        conv = self.convs[layer]
+        deg_self = degree(w_neighbours)
+        norm = w_neighbours / torch.sqrt(deg_self * deg_neighbours)
+        out = conv.lin(x_self) / deg_self + norm @ conv.lin(x_neighbours) + conv.bias
+        return torch.relu(out)
+
+    def scores(self, graph: Graph, h: Tensor) -> tuple[Tensor, Tensor]:
+        """Robot-goal scores (B, N, M) and goal-dock scores (B, N, M, D) for the robot arriving at
+        each goal: higher is better."""
+        b, n, m, d = graph.sizes
+        h = h.view(b, n + m + d, -1)
+        robots, goals, docks = h[:, :n], h[:, n:n + m], h[:, n + m:]
+        pair_rg = torch.cat([robots[:, :, None].expand(-1, -1, m, -1), goals[:, None].expand(-1, n, -1, -1),
+                             graph.rg], dim=-1)
+        pair_gd = torch.cat([goals[:, None, :, None].expand(-1, n, -1, d, -1),
+                             docks[:, None, None].expand(-1, n, m, -1, -1), graph.gd], dim=-1)
+        return self.rg_head(pair_rg).squeeze(-1), self.gd_head(pair_gd).squeeze(-1)
+
+    def forward(self, graph: Graph) -> tuple[Tensor, Tensor]:
+        return self.scores(graph, self.embed(graph))
+
+
+def degree(w_neighbours: Tensor) -> Tensor:
+    """A node's GCN degree: 1 (its self-loop) plus the weights of its edges."""
+    return 1.0 + w_neighbours.sum()
+
+
+def with_virtual_goals(instance: Instance) -> Instance:
+    """With fewer goals than robots, one virtual goal per robot at its own position is appended."""
+    if instance.n_goals >= instance.n_robots:
+        return instance
+    goals = np.vstack([instance.goals, instance.robots[:, :2]])
+    return Instance(instance.robots, goals, instance.docks, instance.arena, instance.margin_wh)
+
+
+def decode(s_rg: np.ndarray, s_gd: np.ndarray, n_goals: int) -> tuple[np.ndarray, np.ndarray]:
+    """Goal column and dock per robot: Hungarian on the robot-goal scores, then on the goal-dock scores
+    of the chosen goals. Columns from `n_goals` on are virtual goals, robot i's at `n_goals + i`."""
+    n = s_rg.shape[0]
+    s = s_rg.astype(np.float64).copy()
+    if s.shape[1] > n_goals:
+        virtual = s[:, n_goals:]
+        virtual[~np.eye(n, dtype=bool)] = -2 * NO_GOAL
+        virtual[np.eye(n, dtype=bool)] -= NO_GOAL
+    _, goal = linear_sum_assignment(-s)
+    _, dock = linear_sum_assignment(-s_gd[np.arange(n), goal])
+    return goal, dock
+
+
+def repair(table: np.ndarray, budget: np.ndarray, goal: np.ndarray, dock: np.ndarray,
+           n_goals: int) -> tuple[np.ndarray, np.ndarray]:
+    """Move goals and docks (swap with another robot, or take a free one) while a move reduces the
+    number of stranded robots; among such moves the one with least energy. `table` holds the journey
+    energies (N, M, D), virtual goals included."""
+    n, cols, d = table.shape
+    goal, dock = goal.copy(), dock.copy()
+    robots = np.arange(n)
+
+    def key(g: np.ndarray, k: np.ndarray) -> tuple[int, float]:
+        e = table[robots, g, k]
+        return int((e > budget).sum()), float(e.sum())
+
+    current = key(goal, dock)
+    while current[0] > 0:
+        best, move = current, None
+        for i in np.flatnonzero(table[robots, goal, dock] > budget):
+            free_goals = [c for c in range(n_goals) if c not in goal]
+            free_docks = [k for k in range(d) if k not in dock]
+            candidates = []
+            for other in range(n):
+                if other != i:
+                    candidates += [(_swap(goal, i, other), dock), (goal, _swap(dock, i, other))]
+            candidates += [(_put(goal, i, c), dock) for c in free_goals if goal[i] < n_goals]
+            candidates += [(goal, _put(dock, i, c)) for c in free_docks]
+            for g, k in candidates:
+                if _legal(g, n_goals, cols) and (score := key(g, k)) < best:
+                    best, move = score, (g, k)
+        if move is None:
+            break
+        (goal, dock), current = move, best
+    return goal, dock
+
+
+def _swap(a: np.ndarray, i: int, j: int) -> np.ndarray:
+    out = a.copy()
+    out[[i, j]] = out[[j, i]]
+    return out
+
+
+def _put(a: np.ndarray, i: int, value: int) -> np.ndarray:
+    out = a.copy()
+    out[i] = value
+    return out
+
+
+def _legal(goal: np.ndarray, n_goals: int, cols: int) -> bool:
+    """A robot may hold only a real goal or its own virtual one."""
+    return all(c < n_goals or c == n_goals + i for i, c in enumerate(goal)) if cols > n_goals else True
+
+
+class GNNAllocator:
+    """The trained network as an `Allocator`: encode, score, decode, repair."""
+
+    name = "gnn"
+
+    def __init__(self, weights: Path = WEIGHTS, net: AllocatorGNN | None = None) -> None:
+        if net is None:
+            net = AllocatorGNN()
+            net.load_state_dict(torch.load(weights, map_location="cpu", weights_only=True))
+        self.net = net.eval()
+
+    def allocate(self, instance: Instance, model: EnergyModel) -> Plan:
+        full = with_virtual_goals(instance)
+        costs = Costs.of(full, model)
+        with torch.no_grad():
+            s_rg, s_gd = self.net(batch([encode(full, model, costs)]))
+        goal, dock = decode(s_rg[0].numpy(), s_gd[0].numpy(), instance.n_goals)
+        goal, dock = repair(costs.journey, costs.budget, goal, dock, instance.n_goals)
+        return Plan(tuple(None if g >= instance.n_goals else int(g) for g in goal), tuple(int(k) for k in dock))
