@@ -129,7 +129,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
                         help=f"energy models to draw instances from: {', '.join(MODELS)}, random")
     parser.add_argument("--strand-penalty", type=float, default=10.0, help="weight of the expected stranding")
     parser.add_argument("--supervised", type=float, default=0.0, help="weight of the cross-entropy to the optimum")
-    parser.add_argument("--val-every", type=int, default=250)
+    parser.add_argument("--val-every", type=int, default=250, help="steps between validations")
+    parser.add_argument("--val-instances", type=int, default=40,
+                        help="validation instances per team size (3 and 5 robots) and model (fitted, paper)")
     parser.add_argument("--out", type=Path, default=WEIGHTS)
     parser.add_argument("--plot", type=Path, default=WEIGHTS.with_name("gnn_loss.png"))
     parser.add_argument("--quiet", action="store_true")
@@ -151,7 +153,7 @@ def main(args: argparse.Namespace) -> int:
     optimal = OptimalAllocator()
     for name in ("fitted", "paper"):
         model = base[name]
-        insts = [random_instance(val_rng, n, n) for n in (3, 5) for _ in range(40)]
+        insts = [random_instance(val_rng, n, n) for n in (3, 5) for _ in range(args.val_instances)]
         val_sets.append(([(i, Costs.of(i, model).energy(optimal.allocate(i, model))) for i in insts], model))
     label_s = time.perf_counter() - t0
 
