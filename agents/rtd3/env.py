@@ -13,7 +13,7 @@ sees only the front half, so contact still counts as a collision behind it).
 of Ng, Harada and Russell (1999) with Phi = -k * distance, taken undiscounted. Undiscounted, its
 sum over an episode is k * (start distance - end distance), so the robot hears at once which way
 the goal is. (The exactly invariant discounted form, gamma * Phi(s') - Phi(s), pays k(1 - gamma)d
-per tick for standing still far away, and in tests here the policy learned to stand still.)
+per tick for standing still far away, and in trial runs here the policy learned to stand still.)
 Off (k = 0) by default: the reward is then exactly the paper's.
 
 Step limit: 250 ticks, raised for far goals to twice the straight-line driving time so that an
