@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -24,7 +23,6 @@ from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
 from world.robot import OMEGA_MAX, V_MAX
 
-log = logging.getLogger(__name__)
 
 #: obs vector -> action in [-1, 1]^2; a fresh one per robot and episode (controllers may keep state).
 Controller = Callable[[np.ndarray], np.ndarray]
