@@ -48,18 +48,18 @@ def make_policy(name: str, weights: str | None = None) -> Policy:
 
 
 class Watchdog:
-    """Trips when no scan has arrived for `timeout` seconds of wall time."""
+    """Trips when scans that were flowing have stopped for `timeout` seconds of wall time."""
 
     def __init__(self, timeout: float) -> None:
         self.timeout = timeout
-        self.last = time.monotonic()
+        self.last: float | None = None  # armed by the first scan: before it there is nothing to stop
 
     def feed(self) -> None:
         self.last = time.monotonic()
 
     @property
     def tripped(self) -> bool:
-        return time.monotonic() - self.last > self.timeout
+        return self.last is not None and time.monotonic() - self.last > self.timeout
 
 
 class Agent:
