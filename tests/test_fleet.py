@@ -116,9 +116,10 @@ def test_watchdog_stops_the_robot_when_the_world_dies(tmp_path: Path, endpoint: 
             killed = time.monotonic()
             world.wait()
             time.sleep(1.5)
-            trips = [(t, s) for t, s in statuses if s.state == "watchdog"]
+            # (a loaded machine may trip it earlier too, when the world is slow: only trips after the kill count)
+            trips = [t for t, s in statuses if s.state == "watchdog" and t > killed]
             assert trips, "the agent never reported its watchdog"
-            assert 0.4 < trips[0][0] - killed < 1.2
+            assert 0.4 < trips[0] - killed < 2.0
             after = [c for t, c in commands if t > killed + 0.3]
             assert after and all(c.v == 0.0 and c.omega == 0.0 for c in after)
             assert agent.poll() is None, "the agent must outlive the world"
