@@ -14,14 +14,17 @@ the node embeddings plus the pair's own energy features, so one network serves a
 - goal-dock: how good dock k is after goal j for the robot that arrives there (the second leg with
   its arrival heading, battery slack).
 
-Decoding: the Hungarian method on the robot-goal scores gives each robot a goal; on the goal-dock
-scores of the chosen goals, a dock; then `repair` moves goals and docks only while that reduces
-the number of stranded robots. With fewer goals than robots, each robot also gets a virtual goal at
+Decoding (`decode`): the Hungarian method on the robot-goal scores gives each robot a goal; on the
+goal-dock scores of the chosen goals, a dock; then goals and docks are re-chosen in turn while the
+total score grows. Only then the energy model is consulted: `repair` moves goals and docks only
+while that reduces the number of stranded robots. With fewer goals than robots, each robot also gets a virtual goal at
 its own position (no goal: straight to a dock), taken only once the real goals are all taken.
 
 Decentralized execution: `node_layer` computes one node's next-layer features from its neighbours'
 current ones (with their edge weights and degrees); `embed` is the same computation for every node
-at once, and the tests check that the two agree.
+at once, and the tests check that the two agree. Goal and dock nodes have only robots, goals and
+docks as neighbours, so an agent that has every robot's features of a layer can compute all goal and
+dock nodes of the next one itself; each robot then scores its own row with `pair_scores`.
 """
 
 from __future__ import annotations
@@ -176,11 +179,16 @@ class AllocatorGNN(nn.Module):
         each goal: higher is better."""
         b, n, m, d = graph.sizes
         h = h.view(b, n + m + d, -1)
-        robots, goals, docks = h[:, :n], h[:, n:n + m], h[:, n + m:]
-        pair_rg = torch.cat([robots[:, :, None].expand(-1, -1, m, -1), goals[:, None].expand(-1, n, -1, -1),
-                             graph.rg], dim=-1)
+        return self.pair_scores(h[:, :n], h[:, n:n + m], h[:, n + m:], graph.rg, graph.gd)
+
+    def pair_scores(self, robots: Tensor, goals: Tensor, docks: Tensor, rg: Tensor,
+                    gd: Tensor) -> tuple[Tensor, Tensor]:
+        """The heads on embeddings of robots (B, N, 64), goals (B, M, 64) and docks (B, D, 64) with
+        their pair features: a robot scores its own row with N = 1."""
+        n, m, d = robots.shape[1], goals.shape[1], docks.shape[1]
+        pair_rg = torch.cat([robots[:, :, None].expand(-1, -1, m, -1), goals[:, None].expand(-1, n, -1, -1), rg], -1)
         pair_gd = torch.cat([goals[:, None, :, None].expand(-1, n, -1, d, -1),
-                             docks[:, None, None].expand(-1, n, m, -1, -1), graph.gd], dim=-1)
+                             docks[:, None, None].expand(-1, n, m, -1, -1), gd], dim=-1)
         return self.rg_head(pair_rg).squeeze(-1), self.gd_head(pair_gd).squeeze(-1)
 
     def forward(self, graph: Graph) -> tuple[Tensor, Tensor]:
@@ -200,17 +208,28 @@ def with_virtual_goals(instance: Instance) -> Instance:
     return Instance(instance.robots, goals, instance.docks, instance.arena, instance.margin_wh)
 
 
-def decode(s_rg: np.ndarray, s_gd: np.ndarray, n_goals: int) -> tuple[np.ndarray, np.ndarray]:
-    """Goal column and dock per robot: Hungarian on the robot-goal scores, then on the goal-dock scores
-    of the chosen goals. Columns from `n_goals` on are virtual goals, robot i's at `n_goals + i`."""
+def decode(s_rg: np.ndarray, s_gd: np.ndarray, n_goals: int, rounds: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """Goal column and dock per robot from the scores. The Hungarian method on the robot-goal scores
+    gives the goals, then on the goal-dock scores of the chosen goals the docks; then, while the total
+    score (robot-goal plus goal-dock) grows, goals again given the docks and docks given the goals.
+    Columns from `n_goals` on are virtual goals, robot i's at `n_goals + i`."""
     n = s_rg.shape[0]
+    robots = np.arange(n)
     s = s_rg.astype(np.float64).copy()
     if s.shape[1] > n_goals:
         virtual = s[:, n_goals:]
         virtual[~np.eye(n, dtype=bool)] = -2 * NO_GOAL
         virtual[np.eye(n, dtype=bool)] -= NO_GOAL
     _, goal = linear_sum_assignment(-s)
-    _, dock = linear_sum_assignment(-s_gd[np.arange(n), goal])
+    _, dock = linear_sum_assignment(-s_gd[robots, goal])
+    total = (s[robots, goal] + s_gd[robots, goal, dock]).sum()
+    for _ in range(rounds):
+        _, new_goal = linear_sum_assignment(-(s + s_gd[robots, :, dock]))
+        _, new_dock = linear_sum_assignment(-s_gd[robots, new_goal])
+        new_total = (s[robots, new_goal] + s_gd[robots, new_goal, new_dock]).sum()
+        if new_total <= total + 1e-9:
+            break
+        goal, dock, total = new_goal, new_dock, new_total
     return goal, dock
 
 

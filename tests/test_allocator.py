@@ -135,6 +135,12 @@ def test_node_layer_reproduces_the_full_forward_pass() -> None:
             h = torch.stack([net.node_layer(layer, h[u], h[src[dst == u]], w[dst == u], deg[src[dst == u]])
                              for u in range(len(h))])
         assert torch.allclose(h, net.embed(graph), atol=1e-5)
+        s_rg, s_gd = net.scores(graph, h)
+        n, m = inst.n_robots, inst.n_goals
+        goals, docks = h[n:n + m][None], h[n + m:][None]
+        for i in range(n):  # each robot scores its own row from the shared embeddings
+            row_rg, row_gd = net.pair_scores(h[i][None, None], goals, docks, graph.rg[:, i:i + 1], graph.gd[:, i:i + 1])
+            assert torch.allclose(row_rg[0, 0], s_rg[0, i], atol=1e-5) and torch.allclose(row_gd[0, 0], s_gd[0, i], atol=1e-5)
 
 
 def test_shipped_gnn_is_close_to_the_optimum() -> None:
