@@ -17,8 +17,9 @@ the node embeddings plus the pair's own energy features, so one network serves a
 Decoding (`decode`): the Hungarian method on the robot-goal scores gives each robot a goal; on the
 goal-dock scores of the chosen goals, a dock; then goals and docks are re-chosen in turn while the
 total score grows. Only then the energy model is consulted: `repair` moves goals and docks only
-while that reduces the number of stranded robots. With fewer goals than robots, each robot also gets a virtual goal at
-its own position (no goal: straight to a dock), taken only once the real goals are all taken.
+while that reduces the number of stranded robots. With fewer goals than robots, each robot also
+gets a virtual goal at its own position (no goal: straight to a dock), taken only once the real
+goals are all taken.
 
 Decentralized execution: `node_layer` computes one node's next-layer features from its neighbours'
 current ones (with their edge weights and degrees); `embed` is the same computation for every node
@@ -67,11 +68,7 @@ class Graph:
     edge_weight: Tensor   # (E,)
     rg: Tensor            # (B, N, M, RG_FEATURES)
     gd: Tensor            # (B, N, M, D, GD_FEATURES)
-    sizes: tuple[int, int, int, int]
-
-    @property
-    def nodes_per_graph(self) -> int:
-        return sum(self.sizes[1:])
+    sizes: tuple[int, int, int, int]   # B, N, M, D
 
 
 @dataclass(frozen=True)

@@ -139,8 +139,10 @@ def test_node_layer_reproduces_the_full_forward_pass() -> None:
         n, m = inst.n_robots, inst.n_goals
         goals, docks = h[n:n + m][None], h[n + m:][None]
         for i in range(n):  # each robot scores its own row from the shared embeddings
-            row_rg, row_gd = net.pair_scores(h[i][None, None], goals, docks, graph.rg[:, i:i + 1], graph.gd[:, i:i + 1])
-            assert torch.allclose(row_rg[0, 0], s_rg[0, i], atol=1e-5) and torch.allclose(row_gd[0, 0], s_gd[0, i], atol=1e-5)
+            row_rg, row_gd = net.pair_scores(h[i][None, None], goals, docks, graph.rg[:, i:i + 1],
+                                             graph.gd[:, i:i + 1])
+            assert torch.allclose(row_rg[0, 0], s_rg[0, i], atol=1e-5)
+            assert torch.allclose(row_gd[0, 0], s_gd[0, i], atol=1e-5)
 
 
 def test_shipped_gnn_is_close_to_the_optimum() -> None:
@@ -172,10 +174,11 @@ def test_eval_command_writes_every_method(tmp_path, capsys) -> None:
 
 def test_train_command_writes_weights_and_a_plot(tmp_path) -> None:
     weights = tmp_path / "gnn.pt"
-    assert dream(["train", "allocator", "--steps", "4", "--instances", "4", "--batch-size", "4", "--val-every", "2", "--val-instances", "3",
-                  "--robots", "2,3", "--extra-goals", "0", "--out", str(weights), "--plot", str(tmp_path / "loss.png"),
-                  "--quiet"]) == 0
+    assert dream(["train", "allocator", "--steps", "4", "--instances", "4", "--batch-size", "4", "--val-every", "2",
+                  "--val-instances", "3", "--robots", "2,3", "--extra-goals", "0", "--out", str(weights),
+                  "--plot", str(tmp_path / "loss.png"), "--quiet"]) == 0
     assert (tmp_path / "loss.png").stat().st_size > 0
-    assert json.loads(weights.with_suffix(".json").read_text())["seed"] == 0
-    GNNAllocator(weights).allocate(random_instance(0, 3), FITTED)
-    assert math.isfinite(json.loads(weights.with_suffix(".json").read_text())["best_val_gap"])
+    meta = json.loads(weights.with_suffix(".json").read_text())
+    assert meta["seed"] == 0 and math.isfinite(meta["best_val_gap"]) and meta["command"].startswith("dream train")
+    inst = random_instance(0, 3)
+    GNNAllocator(weights).allocate(inst, FITTED).check(inst)
