@@ -108,18 +108,19 @@ def run(args: argparse.Namespace) -> dict:
             "agent_startup_s": [r["processes"]["agent_startup_s"]["p50"] for r in runs],
         }
     results["realtime"] = {}
-    for robots, arena in ((16, 15), (32, 20)):
-        print(f"realtime {robots} agents ...", file=sys.stderr)
-        r = fleet(tmp, "--robots", str(robots), "--arena", str(arena), "--clock", "realtime",
-                  "--max-sim-time", str(args.realtime_s))
-        results["realtime"][robots] = {
-            "ticks": r["world"]["ticks"], "late_ticks": r["world"]["late_ticks"],
-            "late_share": r["world"]["late_ticks"] / max(1, r["world"]["ticks"]),
-            "tick_p99_ms": r["world"]["tick_ms"]["p99"],
-            "scan_to_command_ms": r["world"]["scan_to_command_ms"],
-            "agent_rss_mb": r["processes"]["agent_rss_mb"]["p50"],
-            "agent_startup_s": r["processes"]["agent_startup_s"],
-        }
+    for model in ("dfn", "spm"):  # the battery model is most of an agent's work per tick
+        for robots, arena in ((16, 15), (32, 20)):
+            print(f"realtime {robots} agents, {model} batteries ...", file=sys.stderr)
+            r = fleet(tmp, "--robots", str(robots), "--arena", str(arena), "--clock", "realtime",
+                      "--battery-model", model, "--max-sim-time", str(args.realtime_s))
+            results["realtime"][f"{robots} ({model})"] = {
+                "ticks": r["world"]["ticks"], "late_ticks": r["world"]["late_ticks"],
+                "late_share": r["world"]["late_ticks"] / max(1, r["world"]["ticks"]),
+                "tick_p99_ms": r["world"]["tick_ms"]["p99"],
+                "scan_to_command_ms": r["world"]["scan_to_command_ms"],
+                "agent_rss_mb": r["processes"]["agent_rss_mb"]["p50"],
+                "agent_startup_s": r["processes"]["agent_startup_s"],
+            }
     return results
 
 
@@ -147,9 +148,9 @@ def markdown(r: dict) -> str:
     for n, v in r["lockstep"].items():
         lines.append(f"| {n} | {spread(v['speed'])} | {sum(v['complete'])}/{len(v['complete'])} | "
                      f"{spread(v['agent_rss_mb'])} | {spread(v['agent_startup_s'])} |")
-    lines += ["", "Target: at least 5x real time for 3 robots.", "",
+    lines += ["", "Target: at least 5x real time for 3 robots. Every agent steps a DFN battery each tick.", "",
               "### Real time (10 Hz)", "",
-              "| agents | ticks | late ticks | late share | world tick p99 ms | scan -> command p99 ms | agent RSS MB | agent start-up s p50 / p99 |",
+              "| agents (batteries) | ticks | late ticks | late share | world tick p99 ms | scan -> command p99 ms | agent RSS MB | agent start-up s p50 / p99 |",
               "|---|---|---|---|---|---|---|---|"]
     for n, v in r["realtime"].items():
         lines.append(f"| {n} | {v['ticks']} | {v['late_ticks']} | {100 * v['late_share']:.2f} % | {v['tick_p99_ms']:.1f} | "
