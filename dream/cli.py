@@ -46,6 +46,15 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
 }
 
 
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Show defaults, except the empty ones (None, False) that only add noise."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default in (None, False):
+            return action.help or ""
+        return super()._get_help_string(action) or ""
+
+
 def _listing(table: dict, prefix: str) -> str:
     rows = []
     for name, entry in table.items():
@@ -79,8 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=os.environ.get("DREAM_LOG", "INFO"),
                         format=f"%(asctime)s dream {name} %(levelname)s %(message)s", stream=sys.stderr)
     module = importlib.import_module(module_name)
-    parser = argparse.ArgumentParser(prog=f"dream {name}", description=text,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser = argparse.ArgumentParser(prog=f"dream {name}", description=text, formatter_class=_Formatter)
     module.build_parser(parser)
     return int(module.main(parser.parse_args(rest)) or 0)
 
