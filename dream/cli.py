@@ -50,7 +50,7 @@ class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
     """Show defaults, except the empty ones (None, False) that only add noise."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
-        if action.default in (None, False):
+        if action.default is None or action.default is False:  # (not 0: a seed of 0 is a default)
             return action.help or ""
         return super()._get_help_string(action) or ""
 
