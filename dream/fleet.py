@@ -243,8 +243,8 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
     world = json.loads(world_report.extra) if world_report else {"per_robot": [], "sim_time_s": monitor.sim_time}
     by_id = {r["id"]: r for r in world["per_robot"]}
     log_info = read_stream(cfg.out) if cfg.out.exists() else None
-    logged = log_info.messages if log_info else 0
-    channels = len(log_info.channels) if log_info else 0
+    logged = log_info.wire_messages if log_info else 0  # raw channels: what was published
+    channels = log_info.wire_channels if log_info else 0
     per_robot = []
     for k in range(cfg.robots):
         task = monitor.tasks.get(k)

@@ -1,4 +1,8 @@
-"""`dream log info PATH.mcap`: channels, schemas, counts, time span, and whether the file is complete."""
+"""`dream log info PATH.mcap`: channels, schemas, counts, time span, and whether the file is complete.
+
+Raw wire channels (msgpack, schemaless: the message type travels in each message) are counted
+apart from the channels derived for Foxglove, whose schema names are printed beside them.
+"""
 
 from __future__ import annotations
 
@@ -13,16 +17,19 @@ from logs.stream import LogInfo, read_stream
 def print_info(info: LogInfo) -> None:
     status = "complete" if info.complete else f"INCOMPLETE (no footer{': ' + info.error if info.error else ''})"
     print(f"{info.path}: {status}")
-    print(f"{info.messages} messages in {len(info.channels)} channels over {info.duration_s:.1f} s")
+    print(f"{info.messages} messages in {len(info.channels)} channels over {info.duration_s:.1f} s: "
+          f"{info.wire_messages} raw in {info.wire_channels} wire channels, "
+          f"{info.messages - info.wire_messages} derived for Foxglove")
     width = max((len(c.topic) for c in info.channels.values()), default=5)
     print(f"{'channel':<{width}}  {'messages':>8}  {'encoding':<9} schema")
-    for c in sorted(info.channels.values(), key=lambda c: c.topic):
+    for c in sorted(info.channels.values(), key=lambda c: (not c.wire, c.topic)):
         print(f"{c.topic:<{width}}  {c.messages:>8}  {c.encoding:<9} {c.schema or '-'}")
 
 
 def as_json(info: LogInfo) -> dict:
     return {"path": info.path, "complete": info.complete, "error": info.error, "messages": info.messages,
-            "duration_s": info.duration_s,
+            "wire_messages": info.wire_messages, "wire_channels": info.wire_channels,
+            "duration_s": info.duration_s, "metadata": info.metadata,
             "channels": [c.__dict__ for c in sorted(info.channels.values(), key=lambda c: c.topic)]}
 
 

@@ -2,6 +2,9 @@
 
 Both read the file as a stream, record by record, so they work on a file whose writer was killed
 (no footer, a torn last chunk): everything up to the damage is read.
+
+A run's file holds two kinds of channels: the raw wire channels (msgpack, what the processes
+published: the counts that `dream run` checks) and the channels derived for Foxglove.
 """
 
 from __future__ import annotations
@@ -10,9 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Schema
+from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+
+WIRE_ENCODING = "msgpack"
 
 
 @dataclass
@@ -21,6 +26,11 @@ class ChannelInfo:
     encoding: str
     schema: str
     messages: int = 0
+
+    @property
+    def wire(self) -> bool:
+        """A raw channel: the exact bytes a process published."""
+        return self.encoding == WIRE_ENCODING
 
 
 @dataclass
@@ -32,6 +42,15 @@ class LogInfo:
     start_ns: int | None = None
     end_ns: int | None = None
     channels: dict[int, ChannelInfo] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    @property
+    def wire_messages(self) -> int:
+        return sum(c.messages for c in self.channels.values() if c.wire)
+
+    @property
+    def wire_channels(self) -> int:
+        return sum(c.wire for c in self.channels.values())
 
     @property
     def duration_s(self) -> float:
@@ -62,6 +81,8 @@ def read_stream(path: Path, on_message=None) -> LogInfo:
                     if on_message:
                         channel = channels[record.channel_id]
                         on_message(schemas.get(channel.schema_id), channel, record)
+                elif isinstance(record, Metadata):
+                    info.metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Footer):
                     info.complete = True
         except (McapError, EOFError, ValueError, KeyError) as err:  # a torn tail: stop at the damage
@@ -90,5 +111,7 @@ def recover(broken: Path, fixed: Path) -> LogInfo:
             writer.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
 
         info = read_stream(broken, copy)
+        for name, data in info.metadata.items():
+            writer.add_metadata(name, data)
         writer.finish()
     return info

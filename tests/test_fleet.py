@@ -44,9 +44,10 @@ def check_log(path: Path, keys: Keys, robots: int, expected: int) -> None:
         reader = make_reader(f)
         summary = reader.get_summary()
         assert summary is not None, "the MCAP file is not complete"
-        topics = [c.topic for c in summary.channels.values()]
-        counts = summary.statistics.channel_message_counts
-        messages = list(reader.iter_messages())
+        wire = {i: c for i, c in summary.channels.items() if c.message_encoding == "msgpack"}  # not Foxglove's
+        topics = [c.topic for c in wire.values()]
+        counts = {i: n for i, n in summary.statistics.channel_message_counts.items() if i in wire}
+        messages = list(reader.iter_messages(topics=topics))
     assert len(topics) == len(set(topics)), "one channel per key"
     assert sum(counts.values()) == len(messages) == expected
     for k in range(robots):

@@ -50,8 +50,13 @@ def test_killed_logger_loses_at_most_its_last_chunk(tmp_path: Path, hub, endpoin
     out = subprocess.run(DREAM + ["log", "recover", str(path), str(fixed)], cwd=ROOT, capture_output=True,
                          text=True, check=True).stdout
     recovered: list[int] = []
-    fixed_info = read_stream(fixed, lambda schema, channel, msg: recovered.append(decode(msg.data).seq))
-    assert fixed_info.complete and f"saved {len(recovered)} messages" in out
+
+    def keep_wire(schema, channel, msg) -> None:
+        if channel.message_encoding == "msgpack":  # the commands, not what the logger derived from them
+            recovered.append(decode(msg.data).seq)
+
+    fixed_info = read_stream(fixed, keep_wire)
+    assert fixed_info.complete and f"({len(recovered)} raw)" in out
     assert recovered == list(range(len(recovered))), "a prefix of what was sent, in order, nothing skipped"
     wire = len(encode(VelocityCommand(robot=0, tick=0, v=0.1, sender="test")))
     assert sent - len(recovered) <= CHUNK_BYTES // wire + 1, "lost more than one chunk"
@@ -63,7 +68,10 @@ def test_log_info_reports_channels_and_completeness(tmp_path: Path) -> None:
     out = subprocess.run(DREAM + ["log", "info", summary["mcap"], "--json"], cwd=ROOT, capture_output=True,
                          text=True, check=True).stdout
     info = json.loads(out)
-    assert info["complete"] and info["messages"] == summary["messages_logged"]
-    assert len(info["channels"]) == summary["channels"]
-    assert sum(c["messages"] for c in info["channels"]) == info["messages"]
-    assert {c["encoding"] for c in info["channels"]} == {"msgpack"}
+    assert info["complete"] and info["wire_messages"] == summary["messages_logged"] == summary["messages_published"]
+    wire = [c for c in info["channels"] if c["encoding"] == "msgpack"]
+    assert len(wire) == info["wire_channels"] == summary["channels"]
+    assert sum(c["messages"] for c in wire) == info["wire_messages"]
+    assert sum(c["messages"] for c in info["channels"]) == info["messages"] > info["wire_messages"]
+    assert {c["encoding"] for c in info["channels"]} == {"msgpack", "protobuf", "json"}
+    assert all(c["schema"] == "" for c in wire), "the wire channels are schemaless msgpack, as they came"
