@@ -2,6 +2,7 @@
 
     scan + odometry of tick t  ->  task follower (where to go)  ->  policy (how)  ->  command for tick t
                                ->  battery (what the last tick drew)  ->  battery state
+    peers' allocation messages, task states, liveliness  ->  allocation (who goes where)  ->  task follower
 
 The Zenoh callbacks only put messages into the inbox; all work happens in the loop. A watchdog
 commands a stop when scans have not arrived for a while (the world died, or the link did).
@@ -10,12 +11,15 @@ commands a stop when scans have not arrived for a while (the world died, or the 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
 
+from agents.allocation import METHODS as ALLOCATORS
+from agents.allocation import Allocation, Liveness
 from agents.battery import MODELS as BATTERY_MODELS
 from agents.battery import Battery
 from agents.observation import Observation, goal_polar
@@ -24,8 +28,10 @@ from agents.tasks import TaskFollower
 from dream.runtime import stop_event
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import (BatteryState, DecodeError, LidarScan, Message, MissionSpec, Odometry, RobotStatus,
-                               TaskState, VelocityCommand, decode)
+from allocator.energy import MODELS as ENERGY_MODELS
+from allocator.energy import energy_model
+from protocol.messages import (AllocMessage, BatteryState, DecodeError, LidarScan, Message, MissionSpec, Odometry,
+                               RobotStatus, TaskState, VelocityCommand, decode)
 from protocol.session import add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
@@ -64,14 +70,17 @@ class Watchdog:
 
 class Agent:
     def __init__(self, bus: Bus, robot: int, spec: MissionSpec, policy: Policy, battery: Battery,
-                 watchdog: float = 0.5) -> None:
+                 watchdog: float = 0.5, allocation: Allocation | None = None) -> None:
+        """Without `allocation` the robot follows the mission's fixed assignment."""
         self.bus, self.keys, self.robot = bus, bus.keys, robot
+        self.spec = spec
         self.policy = policy
         self.battery = battery
         self.dt = spec.dt
-        self.tasks = TaskFollower.for_robot(spec, robot)
+        self.allocation = allocation
+        self.tasks = TaskFollower.for_robot(spec, robot, allocated=allocation is not None)
         self.watchdog = Watchdog(watchdog)
-        self.inbox: queue.SimpleQueue[Message] = queue.SimpleQueue()
+        self.inbox: queue.SimpleQueue[Message | Liveness] = queue.SimpleQueue()
         self.scan: LidarScan | None = None
         self.odom: Odometry | None = None
         self.odom_prev: Odometry | None = None
@@ -83,6 +92,10 @@ class Agent:
     def subscribe(self) -> None:
         self.bus.subscribe(self.keys.scan(self.robot), LidarScan, self.inbox.put)
         self.bus.subscribe(self.keys.odom(self.robot), Odometry, self.inbox.put)
+        if self.allocation is not None:
+            self.bus.subscribe(self.keys.alloc("*"), AllocMessage, self.inbox.put)
+            self.bus.subscribe(self.keys.robots("task"), TaskState, self.inbox.put)
+            self.bus.watch_alive("agent", lambda k, alive: self.inbox.put(Liveness(k, alive)))
 
     # ------------------------------------------------------------ publishing
     def publish_task(self, stamp: float) -> None:
@@ -119,7 +132,7 @@ class Agent:
     def step(self, scan: LidarScan, odom: Odometry) -> None:
         """Answer one tick: follow the task, ask the policy, command; then the slower bookkeeping."""
         changed = self.tasks.update(odom.x, odom.y)
-        if self.tasks.phase in ("home", "stopped"):
+        if self.tasks.phase in ("waiting", "home", "stopped"):
             v, omega = 0.0, 0.0
         else:
             _, gx, gy = self.tasks.target
@@ -136,7 +149,38 @@ class Agent:
         if changed or scan.tick % TASK_EVERY == 0:
             self.publish_task(scan.stamp)
 
-    def handle(self, msg: Message) -> None:
+    def allocate(self) -> None:
+        """Take part in the allocation rounds and follow what is agreed. The first round starts as soon
+        as the whole team is up (from the start poses), or at the first tick if some robot never comes."""
+        if self.allocation is None:
+            return
+        if self.odom is None:
+            if len(self.allocation.live | {self.robot}) < len(self.spec.starts):
+                return
+            start = self.spec.starts[self.robot]
+            pose = (start.x, start.y, start.yaw)
+        else:
+            pose = (self.odom.x, self.odom.y, self.odom.yaw)
+        out, agreed = self.allocation.poll((*pose, self.battery.reading.soc))
+        if out is not None:
+            self.bus.publish(self.keys.alloc(str(self.robot)), out)
+        if agreed is not None and self.robot in agreed:
+            goal, dock = agreed[self.robot]
+            home = self.spec.homes[dock]
+            goals = [] if goal is None else [(goal, self.spec.goals[goal].x, self.spec.goals[goal].y)]
+            self.tasks.assign(goals, (home.x, home.y))
+            self.publish_task(self.odom.stamp if self.odom else 0.0)
+
+    def handle(self, msg: Message | Liveness) -> None:
+        if isinstance(msg, AllocMessage):
+            self.allocation.on_message(msg)
+            return
+        if isinstance(msg, Liveness):
+            self.allocation.on_alive(msg)
+            return
+        if isinstance(msg, TaskState):   # the peers' and this robot's own
+            self.allocation.on_task(msg)
+            return
         if isinstance(msg, LidarScan):
             self.scan = msg
             self.watchdog.feed()
@@ -151,10 +195,12 @@ class Agent:
     def run(self, stop: threading.Event) -> None:
         self.publish_task(0.0)
         while not stop.is_set():
+            busy = self.allocation is not None and self.allocation.busy
             try:
-                self.handle(self.inbox.get(timeout=0.05))
+                self.handle(self.inbox.get(timeout=0.005 if busy else 0.05))
             except queue.Empty:
                 pass
+            self.allocate()
             if self.watchdog.tripped and self.state == "ok":
                 stamp = self.scan.stamp if self.scan else 0.0
                 self.command(self.answered, stamp, 0.0, 0.0)
@@ -195,6 +241,13 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
     parser.add_argument("--battery-model", choices=BATTERY_MODELS, default="dfn", help="PyBaMM battery model")
     parser.add_argument("--soc", type=float, default=1.0, help="initial state of charge, 0..1")
+    parser.add_argument("--allocator", choices=ALLOCATORS + ("fixed",), default="gnn",
+                        help="how the agents share out goals and docks among themselves; "
+                             "fixed: the mission's own assignment, no rounds")
+    parser.add_argument("--energy-model", choices=ENERGY_MODELS, default="fitted",
+                        help="energy model the allocation plans with")
+    parser.add_argument("--alloc-timeout", type=float, default=1.0,
+                        help="seconds a peer may take to answer an allocation stage before it is left out")
     parser.add_argument("--expect-logger", action="store_true", help="wait for the logger before joining")
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for the world")
     add_arguments(parser)
@@ -212,12 +265,16 @@ def main(args: argparse.Namespace) -> int:
         if not 0 <= args.id < len(spec.starts):
             log.error("robot %d: the mission has only %d robots", args.id, len(spec.starts))
             return 2
-        agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), args.watchdog)
+        allocation = None
+        if args.allocator != "fixed":
+            allocation = Allocation(args.id, spec, args.allocator, energy_model(args.energy_model, spec.arena),
+                                    args.alloc_timeout)
+        agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), args.watchdog, allocation)
         agent.subscribe()
         if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):
             log.warning("robot %d: no logger seen; going on", args.id)
         bus.declare_alive("agent", args.id)
         agent.run(stop)
-        bus.report("agent", args.id)
+        bus.report("agent", args.id, json.dumps({"allocation": allocation.rounds if allocation else []}))
         bus.close()
     return 0

@@ -114,6 +114,11 @@ class Battery:
         self.reading = BatteryReading(soc=initial_soc, voltage=CELLS_SERIES * float(u_p - u_n),
                                       current=0.0, energy_wh=0.0, depleted=False)
         self.time_s = 0.0
+        # The solver sets itself up on its first step (about 0.13 s): pay that here, with a step too
+        # small to matter (1 ms at 0.1 A, counted like any other), and not in the first tick of a
+        # mission, where every agent would pay it at once. (At rest a full cell trips the
+        # maximum-voltage event, so the warm-up step draws a little current.)
+        self.draw_current(0.1, 1e-3)
 
     def draw(self, power_w: float, dt: float) -> BatteryReading:
         """Draw `power_w` watts for `dt` seconds, as current at the last terminal voltage."""

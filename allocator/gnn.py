@@ -192,6 +192,55 @@ class AllocatorGNN(nn.Module):
         return self.scores(graph, self.embed(graph))
 
 
+class LocalGraph:
+    """One instance's graph as every agent of a round holds it after the state exchange, for the
+    per-node computations of decentralized execution: each robot computes its own node's layer-1
+    features, everyone computes the goal and dock nodes (their neighbours' features are known
+    once the robots' have been exchanged), and each robot scores its own row."""
+
+    def __init__(self, net: AllocatorGNN, encoded: Encoded) -> None:
+        self.net, self.enc = net, encoded
+        n, m, d = encoded.journey.shape
+        self.n, self.m, self.d = n, m, d
+        src, dst = template_edges(n, m, d)
+        w = np.zeros((n + m + d,) * 2)
+        w[src, dst] = w[dst, src] = encoded.weights
+        self.w = torch.as_tensor(w, dtype=torch.float32)
+        self.deg = 1.0 + self.w.sum(1)
+        self.x0 = torch.as_tensor(encoded.x, dtype=torch.float32)
+
+    def _layer(self, layer: int, h: Tensor, rows: slice | list[int]) -> Tensor:
+        """`node_layer` for the nodes `rows`, from the features `h` of every node."""
+        conv = self.net.convs[layer]
+        a = (self.w[rows] + torch.eye(len(self.deg))[rows]) / torch.sqrt(self.deg[rows, None] * self.deg[None])
+        return torch.relu(a @ conv.lin(h) + conv.bias)
+
+    @torch.no_grad()
+    def robot_layer1(self, i: int) -> np.ndarray:
+        """Robot i's features after the first graph layer: its contribution to the first exchange."""
+        return self._layer(0, self.x0, [i])[0].numpy()
+
+    @torch.no_grad()
+    def robot_scores(self, i: int, robots_h1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Robot i's robot-goal (M,) and goal-dock (M, D) scores, from every robot's exchanged
+        layer-1 features (N, 128): its contribution to the second exchange."""
+        n = self.n
+        h1 = torch.cat([torch.as_tensor(robots_h1, dtype=torch.float32), self._layer(0, self.x0, slice(n, None))])
+        others = self._layer(1, h1, slice(n, None))
+        mine = self._layer(1, h1, [i])
+        rg = torch.as_tensor(self.enc.rg[i][None, None], dtype=torch.float32)
+        gd = torch.as_tensor(self.enc.gd[i][None, None], dtype=torch.float32)
+        s_rg, s_gd = self.net.pair_scores(mine[None], others[None, :self.m], others[None, self.m:], rg, gd)
+        return s_rg[0, 0].numpy(), s_gd[0, 0].numpy()
+
+
+def decide(costs: Costs, n_goals: int, s_rg: np.ndarray, s_gd: np.ndarray) -> Plan:
+    """Scores (N, M') and (N, M', D) of an instance with virtual goals -> plan (`decode`, `repair`)."""
+    goal, dock = decode(s_rg, s_gd, n_goals)
+    goal, dock = repair(costs.journey, costs.budget, goal, dock, n_goals)
+    return Plan(tuple(None if g >= n_goals else int(g) for g in goal), tuple(int(k) for k in dock))
+
+
 def degree(w_neighbours: Tensor) -> Tensor:
     """A node's GCN degree: 1 (its self-loop) plus the weights of its edges."""
     return 1.0 + w_neighbours.sum()
@@ -297,6 +346,4 @@ class GNNAllocator:
         costs = Costs.of(full, model)
         with torch.no_grad():
             s_rg, s_gd = self.net(batch([encode(full, model, costs)]))
-        goal, dock = decode(s_rg[0].numpy(), s_gd[0].numpy(), instance.n_goals)
-        goal, dock = repair(costs.journey, costs.budget, goal, dock, instance.n_goals)
-        return Plan(tuple(None if g >= instance.n_goals else int(g) for g in goal), tuple(int(k) for k in dock))
+        return decide(costs, instance.n_goals, s_rg[0].numpy(), s_gd[0].numpy())

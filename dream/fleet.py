@@ -28,6 +28,8 @@ import psutil
 from tqdm import tqdm
 
 from agents.agent import POLICIES
+from agents.allocation import METHODS as ALLOCATORS
+from allocator.energy import MODELS as ENERGY_MODELS
 from agents.battery import MODELS as BATTERY_MODELS
 from dream.runtime import stop_event
 from dream.stats import percentiles
@@ -40,6 +42,7 @@ from protocol.session import ZenohOptions, open_session
 
 log = logging.getLogger(__name__)
 GRACE_S = 5.0
+SETTLE_S = 2.0
 
 
 def free_port() -> int:
@@ -62,6 +65,8 @@ class FleetConfig:
     arena: float = 10.0
     battery_model: str = "dfn"
     soc: list[float] = field(default_factory=list)  # initial state of charge per robot (default full)
+    allocator: str = "gnn"
+    energy_model: str = "fitted"
 
     def commands(self) -> dict[str, list[str]]:
         """Role name -> the command line of each process of the fleet."""
@@ -76,21 +81,25 @@ class FleetConfig:
         for k in range(self.robots):
             soc = self.soc[k] if self.soc else 1.0
             cmds[f"agent/{k}"] = dream + ["agent", "--id", str(k), "--policy", self.policy, "--battery-model",
-                                          self.battery_model, "--soc", f"{soc:g}", "--expect-logger"] + common
+                                          self.battery_model, "--soc", f"{soc:g}", "--allocator", self.allocator,
+                                          "--energy-model", self.energy_model, "--expect-logger"] + common
         return cmds
 
 
 class Monitor:
     """What `dream run` watches on the bus: the clock, every task state and the final reports."""
 
-    def __init__(self, bus: Bus, robots: int) -> None:
+    def __init__(self, bus: Bus, robots: int, goals: int | None = None) -> None:
         self.robots = robots
+        self.goals = robots if goals is None else goals
         self.sim_time = 0.0
         self.tasks: dict[int, TaskState] = {}
         self.arrived: dict[int, TaskState] = {}  # the task state at which each robot got home
         self.battery: dict[int, BatteryState] = {}
         self.reports: dict[str, ProcessReport] = {}
         self.joined_at: dict[int, float] = {}
+        self.live: set[int] = set()
+        self.idle_since: float | None = None   # since when every live robot has been parked
         self.changed = threading.Event()
         bus.watch_alive("agent", self.on_agent)
         bus.subscribe(bus.keys.clock, ClockTick, self.on_clock)
@@ -99,8 +108,10 @@ class Monitor:
         bus.subscribe(bus.keys.robots("battery"), BatteryState, self.on_battery)
 
     def on_agent(self, k: int, alive: bool) -> None:
+        (self.live.add if alive else self.live.discard)(k)
         if alive:
             self.joined_at.setdefault(k, time.monotonic())
+        self.changed.set()
 
     def on_clock(self, msg: ClockTick) -> None:
         self.sim_time = msg.stamp
@@ -123,9 +134,29 @@ class Monitor:
         return sum(len(t.goals_reached) for t in self.tasks.values())
 
     @property
+    def reached_by(self) -> dict[int, list[int]]:
+        """Goal -> the robots that reached it (one each, in a mission that went right)."""
+        out: dict[int, list[int]] = {}
+        for t in self.tasks.values():
+            for g in t.goals_reached:
+                out.setdefault(g, []).append(t.robot)
+        return out
+
+    @property
     def complete(self) -> bool:
-        """Every robot is home, or stopped for good (an empty battery)."""
-        return len(self.tasks) == self.robots and all(t.phase in ("home", "stopped") for t in self.tasks.values())
+        """Every goal is reached and every live robot is home or stopped for good (an empty battery);
+        or, with goals left, every live robot has stayed parked for `SETTLE_S` (nobody will take them)."""
+        if len(self.tasks) < self.robots:
+            return False
+        parked = all(self.tasks[k].phase in ("home", "stopped") for k in self.live if k in self.tasks)
+        if not parked or not self.live:
+            self.idle_since = None
+            return False
+        if len(self.reached_by) >= self.goals:
+            return True
+        now = time.monotonic()
+        self.idle_since = self.idle_since or now
+        return now - self.idle_since >= SETTLE_S
 
 
 class Fleet:
@@ -268,6 +299,7 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         "run": cfg.run, "robots": cfg.robots, "seed": cfg.seed, "clock": cfg.clock, "policy": cfg.policy,
         "goals_total": cfg.robots,
         "goals_reached": sum(r["goals_reached"] for r in per_robot),
+        "reached_by": {str(g): rs for g, rs in sorted(monitor.reached_by.items())},
         "robots_home": sum(r["home"] for r in per_robot),
         "collisions": sum(r["collisions"] for r in per_robot),
         "stranded": sum(r["stranded"] for r in per_robot),
@@ -280,11 +312,26 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         "channels": channels,
         "reports": sorted(monitor.reports),
         "world": {k: v for k, v in world.items() if k != "per_robot"},
+        "allocation": allocation_summary(cfg, monitor),
         "processes": {"agent_rss_mb": percentiles([v for r, v in rss.items() if r.startswith("agent")]),
                       "world_rss_mb": round(rss.get("world", 0.0), 1),
                       "agent_startup_s": percentiles(startup)},
         "per_robot": per_robot,
     }
+
+
+def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> dict:
+    """What the agents' rounds took, from their reports: how many, how long to agree, whether the
+    agents ended with the same assignment."""
+    rounds = {k: json.loads(r.extra).get("allocation", []) for k, r in monitor.reports.items()
+              if k.startswith("agent/") and r.extra}
+    first = [rs[0]["agreed_ms"] for rs in rounds.values() if rs]
+    last = {json.dumps(rs[-1]["assignment"], sort_keys=True) for rs in rounds.values() if rs}
+    return {"method": cfg.allocator, "rounds": max((len(rs) for rs in rounds.values()), default=0),
+            "first_agreed_ms": percentiles(first),
+            "all_agreed_ms": percentiles([r["agreed_ms"] for rs in rounds.values() for r in rs]),
+            "same_final_assignment": len(last) <= 1,
+            "final_assignment": json.loads(last.pop()) if len(last) == 1 else None}
 
 
 def print_summary(summary: dict) -> None:
@@ -337,6 +384,11 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--soc", default=None, metavar="S1,S2,...|random",
                         help="initial state of charge: one value for all, one per robot, or 'random' "
                              "(uniform in 0.3..1, by seed); default full")
+    parser.add_argument("--allocator", choices=ALLOCATORS + ("fixed",), default="gnn",
+                        help="how the agents share out goals and docks among themselves over Zenoh "
+                             "(fixed: robot k to goal k, no allocation)")
+    parser.add_argument("--energy-model", choices=ENERGY_MODELS, default="fitted",
+                        help="energy model the allocation plans with")
     parser.add_argument("--listen", default=None, metavar="ENDPOINT",
                         help="Zenoh endpoint of this process that the children connect to (default: a free loopback port)")
     parser.add_argument("--print-commands", action="store_true",
@@ -348,7 +400,8 @@ def main(args: argparse.Namespace) -> int:
     cfg = FleetConfig(robots=args.robots, seed=args.seed, clock=args.clock, policy=args.policy,
                       max_sim_time=args.max_sim_time, out=args.out or default_path(), obstacles=args.obstacles,
                       arena=args.arena, battery_model=args.battery_model,
-                      soc=parse_soc(args.soc, args.robots, args.seed))
+                      soc=parse_soc(args.soc, args.robots, args.seed), allocator=args.allocator,
+                      energy_model=args.energy_model)
     if args.print_commands:
         # By hand the world is the meeting point: it listens, every other process connects to it.
         cfg.endpoint = args.listen or "tcp/127.0.0.1:7447"

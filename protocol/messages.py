@@ -176,6 +176,28 @@ class MissionSpec(Message):
 
 
 @dataclass(frozen=True, kw_only=True)
+class AllocPart:
+    """One stage's contribution of a robot to an allocation round (see `allocator.consensus`)."""
+
+    values: tuple[float, ...] = field(default=(), metadata=_lim(-1e9, 1e9, max_len=MAX_ARRAY))
+
+
+@dataclass(frozen=True, kw_only=True)
+class AllocMessage(Message):
+    """A robot's contributions so far to one allocation round: the round is named by the digest
+    of the view it allocates (members, open goals) and an attempt number. The message is
+    cumulative (every stage done so far), so a peer that missed one catches up from the next."""
+
+    TYPE: ClassVar[str] = "alloc"
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    view: str = field(default="", metadata={"max_len": 64})
+    attempt: int = field(default=0, metadata=_lim(0, 1_000))
+    members: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=1024))
+    open_goals: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=1024))
+    parts: tuple[AllocPart, ...] = field(default=(), metadata={"max_len": 256})
+
+
+@dataclass(frozen=True, kw_only=True)
 class ProcessReport(Message):
     """Sent once by each process as it shuts down: what it published and rejected.
 
@@ -194,9 +216,9 @@ class ProcessReport(Message):
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
     for cls in (ClockTick, LidarScan, Odometry, VelocityCommand, BatteryState, TaskState,
-                RobotStatus, MissionSpec, ProcessReport)
+                RobotStatus, MissionSpec, AllocMessage, ProcessReport)
 }
-_NESTED: dict[str, type] = {"Obstacle": Obstacle, "Pose2D": Pose2D}
+_NESTED: dict[str, type] = {"Obstacle": Obstacle, "Pose2D": Pose2D, "AllocPart": AllocPart}
 
 M = TypeVar("M", bound=Message)
 

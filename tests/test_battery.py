@@ -77,7 +77,8 @@ def test_empty_pack_is_depleted_at_the_first_load() -> None:
 
 def test_initial_soc_is_respected() -> None:
     full, half = Battery("spm", initial_soc=1.0), Battery("spm", initial_soc=0.5)
-    assert (full.reading.soc, half.reading.soc) == (1.0, 0.5)
+    # (less the 1 ms warm-up step at 0.1 A that every battery takes when built)
+    assert (full.reading.soc, half.reading.soc) == (pytest.approx(1.0, abs=1e-6), pytest.approx(0.5, abs=1e-6))
     assert half.reading.voltage < full.reading.voltage  # open-circuit voltage falls with charge
     r = half.draw_current(2.0, 1.0)
     assert r.soc == pytest.approx(0.5 - 2.0 / 3600 / half.capacity_ah, rel=1e-3)

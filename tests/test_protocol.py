@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocol.keys import Keys
-from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, BatteryState, ClockTick,
+from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, AllocMessage, AllocPart,
+                               BatteryState, ClockTick,
                                DecodeError, LidarScan, MESSAGE_TYPES, MissionSpec, Obstacle, Odometry, Pose2D,
                                ProcessReport, RobotStatus, TaskState, VelocityCommand, decode, encode)
 
@@ -30,6 +31,8 @@ SAMPLES = [
                            Obstacle(shape="cylinder", x=-1.0, y=0.0, size_x=0.5, size_y=0.5)),
                 starts=(Pose2D(x=1.0, y=1.0, yaw=0.0),), goals=(Pose2D(x=2.0, y=2.0),),
                 homes=(Pose2D(x=1.0, y=1.0),), assignment=(0,), goal_radius=0.3),
+    AllocMessage(**HEADER, robot=2, view="3f2a", attempt=1, members=(0, 2, 4), open_goals=(1, 3),
+                 parts=(AllocPart(values=(1.5, -2.0, 0.25, 0.75, 2.0)), AllocPart(values=(0.5,) * 128))),
     ProcessReport(**HEADER, role="agent", index=2, published=1234, rejected=5, extra='{"a": 1}'),
 ]
 
