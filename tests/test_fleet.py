@@ -143,14 +143,39 @@ def test_every_seed_completes(tmp_path: Path, robots: int, seed: int) -> None:
     check_mission(summary, robots)
 
 
-def test_a_robot_too_low_to_come_back_is_stranded(tmp_path: Path) -> None:
-    """Robot 1 starts with 10 % charge: enough to reach its goal, not to drive home (issue 4)."""
-    summary = dream_run(tmp_path, "--robots", "3", "--seed", "0", "--soc", "1,0.1,1")
+def test_a_robot_too_low_to_come_back_is_stranded_without_allocation(tmp_path: Path) -> None:
+    """Robot 1 starts with 10 % charge: enough to reach its goal, not to drive home (issue 4). With the
+    mission's fixed assignment it goes anyway and is stranded."""
+    summary = dream_run(tmp_path, "--robots", "3", "--seed", "0", "--soc", "1,0.1,1", "--allocator", "fixed")
     low, *others = [summary["per_robot"][i] for i in (1, 0, 2)]
     assert low["stranded"] and not low["home"] and low["soc_start"] == 0.1
     assert summary["stranded"] == 1
     assert all(r["home"] and not r["stranded"] for r in others)
     assert summary["messages_logged"] == summary["messages_published"]
+
+
+def test_the_allocation_keeps_a_low_robot_home_and_its_goal_is_taken(tmp_path: Path) -> None:
+    """The same mission allocated by the agents (gnn, the default): robot 1 cannot afford any journey,
+    so it stays docked, and a robot that has finished its own goal takes robot 1's."""
+    summary = dream_run(tmp_path, "--robots", "3", "--seed", "0", "--soc", "1,0.1,1")
+    assert summary["stranded"] == 0 and summary["robots_home"] == 3 and summary["collisions"] == 0
+    assert summary["per_robot"][1]["goals_reached"] == 0
+    assert sorted(summary["reached_by"]) == ["0", "1", "2"] and all(len(r) == 1 for r in summary["reached_by"].values())
+    assert summary["allocation"]["rounds"] >= 2 and summary["allocation"]["same_final_assignment"]
+
+
+@pytest.mark.parametrize("allocator", ["gnn", "random"])
+def test_gnn_spares_the_low_robot_that_random_strands(tmp_path: Path, allocator: str) -> None:
+    """Seed 9, robot 0 at 12 %: it can afford the goal and dock nearest to it and nothing much more.
+    The GNN gives it those; the paper's random allocation sends it 4-5x as far, and it is stranded."""
+    summary = dream_run(tmp_path, "--robots", "3", "--seed", "9", "--soc", "0.12,1,1", "--allocator", allocator)
+    low = summary["per_robot"][0]
+    assert low["soc_start"] == 0.12
+    if allocator == "gnn":
+        assert summary["stranded"] == 0 and summary["robots_home"] == 3 and summary["goals_reached"] == 3
+    else:
+        assert low["stranded"] and not low["home"] and summary["stranded"] == 1
+    assert summary["allocation"]["same_final_assignment"]
 
 
 def test_no_orphans_when_dream_run_is_killed(tmp_path: Path) -> None:
