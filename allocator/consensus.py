@@ -292,10 +292,12 @@ class Consensus:
         rnd = self.round
         if rnd is not None and msg.view == rnd.view.digest:
             if msg.attempt == rnd.attempt:
-                behind = len(msg.parts) < len(rnd.parts[self.me])
+                # A peer behind this agent gets its parts again soon; so does one still sending after
+                # this agent agreed (it sends only while it has not: it misses someone's plan).
+                behind = len(msg.parts) < len(rnd.parts[self.me]) or rnd.agreed is not None
                 self._store(msg)
                 self._advance(now)
-                self._lagging |= behind   # a peer behind this agent gets its parts again soon
+                self._lagging |= behind
                 return
             if msg.attempt > rnd.attempt:   # the peer retried first: follow it
                 self._early.setdefault((msg.view, msg.attempt), {})[msg.robot] = msg
