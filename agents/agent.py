@@ -246,6 +246,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
                              "fixed: the mission's own assignment, no rounds")
     parser.add_argument("--energy-model", choices=ENERGY_MODELS, default="fitted",
                         help="energy model the allocation plans with")
+    parser.add_argument("--alloc-seed", type=int, default=0, help="seed of the random allocator's draws")
     parser.add_argument("--alloc-timeout", type=float, default=1.0,
                         help="seconds a peer may take to answer an allocation stage before it is left out")
     parser.add_argument("--expect-logger", action="store_true", help="wait for the logger before joining")
@@ -268,7 +269,7 @@ def main(args: argparse.Namespace) -> int:
         allocation = None
         if args.allocator != "fixed":
             allocation = Allocation(args.id, spec, args.allocator, energy_model(args.energy_model, spec.arena),
-                                    args.alloc_timeout)
+                                    args.alloc_timeout, args.alloc_seed)
         agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), args.watchdog, allocation)
         agent.subscribe()
         if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):

@@ -33,13 +33,15 @@ class Liveness:
 
 
 class Allocation:
-    def __init__(self, robot: int, spec: MissionSpec, method: str, model: EnergyModel, timeout: float = 1.0) -> None:
+    def __init__(self, robot: int, spec: MissionSpec, method: str, model: EnergyModel, timeout: float = 1.0,
+                 seed: int = 0) -> None:
+        """`seed` (with the layout's) drives the random allocator's draws."""
         if method not in METHODS:
             raise ValueError(f"unknown allocator {method!r}; choose from {METHODS}")
         self.robot, self.method = robot, method
         mission = Mission(np.array([[g.x, g.y] for g in spec.goals]).reshape(-1, 2),
                           np.array([[h.x, h.y] for h in spec.homes]).reshape(-1, 2), model, spec.arena)
-        self.consensus = Consensus(robot, make_method(method), mission, timeout, seed=spec.seed)
+        self.consensus = Consensus(robot, make_method(method), mission, timeout, seed=spec.seed ^ (seed << 20))
         self.n_goals = len(spec.goals)
         self.live: set[int] = set()
         self.retired: set[int] = set()

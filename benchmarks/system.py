@@ -6,7 +6,9 @@ machine, so that ratios can be compared across machines:
 - world tick time (lidar + step) for 1, 3, 8, 16 robots, in-process;
 - lockstep speed (sim seconds per wall second) for 3 and 8 robots;
 - real time at 10 Hz with 16 and 32 agent processes: the share of late ticks;
-- agent start-up time and resident memory.
+- agent start-up time and resident memory;
+- decentralized allocation: the wall time from the start of the first round to the agreed
+  assignment, at 5 and 10 robots, with each allocator (its own section of the report).
 """
 
 from __future__ import annotations
@@ -86,9 +88,34 @@ def fleet(tmp: Path, *args: str) -> dict:
     return json.loads(summary.read_text())
 
 
+def allocation_rounds(tmp: Path, runs: int, methods: list[str]) -> dict:
+    """Short missions (the first round happens at start) at 5 and 10 robots: how long each agent took
+    from starting the round to agreeing, median and slowest agent per run."""
+    out: dict = {}
+    for robots, arena in ((5, 10), (10, 12)):
+        for method in methods:
+            per_run = []
+            for seed in range(runs):
+                print(f"allocation: {robots} robots, {method}, seed {seed} ...", file=sys.stderr)
+                r = fleet(tmp, "--robots", str(robots), "--arena", str(arena), "--seed", str(seed),
+                          "--allocator", method, "--max-sim-time", "3", "--battery-model", "spm")
+                per_run.append(r["allocation"])
+            out[f"{robots} ({method})"] = {
+                "p50_ms": [a["first_agreed_ms"]["p50"] for a in per_run],
+                "slowest_ms": [a["first_agreed_ms"]["p99"] for a in per_run],
+                "agents": [a["first_agreed_ms"]["n"] for a in per_run],
+                "agreed": [a["same_final_assignment"] for a in per_run],
+            }
+    return out
+
+
 def run(args: argparse.Namespace) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="dream-bench-"))
     results: dict = {"machine": machine(), "command": "dream bench system " + shlex.join(sys.argv[3:])}
+    if "allocation" in args.parts:
+        results["allocation"] = allocation_rounds(tmp, args.runs, ["gnn", "auction", "optimal"])
+    if "fleet" not in args.parts:
+        return results
     print("zenoh round trip ...", file=sys.stderr)
     results["zenoh_rtt"] = zenoh_round_trip()
     print("world tick ...", file=sys.stderr)
@@ -122,6 +149,20 @@ def run(args: argparse.Namespace) -> dict:
                 "agent_startup_s": r["processes"]["agent_startup_s"],
             }
     return results
+
+
+def allocation_markdown(r: dict) -> str:
+    lines = ["## Decentralized allocation: time to an agreed assignment", "",
+             f"Command: `{r['command']}`  ", f"Machine: {r['machine']}  ",
+             "Each agent's wall time from starting the first round (when the whole team is up) to the "
+             "agreed assignment; median [min-max] over runs. The agents keep stepping their batteries and "
+             "answering the world's ticks meanwhile; every agent of the run is one process on the same 2 cores.",
+             "", "| robots (allocator) | median agent ms | slowest agent ms | agents agreeing |", "|---|---|---|---|"]
+    for name, v in r["allocation"].items():
+        lines.append(f"| {name} | {spread(v['p50_ms'])} | {spread(v['slowest_ms'])} | "
+                     f"{sum(v['agreed'])}/{len(v['agreed'])} runs, {min(v['agents'])}-{max(v['agents'])} agents |")
+    lines += ["", "Target: under 100 ms for 10 robots (the slowest agent).", ""]
+    return "\n".join(lines)
 
 
 def markdown(r: dict) -> str:
@@ -162,6 +203,8 @@ def markdown(r: dict) -> str:
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=3, help="lockstep missions per fleet size")
+    parser.add_argument("--parts", nargs="+", choices=("fleet", "allocation"), default=["fleet", "allocation"],
+                        help="what to measure: the fleet (latency, speed, real time, memory) and/or the allocation rounds")
     parser.add_argument("--realtime-s", type=float, default=30.0, help="sim seconds of each real-time run")
     parser.add_argument("--out", type=Path, default=DEFAULT,
                         help="markdown file whose 'system' section gets the report")
@@ -170,9 +213,14 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     results = run(args)
-    report = markdown(results)
-    print(report)
-    write_section("system", report, args.out)
+    if "fleet" in args.parts:
+        report = markdown(results)
+        print(report)
+        write_section("system", report, args.out)
+    if "allocation" in args.parts:
+        report = allocation_markdown(results)
+        print(report)
+        write_section("allocation-rounds", report, args.out)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

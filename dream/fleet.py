@@ -30,6 +30,7 @@ from tqdm import tqdm
 from agents.agent import POLICIES
 from agents.allocation import METHODS as ALLOCATORS
 from allocator.energy import MODELS as ENERGY_MODELS
+from world.scenario import DOCKS
 from agents.battery import MODELS as BATTERY_MODELS
 from dream.runtime import stop_event
 from dream.stats import percentiles
@@ -67,13 +68,15 @@ class FleetConfig:
     soc: list[float] = field(default_factory=list)  # initial state of charge per robot (default full)
     allocator: str = "gnn"
     energy_model: str = "fitted"
+    alloc_seed: int = 0
+    docks: str = "start"
 
     def commands(self) -> dict[str, list[str]]:
         """Role name -> the command line of each process of the fleet."""
         dream = [sys.executable, "-m", "dream.cli"]
         common = ["--run", self.run, "--connect", self.endpoint]
         world = ["--robots", str(self.robots), "--seed", str(self.seed), "--clock", self.clock, "--arena",
-                 str(self.arena), "--expect-logger"]
+                 str(self.arena), "--docks", self.docks, "--expect-logger"]
         if self.obstacles is not None:
             world += ["--obstacles", str(self.obstacles)]
         cmds = {"logger": dream + ["logger", "--out", str(self.out)] + common,
@@ -82,7 +85,8 @@ class FleetConfig:
             soc = self.soc[k] if self.soc else 1.0
             cmds[f"agent/{k}"] = dream + ["agent", "--id", str(k), "--policy", self.policy, "--battery-model",
                                           self.battery_model, "--soc", f"{soc:g}", "--allocator", self.allocator,
-                                          "--energy-model", self.energy_model, "--expect-logger"] + common
+                                          "--energy-model", self.energy_model, "--alloc-seed", str(self.alloc_seed),
+                                          "--expect-logger"] + common
         return cmds
 
 
@@ -331,6 +335,7 @@ def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> dict:
             "first_agreed_ms": percentiles(first),
             "all_agreed_ms": percentiles([r["agreed_ms"] for rs in rounds.values() for r in rs]),
             "same_final_assignment": len(last) <= 1,
+            "first_assignment": next((rs[0]["assignment"] for rs in rounds.values() if rs), None),
             "final_assignment": json.loads(last.pop()) if len(last) == 1 else None}
 
 
@@ -389,6 +394,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
                              "(fixed: robot k to goal k, no allocation)")
     parser.add_argument("--energy-model", choices=ENERGY_MODELS, default="fitted",
                         help="energy model the allocation plans with")
+    parser.add_argument("--alloc-seed", type=int, default=0, help="seed of the random allocator's draws")
+    parser.add_argument("--docks", choices=DOCKS, default="start",
+                        help="home docks at the robots' starts, or placed apart by seed")
     parser.add_argument("--listen", default=None, metavar="ENDPOINT",
                         help="Zenoh endpoint of this process that the children connect to (default: a free loopback port)")
     parser.add_argument("--print-commands", action="store_true",
@@ -401,7 +409,7 @@ def main(args: argparse.Namespace) -> int:
                       max_sim_time=args.max_sim_time, out=args.out or default_path(), obstacles=args.obstacles,
                       arena=args.arena, battery_model=args.battery_model,
                       soc=parse_soc(args.soc, args.robots, args.seed), allocator=args.allocator,
-                      energy_model=args.energy_model)
+                      energy_model=args.energy_model, alloc_seed=args.alloc_seed, docks=args.docks)
     if args.print_commands:
         # By hand the world is the meeting point: it listens, every other process connects to it.
         cfg.endpoint = args.listen or "tcp/127.0.0.1:7447"

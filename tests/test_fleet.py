@@ -201,10 +201,13 @@ def test_summary_counts_everything_after_a_clean_stop(tmp_path: Path) -> None:
     run = subprocess.Popen(DREAM + ["run", "--quiet", "--robots", "2", "--clock", "realtime", "--out",
                                     str(tmp_path / "int.mcap"), "--summary", str(summary_path)],
                            cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(15)
+    mcap = tmp_path / "int.mcap"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not mcap.exists() or mcap.stat().st_size < 64 * 1024):
+        time.sleep(0.2)   # until a few chunks of the mission are on disk: the robots are moving
     run.send_signal(signal.SIGINT)
     assert run.wait(60) == 1, "interrupted before the robots were home: the run reports failure"
     summary = json.loads(summary_path.read_text())
-    assert 0 < summary["sim_time_s"] < 15
+    assert 0 < summary["sim_time_s"] and summary["robots_home"] < 2
     assert summary["reports"] == ["agent/0", "agent/1", "world"]
     assert summary["messages_logged"] == summary["messages_published"] > 0

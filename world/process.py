@@ -24,7 +24,7 @@ from protocol.keys import Keys
 from protocol.messages import ClockTick, LidarScan, MissionSpec, Odometry, VelocityCommand, encode
 from protocol.session import add_arguments, open_session, options_from_args
 from world.core import World
-from world.scenario import FLEET, generate
+from world.scenario import DOCKS, FLEET, generate
 
 log = logging.getLogger(__name__)
 STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
@@ -153,6 +153,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="layout seed")
     parser.add_argument("--obstacles", type=int, default=FLEET.obstacles, help="number of random obstacles")
     parser.add_argument("--arena", type=float, default=10.0, help="side of the square arena (m)")
+    parser.add_argument("--docks", choices=DOCKS, default="start",
+                        help="home docks at the robots' starts, or placed apart by seed")
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--lockstep-timeout", type=float, default=0.5,
                         help="seconds of wall time to wait for an agent's answer before ticking without it")
@@ -165,7 +167,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     stop = stop_event()
     level = dataclasses.replace(FLEET, obstacles=args.obstacles)
-    spec: MissionSpec = generate(args.robots, args.seed, level, arena=args.arena)
+    spec: MissionSpec = generate(args.robots, args.seed, level, arena=args.arena, docks=args.docks)
     keys = Keys(args.run)
     with open_session(options_from_args(args)) as session, World(spec) as world:
         bus = Bus(session, keys, "world", block_all=args.clock == "lockstep")

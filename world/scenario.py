@@ -59,13 +59,19 @@ class LayoutError(RuntimeError):
     """No layout with the requested spacing was found: the arena is too crowded."""
 
 
+DOCKS = ("start", "apart")
+
+
 def generate(robots: int, seed: int, level: Level = FLEET, arena: float = 10.0,
-             dt: float = 0.1, goal_radius: float = 0.3, tries: int = 20_000) -> MissionSpec:
-    """A random layout with `robots` starts (which are also the homes) and one goal per robot.
+             dt: float = 0.1, goal_radius: float = 0.3, tries: int = 20_000, docks: str = "start") -> MissionSpec:
+    """A random layout with `robots` starts and one goal per robot; the home docks are the starts, or
+    (`docks="apart"`) points of their own, drawn last so that the rest of the layout is the same.
 
     Points keep `ROBOT_CLEARANCE` from every obstacle and twice that from each other, so that a
     robot waiting at home or at a goal never blocks another robot's way in.
     """
+    if docks not in DOCKS:
+        raise ValueError(f"docks must be one of {DOCKS}, got {docks!r}")
     rng = np.random.default_rng(seed)
     half = arena / 2 - WALL_MARGIN
     points: list[tuple[float, float]] = []
@@ -99,8 +105,13 @@ def generate(robots: int, seed: int, level: Level = FLEET, arena: float = 10.0,
                 break
         else:
             raise LayoutError(f"no room for {level.obstacles} obstacles in a {arena} m arena")
+    homes = starts
+    if docks == "apart":
+        def clear(x: float, y: float) -> bool:
+            return all(math.hypot(x - o.x, y - o.y) >= obstacle_radius(o) + ROBOT_CLEARANCE for o in obstacles)
+        homes = [Pose2D(x=x, y=y, yaw=0.0) for x, y in (free_point(clear) for _ in range(robots))]
     return MissionSpec(seed=seed, arena=arena, dt=dt, obstacles=tuple(obstacles), starts=tuple(starts),
-                       goals=tuple(goals), homes=tuple(starts), assignment=tuple(range(robots)),
+                       goals=tuple(goals), homes=tuple(homes), assignment=tuple(range(robots)),
                        goal_radius=goal_radius)
 
 
