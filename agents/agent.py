@@ -161,7 +161,10 @@ class Agent:
             pose = (start.x, start.y, start.yaw)
         else:
             pose = (self.odom.x, self.odom.y, self.odom.yaw)
-        out, agreed = self.allocation.poll((*pose, self.battery.reading.soc))
+        soc = self.battery.reading.soc
+        if self.odom is not None and self.tasks.phase in ("to_goal", "to_home"):
+            self.allocation.check_plan(*pose, soc, self.tasks.target[0] if self.tasks.phase == "to_goal" else None)
+        out, agreed = self.allocation.poll((*pose, soc))
         if out is not None:
             self.bus.publish(self.keys.alloc(str(self.robot)), out)
         if agreed is not None and self.robot in agreed:

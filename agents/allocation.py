@@ -2,8 +2,9 @@
 
 The view comes from what every agent sees on the bus: liveliness tokens (who is alive) and task
 states (who has stopped for good, which goals are reached). A round is started at mission start,
-when the members change (a robot died, stopped, rejoined, or stopped answering), and when a goal
-is left without a holder while some robot is free to take it. The rounds themselves are
+when the members change (a robot died, stopped, rejoined, or stopped answering), when a goal is
+left without a holder while some robot is free to take it, and when a robot finds that its charge
+no longer covers what is left of its journey (it raises the view's generation; peers follow). The rounds themselves are
 `allocator.consensus`; this class only feeds them and hands the agreed assignment to the agent.
 """
 
@@ -17,11 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from allocator.consensus import Assignment, Consensus, Mission, View, make_method
+from allocator.budget import usable_wh, wh_per_unit
 from allocator.energy import EnergyModel
 from protocol.messages import AllocMessage, MissionSpec, TaskState
 
 log = logging.getLogger(__name__)
 METHODS = ("gnn", "optimal", "greedy", "random", "auction")
+MAX_BUMPS = 3   # new rounds one robot may ask for because its plan became infeasible
 
 
 @dataclass(frozen=True)
@@ -50,6 +53,11 @@ class Allocation:
         self.suspect_for = 4 * timeout
         self.plan: Assignment | None = None
         self.plan_view: View | None = None
+        self.generation = 0
+        self._bumped_for: View | None = None   # the plan this robot found infeasible last
+        self.bumps = 0
+        self.model = model
+        self.spec = spec
         self._taken: object | None = None      # the round whose agreement was handed out last
         self.rounds: list[dict] = []           # what each agreed round took, for the report
 
@@ -65,18 +73,39 @@ class Allocation:
             self.retired.add(msg.robot)
 
     def on_message(self, msg: AllocMessage) -> None:
+        if self.robot in msg.members:
+            self.generation = max(self.generation, msg.generation)
         self.consensus.receive(msg, time.monotonic())
+
+    def check_plan(self, x: float, y: float, yaw: float, soc: float, goal: int | None) -> None:
+        """Ask for a new round if the charge left no longer covers this robot's journey: what is left
+        of it (to `goal`, if not reached yet, then the dock) against all its usable energy, margin
+        spent too. Once per plan."""
+        if (self.plan is None or self.robot not in self.plan or self._bumped_for is self.plan_view
+                or self.plan[self.robot][0] is None or self.bumps >= MAX_BUMPS):
+            return   # (a robot without a goal already has the cheapest dock: a new round cannot help it)
+        _, dock = self.plan[self.robot]
+        points = [] if goal is None else [(self.spec.goals[goal].x, self.spec.goals[goal].y)]
+        points.append((self.spec.homes[dock].x, self.spec.homes[dock].y))
+        need = self.model.journey(x, y, yaw, points) * wh_per_unit(self.model)
+        if need > usable_wh(soc):
+            log.warning("robot %d: %.3f Wh left cannot cover the %.3f Wh of its journey: asking for a new plan",
+                        self.robot, usable_wh(soc), need)
+            self._bumped_for = self.plan_view
+            self.generation += 1
+            self.bumps += 1
 
     # ------------------------------------------------------------ deciding
     def view(self, now: float) -> View:
         self.suspects = {r: t for r, t in self.suspects.items() if t > now}
         members = (self.live | {self.robot}) - self.retired - set(self.suspects)
-        return View(tuple(sorted(members)), tuple(g for g in range(self.n_goals) if g not in self.reached))
+        return View(tuple(sorted(members)), tuple(g for g in range(self.n_goals) if g not in self.reached),
+                    self.generation)
 
     def needs_round(self, view: View) -> bool:
         if self.plan is None or self.plan_view is None:
             return True
-        if set(view.members) != set(self.plan_view.members):
+        if set(view.members) != set(self.plan_view.members) or view.generation != self.plan_view.generation:
             return True
         if view == self.plan_view:
             return False

@@ -54,14 +54,16 @@ def f32(values: Sequence[float] | np.ndarray) -> Payload:
 
 @dataclass(frozen=True)
 class View:
-    """Who takes part (sorted robot ids) and which goals are open (sorted goal ids)."""
+    """Who takes part (sorted robot ids) and which goals are open (sorted goal ids). `generation` is
+    raised by a robot whose plan has become infeasible, to ask for a new round of the same team."""
 
     members: tuple[int, ...]
     open_goals: tuple[int, ...]
+    generation: int = 0
 
     @property
     def digest(self) -> str:
-        return hashlib.sha256(repr((self.members, self.open_goals)).encode()).hexdigest()[:16]
+        return hashlib.sha256(repr((self.members, self.open_goals, self.generation)).encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True, eq=False)
@@ -255,8 +257,8 @@ class Round:
         return all(len(self.parts.get(r, ())) > stage for r in self.view.members)
 
     def message(self) -> AllocMessage:
-        return AllocMessage(robot=self.me, view=self.view.digest, attempt=self.attempt, members=self.view.members,
-                            open_goals=self.view.open_goals,
+        return AllocMessage(robot=self.me, view=self.view.digest, attempt=self.attempt,
+                            generation=self.view.generation, members=self.view.members, open_goals=self.view.open_goals,
                             parts=tuple(AllocPart(values=p) for p in self.parts[self.me]))
 
 

@@ -192,6 +192,7 @@ class AllocMessage(Message):
     robot: int = field(default=0, metadata=_lim(0, 10_000))
     view: str = field(default="", metadata={"max_len": 64})
     attempt: int = field(default=0, metadata=_lim(0, 1_000))
+    generation: int = field(default=0, metadata=_lim(0, 2**31))
     members: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=1024))
     open_goals: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=1024))
     parts: tuple[AllocPart, ...] = field(default=(), metadata={"max_len": 256})
