@@ -17,12 +17,15 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import zenoh
 
 from agents.allocation import METHODS as ALLOCATORS
 from agents.allocation import Allocation, Liveness
 from agents.battery import MODELS as BATTERY_MODELS
 from agents.battery import Battery
-from agents.observation import Observation, goal_polar
+from agents.observation import Observation, blind, goal_polar
 from agents.power import power
 from agents.tasks import TaskFollower
 from dream.runtime import stop_event
@@ -68,6 +71,13 @@ class Watchdog:
         return self.last is not None and time.monotonic() - self.last > self.timeout
 
 
+@dataclass(frozen=True)
+class BatteryFault:
+    """An injected loss of charge, as an inbox item."""
+
+    soc: float
+
+
 class Agent:
     def __init__(self, bus: Bus, robot: int, spec: MissionSpec, policy: Policy, battery: Battery,
                  watchdog: float = 0.5, allocation: Allocation | None = None) -> None:
@@ -80,7 +90,7 @@ class Agent:
         self.allocation = allocation
         self.tasks = TaskFollower.for_robot(spec, robot, allocated=allocation is not None)
         self.watchdog = Watchdog(watchdog)
-        self.inbox: queue.SimpleQueue[Message | Liveness] = queue.SimpleQueue()
+        self.inbox: queue.SimpleQueue[Message | Liveness | BatteryFault] = queue.SimpleQueue()
         self.scan: LidarScan | None = None
         self.odom: Odometry | None = None
         self.odom_prev: Odometry | None = None
@@ -132,7 +142,11 @@ class Agent:
     def step(self, scan: LidarScan, odom: Odometry) -> None:
         """Answer one tick: follow the task, ask the policy, command; then the slower bookkeeping."""
         changed = self.tasks.update(odom.x, odom.y)
-        if self.tasks.phase in ("waiting", "home", "stopped"):
+        if blind(scan.ranges):
+            self.set_state("sensor", scan.stamp, "the lidar reads nothing plausible: holding still")
+        elif self.state == "sensor":
+            self.set_state("ok", scan.stamp)
+        if self.tasks.phase in ("waiting", "home", "stopped") or self.state == "sensor":
             v, omega = 0.0, 0.0
         else:
             _, gx, gy = self.tasks.target
@@ -174,7 +188,24 @@ class Agent:
             self.tasks.assign(goals, (home.x, home.y))
             self.publish_task(self.odom.stamp if self.odom else 0.0)
 
-    def handle(self, msg: Message | Liveness) -> None:
+    def on_ctl(self, query: zenoh.Query) -> None:
+        """`{"battery_fault": {"soc": S}}`: the pack suddenly loses charge down to S (fault injection)."""
+        try:
+            soc = float(json.loads(query.payload.to_bytes() if query.payload else b"{}")["battery_fault"]["soc"])
+            if not 0.0 <= soc <= 1.0:
+                raise ValueError(f"soc {soc} outside 0..1")
+        except (ValueError, KeyError, TypeError) as err:
+            query.reply(query.key_expr, json.dumps({"ok": False, "error": f"{type(err).__name__}: {err}"}))
+            return
+        self.inbox.put(BatteryFault(soc))
+        query.reply(query.key_expr, json.dumps({"ok": True}))
+
+    def handle(self, msg: Message | Liveness | BatteryFault) -> None:
+        if isinstance(msg, BatteryFault):
+            was = self.battery.reading.soc
+            r = self.battery.drain_to(msg.soc)
+            log.warning("robot %d: battery fault: state of charge %.3f -> %.3f (injected)", self.robot, was, r.soc)
+            return
         if isinstance(msg, AllocMessage):
             self.allocation.on_message(msg)
             return
@@ -194,6 +225,12 @@ class Agent:
             if self.state == "watchdog":
                 self.set_state("ok", scan.stamp)
             self.step(scan, odom)
+
+    def report(self) -> dict:
+        """What the final report adds: the allocation rounds, and when (monotonic clock) peers were seen to go."""
+        if self.allocation is None:
+            return {"allocation": [], "peers_lost": {}}
+        return {"allocation": self.allocation.rounds, "peers_lost": self.allocation.lost_at}
 
     def run(self, stop: threading.Event) -> None:
         self.publish_task(0.0)
@@ -277,8 +314,10 @@ def main(args: argparse.Namespace) -> int:
         agent.subscribe()
         if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):
             log.warning("robot %d: no logger seen; going on", args.id)
+        ctl = session.declare_queryable(bus.keys.ctl(f"agent/{args.id}"), agent.on_ctl)
         bus.declare_alive("agent", args.id)
         agent.run(stop)
-        bus.report("agent", args.id, json.dumps({"allocation": allocation.rounds if allocation else []}))
+        ctl.undeclare()
+        bus.report("agent", args.id, json.dumps(agent.report()))
         bus.close()
     return 0

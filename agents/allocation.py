@@ -60,12 +60,15 @@ class Allocation:
         self.spec = spec
         self._taken: object | None = None      # the round whose agreement was handed out last
         self.rounds: list[dict] = []           # what each agreed round took, for the report
+        self.lost_at: dict[str, float] = {}    # robot -> when (monotonic) its liveliness token vanished
 
     # ------------------------------------------------------------ what the bus tells
     def on_alive(self, item: Liveness) -> None:
         (self.live.add if item.alive else self.live.discard)(item.robot)
         if item.alive:
             self.suspects.pop(item.robot, None)
+        else:
+            self.lost_at.setdefault(str(item.robot), time.monotonic())
 
     def on_task(self, msg: TaskState) -> None:
         self.reached.update(msg.goals_reached)
@@ -133,6 +136,7 @@ class Allocation:
             self.plan, self.plan_view, fresh = rnd.agreed, rnd.view, rnd.agreed
             self.rounds.append({"members": list(rnd.view.members), "open_goals": list(rnd.view.open_goals),
                                 "attempts": rnd.attempt + 1, "agreed_ms": round((rnd.agreed_at - rnd.started) * 1e3, 2),
+                                "started_at": rnd.started, "agreed_at": rnd.agreed_at,
                                 "assignment": {str(r): list(a) for r, a in rnd.agreed.items()}})
         return msg, fresh
 

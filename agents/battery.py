@@ -157,3 +157,11 @@ class Battery:
             depleted=sol.termination != "final time",
         )
         return self.reading
+
+    def drain_to(self, soc: float, current_a: float = 2.0) -> BatteryReading:
+        """A sudden loss of charge (a fault: a short, a failing cell): draw `current_a` through the model
+        until the state of charge is down to `soc`, in one step. Counted like any other draw."""
+        charge_ah = (self.reading.soc - soc) * self.capacity_ah
+        if charge_ah <= 0:
+            return self.reading
+        return self.draw_current(current_a, charge_ah * 3600 / current_a)

@@ -17,6 +17,18 @@ SECTORS = 30
 GOAL_SCALE = 10.0    # goal distances are divided by this (m): the default arena's side
 
 
+#: A reading this short is inside the robot's own body (its lidar sits at the centre of a 0.25 m
+#: radius): a lidar that reads so on most rays is broken, not looking at a wall.
+BLIND_RANGE = 0.05
+
+
+def blind(ranges: np.ndarray | tuple[float, ...]) -> bool:
+    """True when most readings are impossible (non-finite or inside the robot): do not drive on them."""
+    r = np.asarray(ranges, dtype=np.float64)
+    bad = ~np.isfinite(r) | (r < BLIND_RANGE)
+    return bool(bad.mean() > 0.5)
+
+
 def sector_minima(ranges: np.ndarray, sectors: int = SECTORS) -> np.ndarray:
     """Minimum range in each of `sectors` equal sectors, right (-90°) to left (+90°).
 

@@ -20,11 +20,13 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import psutil
+import zenoh
 from tqdm import tqdm
 
 from agents.agent import POLICIES
@@ -103,6 +105,7 @@ class Monitor:
         self.reports: dict[str, ProcessReport] = {}
         self.joined_at: dict[int, float] = {}
         self.live: set[int] = set()
+        self.reached: dict[int, set[int]] = {}  # every goal each robot has reported reached
         self.idle_since: float | None = None   # since when every live robot has been parked
         self.changed = threading.Event()
         bus.watch_alive("agent", self.on_agent)
@@ -122,6 +125,7 @@ class Monitor:
 
     def on_task(self, msg: TaskState) -> None:
         self.tasks[msg.robot] = msg
+        self.reached.setdefault(msg.robot, set()).update(msg.goals_reached)
         if msg.phase == "home":
             self.arrived.setdefault(msg.robot, msg)
         self.changed.set()
@@ -135,15 +139,15 @@ class Monitor:
 
     @property
     def goals_reached(self) -> int:
-        return sum(len(t.goals_reached) for t in self.tasks.values())
+        return sum(len(g) for g in self.reached.values())
 
     @property
     def reached_by(self) -> dict[int, list[int]]:
         """Goal -> the robots that reached it (one each, in a mission that went right)."""
         out: dict[int, list[int]] = {}
-        for t in self.tasks.values():
-            for g in t.goals_reached:
-                out.setdefault(g, []).append(t.robot)
+        for robot, goals in sorted(self.reached.items()):
+            for g in goals:
+                out.setdefault(g, []).append(robot)
         return out
 
     @property
@@ -210,8 +214,20 @@ class Fleet:
                 proc.wait()
 
 
-def fly(cfg: FleetConfig, progress: bool = True) -> dict:
-    """Run one mission end to end and return its summary."""
+@dataclass
+class Flight:
+    """A mission under way, as a fault injector sees it (`fly(..., inject=...)`)."""
+
+    cfg: FleetConfig
+    monitor: Monitor
+    fleet: Fleet
+    session: zenoh.Session
+    keys: Keys
+
+
+def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None] | None = None) -> dict:
+    """Run one mission end to end and return its summary. `inject` is called every few tenths of a
+    second while the mission runs (fault-injection scenarios act through it)."""
     keys = Keys(cfg.run)
     fleet = Fleet(cfg.commands())
     stop = stop_event(watch_parent=False)
@@ -219,6 +235,7 @@ def fly(cfg: FleetConfig, progress: bool = True) -> dict:
     with open_session(ZenohOptions(listen=[cfg.endpoint])) as session:
         bus = Bus(session, keys, "run")
         monitor = Monitor(bus, cfg.robots)
+        flight = Flight(cfg, monitor, fleet, session, keys)
         logger_up = threading.Event()
         bus.watch_alive("logger", lambda k, alive: logger_up.set() if alive else None)
         fleet.start("logger")
@@ -236,6 +253,8 @@ def fly(cfg: FleetConfig, progress: bool = True) -> dict:
                     break
                 monitor.changed.wait(0.2)
                 monitor.changed.clear()
+                if inject is not None:
+                    inject(flight)
                 bar.n = min(round(monitor.sim_time), bar.total)
                 bar.set_postfix(goals=f"{monitor.goals_reached}/{cfg.robots}",
                                 home=sum(t.phase == "home" for t in monitor.tasks.values()))
@@ -256,7 +275,9 @@ def fly(cfg: FleetConfig, progress: bool = True) -> dict:
             fleet.wait(["logger"], GRACE_S)
     wall = time.monotonic() - t0
     startup = [monitor.joined_at[k] - fleet.started_at[f"agent/{k}"] for k in monitor.joined_at]
-    return summarize(cfg, monitor, wall, rss, startup)
+    summary = summarize(cfg, monitor, wall, rss, startup)
+    summary["exit_codes"] = {role: proc.returncode for role, proc in fleet.procs.items()}
+    return summary
 
 
 def wait_logged(session, keys: Keys, expected: int, timeout: float) -> int:
@@ -286,7 +307,7 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         w = by_id.get(k, {})
         last, arrived = monitor.battery.get(k), monitor.arrived.get(k)
         home = bool(task and task.phase == "home")
-        per_robot.append({"id": k, "goals_reached": len(task.goals_reached) if task else 0,
+        per_robot.append({"id": k, "goals_reached": len(monitor.reached.get(k, ())),
                           "distance_m": w.get("distance_m", task.distance_m if task else 0.0),
                           "collisions": w.get("collisions", 0), "home": home,
                           "soc_start": cfg.soc[k] if cfg.soc else 1.0,

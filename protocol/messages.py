@@ -132,7 +132,7 @@ class RobotStatus(Message):
     """Health of an agent: `ok`, or why it is holding still."""
 
     TYPE: ClassVar[str] = "status"
-    STATES: ClassVar[tuple[str, ...]] = ("ok", "watchdog", "depleted", "stopped")
+    STATES: ClassVar[tuple[str, ...]] = ("ok", "watchdog", "sensor", "depleted", "stopped")
     robot: int = field(default=0, metadata=_lim(0, 10_000))
     state: str = field(default="ok", metadata={"choices": STATES})
     rejected: int = field(default=0, metadata=_lim(0, 2**63 - 1))

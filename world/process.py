@@ -4,6 +4,9 @@ Each tick it publishes the clock and every robot's odometry and scan, then appli
 latest command. In `lockstep` it waits for every live agent's answer to the tick (with a timeout, so
 that a dead or slow agent cannot stall the others); in `realtime` it ticks on the wall clock at 10 Hz
 and counts the ticks it could not finish in time.
+
+As a simulator it can also break a sensor on request (`ctl/world`, for fault-injection tests): a
+robot's lidar then reads NaN, infinity or zero everywhere for a number of ticks.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from world.scenario import DOCKS, FLEET, generate
 
 log = logging.getLogger(__name__)
 STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
+LIDAR_FAULTS = {"nan": float("nan"), "inf": float("inf"), "zeros": 0.0}
 
 
 class WorldNode:
@@ -47,6 +51,7 @@ class WorldNode:
         self.latency_ms: list[float] = []     # scan published -> that tick's command received
         self._scan_sent: dict[int, float] = {}
         self.wall_s = 0.0
+        self.lidar_faults: dict[int, tuple[float, int]] = {}   # robot -> (reading, last faulty tick)
 
     # ------------------------------------------------------------ inputs (Zenoh threads)
     def on_command(self, cmd: VelocityCommand) -> None:
@@ -72,6 +77,22 @@ class WorldNode:
     def on_query(self, query: zenoh.Query) -> None:
         query.reply(self.keys.mission, encode(self.world.spec))
 
+    def on_ctl(self, query: zenoh.Query) -> None:
+        """`{"lidar_fault": {"robot": K, "mode": "nan"|"inf"|"zeros", "ticks": N}}`: break robot K's lidar."""
+        try:
+            fault = json.loads(query.payload.to_bytes() if query.payload else b"{}")["lidar_fault"]
+            robot, reading, ticks = int(fault["robot"]), LIDAR_FAULTS[fault["mode"]], int(fault["ticks"])
+            if not 0 <= robot < self.n or ticks < 1:
+                raise ValueError(f"robot {robot} or ticks {ticks} out of range")
+        except (ValueError, KeyError, TypeError) as err:
+            query.reply(query.key_expr, json.dumps({"ok": False, "error": f"{type(err).__name__}: {err}"}))
+            return
+        with self._cond:
+            first = self.world.tick + 1
+            self.lidar_faults[robot] = (reading, first + ticks - 1)
+        log.warning("robot %d: lidar reads %s from tick %d for %d ticks (injected)", robot, fault["mode"], first, ticks)
+        query.reply(query.key_expr, json.dumps({"ok": True, "first_tick": first, "last_tick": first + ticks - 1}))
+
     # ------------------------------------------------------------ loop
     def wait_for_fleet(self, expect_logger: bool, timeout: float, stop: threading.Event) -> None:
         """Hold tick 0 until every agent (and the logger) is up, so that nothing is missed."""
@@ -96,9 +117,13 @@ class WorldNode:
                              reliable=False)
             with self._cond:
                 self._scan_sent[k] = time.monotonic()
+            ranges = tuple(scans[k])
+            fault = self.lidar_faults.get(k)
+            if fault is not None and t <= fault[1]:
+                ranges = (fault[0],) * len(ranges)
             self.bus.publish(self.keys.scan(k), LidarScan(stamp=stamp, robot=k, tick=t, angle_min=lidar.angle_min,
                                                           angle_increment=lidar.increment,
-                                                          range_max=lidar.range_max, ranges=tuple(scans[k])),
+                                                          range_max=lidar.range_max, ranges=ranges),
                              reliable=False)
 
     def commands_for_tick(self, tick: int, deadline: float) -> dict[int, tuple[float, float]]:
@@ -173,6 +198,7 @@ def main(args: argparse.Namespace) -> int:
         bus = Bus(session, keys, "world", block_all=args.clock == "lockstep")
         node = WorldNode(bus, world, args.clock, args.lockstep_timeout)
         queryable = session.declare_queryable(keys.mission, node.on_query)
+        ctl = session.declare_queryable(keys.ctl("world"), node.on_ctl)
         bus.subscribe(keys.robots("cmd_vel"), VelocityCommand, node.on_command)
         bus.watch_alive("agent", node.on_agent)
         bus.watch_alive("logger", node.on_logger)
@@ -183,6 +209,7 @@ def main(args: argparse.Namespace) -> int:
                  len(spec.obstacles), args.clock)
         node.run(stop)
         bus.report("world", 0, extra=json.dumps(node.summary()))
+        ctl.undeclare()
         queryable.undeclare()
         bus.close()
     return 0
