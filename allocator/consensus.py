@@ -80,8 +80,10 @@ class Mission:
 class Problem:
     """One round's allocation problem, built identically by every member from the exchanged states.
 
-    Members that cannot afford any open goal's journey are `parked`: they get the docks cheapest to
-    reach, first; the others (`robots`, in id order) share the open goals and the remaining docks.
+    The docks in play are the members' own (dock k is robot k's home): a robot that is gone may have
+    died on or near its dock, so its dock is left alone. Members that cannot afford any open goal's
+    journey are `parked`: they get the docks cheapest to reach, first; the others (`robots`, in id
+    order) share the open goals and the remaining docks.
     """
 
     view: View
@@ -96,16 +98,17 @@ class Problem:
         members = view.members
         poses = np.array([states[r] for r in members], dtype=float).reshape(len(members), 4)
         goals = mission.goals[list(view.open_goals)].reshape(-1, 2)
-        everyone = Instance(poses, goals, mission.docks, mission.arena)
+        in_play = [k for k in members if k < len(mission.docks)]
+        everyone = Instance(poses, goals, mission.docks[in_play], mission.arena)
         costs = Costs.of(everyone, mission.model)
         can_go = (costs.journey.reshape(len(members), -1).min(axis=1, initial=np.inf) <= costs.budget)
         parked_rows = np.flatnonzero(~can_go)
         parked: dict[int, int] = {}
         if len(parked_rows):
             rows, docks = linear_sum_assignment(costs.direct[parked_rows])
-            parked = {members[parked_rows[r]]: int(k) for r, k in zip(rows, docks)}
+            parked = {members[parked_rows[r]]: in_play[k] for r, k in zip(rows, docks)}
         robots = tuple(r for r in members if r not in parked)
-        dock_ids = tuple(k for k in range(len(mission.docks)) if k not in parked.values())
+        dock_ids = tuple(k for k in in_play if k not in parked.values())
         instance = None
         if robots and goals.size:
             instance = Instance(poses[can_go], goals, mission.docks[list(dock_ids)], mission.arena)

@@ -338,6 +338,8 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         "reports": sorted(monitor.reports),
         "world": {k: v for k, v in world.items() if k != "per_robot"},
         "allocation": allocation_summary(cfg, monitor),
+        "agent_reports": {k: json.loads(r.extra) for k, r in sorted(monitor.reports.items())
+                          if k.startswith("agent/") and r.extra},
         "processes": {"agent_rss_mb": percentiles([v for r, v in rss.items() if r.startswith("agent")]),
                       "world_rss_mb": round(rss.get("world", 0.0), 1),
                       "agent_startup_s": percentiles(startup)},

@@ -1,0 +1,1 @@
+"""Fault injection: scripted faults (TOML scenarios) that a running fleet must survive, and their verdicts."""

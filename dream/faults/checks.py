@@ -1,0 +1,152 @@
+"""Verdicts: from the record of a run with a fault, did the fleet handle it?
+
+A record (what `dream faults run` writes) holds the scenario, what was injected and when
+(`faults`), the run's summary (with the agents' own reports), and the log read back
+(`dream.faults.record.read_log`). Every check is a pure function of the record, so that a test can
+hand it the record of a run where the fault was not handled and see `passed: false`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+#: How long after an injected fault a robot may still be moving, in ticks: its answer to the first
+#: bad tick takes effect in the step after it.
+REACTION_TICKS = 2
+
+
+def dead_robots(record: dict) -> set[int]:
+    """Robots whose agent was killed and not started again."""
+    return {int(f["target"].split("/")[1]) for f in record["faults"]
+            if f["action"] == "kill" and f["target"].startswith("agent/")}
+
+
+def common(record: dict) -> dict:
+    """What every scenario must show: every goal reached exactly once, every surviving robot home, no
+    collision, nobody stranded, nothing published missing from the log, no goal left with a dead robot."""
+    s = record["summary"]
+    dead = dead_robots(record)
+    reached = s["reached_by"]
+    once = all(len(reached.get(str(g), [])) == 1 for g in range(s["goals_total"]))
+    final = (s["allocation"] or {}).get("final_assignment") or {}
+    with_dead = sorted(g for r, (g, _) in final.items() if int(r) in dead and g is not None
+                       and str(g) not in reached)
+    home = all(r["home"] for r in s["per_robot"] if r["id"] not in dead)
+    verdict = {"mission_complete": once and home, "collisions": s["collisions"], "stranded": s["stranded"],
+               "goals": {"reached_by": reached, "every_goal_once": once, "left_with_dead_robots": with_dead},
+               "lost": record["log"]["lost"]}
+    verdict["passed"] = (verdict["mission_complete"] and not s["collisions"] and not s["stranded"]
+                         and not with_dead and not verdict["lost"])
+    return verdict
+
+
+def kill_agent(record: dict) -> dict:
+    """The survivors notice (liveliness) within `detected_ms` and agree a new plan within `reallocated_ms`."""
+    v = common(record)
+    fault = next(f for f in record["faults"] if f["action"] == "kill")
+    victim, t_kill = fault["target"].split("/")[1], fault["t_mono"]
+    survivors = {k: rep for k, rep in record["summary"]["agent_reports"].items() if k != fault["target"]}
+    seen = [rep["peers_lost"].get(victim) for rep in survivors.values()]
+    agreed = []
+    for rep in survivors.values():
+        after = [r for r in rep["allocation"] if r["started_at"] > t_kill and int(victim) not in r["members"]]
+        agreed.append(after[0]["agreed_at"] if after else None)
+    v["detected_ms"] = None if None in seen or not seen else round(1e3 * (max(seen) - t_kill), 1)
+    v["reallocated_ms"] = None if None in agreed or not agreed else round(1e3 * (max(agreed) - t_kill), 1)
+    limits = record["check"]
+    v["passed"] = bool(v["passed"] and v["detected_ms"] is not None and v["detected_ms"] <= limits["detected_ms"]
+                       and v["reallocated_ms"] is not None and v["reallocated_ms"] <= limits["reallocated_ms"])
+    return v
+
+
+def kill_world(record: dict) -> dict:
+    """Every agent commands zero velocity and reports the fault within its watchdog; the run then ends
+    cleanly (every agent and the logger exit normally with their reports), nothing logged is lost."""
+    s, log = record["summary"], record["log"]
+    fault = next(f for f in record["faults"] if f["action"] == "kill")
+    limit_ns = fault["t_wall_ns"] + int(1e9 * (record["check"]["watchdog_s"] + record["check"]["slack_s"]))
+    robots = range(s["robots"])
+    tripped = {k: any(st["robot"] == k and st["state"] == "watchdog" and fault["t_wall_ns"] <= st["log_ns"] <= limit_ns
+                      for st in log["statuses"]) for k in robots}
+    stopped = {k: bool(log["commands"].get(str(k))) and log["commands"][str(k)][-1][1:3] == [0.0, 0.0]
+               for k in robots}
+    clean = all(code == 0 for role, code in s["exit_codes"].items() if role != "world")
+    reports = all(f"agent/{k}" in s["reports"] for k in robots)
+    v = {"watchdog_reported": tripped, "last_command_zero": stopped, "clean_exit": clean,
+         "every_agent_reported": reports, "collisions": s["collisions"], "lost": log["lost"],
+         "mission_complete": False}
+    v["passed"] = all(tripped.values()) and all(stopped.values()) and clean and reports and not log["lost"] \
+        and not s["collisions"]
+    return v
+
+
+def kill_logger(record: dict) -> dict:
+    """The mission is not disturbed; the file is recoverable and loses at most its last chunk (only a
+    tail of each sender's messages, no holes, and no more than one chunk's worth of what was written)."""
+    v = common(record)
+    fault = next(f for f in record["faults"] if f["action"] == "kill")
+    written, saved = fault["written_before"], record["log"]["messages"]
+    v["written_before_kill"], v["recovered"] = written, saved
+    v["lost_in_last_chunk"] = max(0, written - saved)
+    v["passed"] = bool(v["passed"] and saved > 0 and v["lost_in_last_chunk"] <= record["check"]["chunk_messages"])
+    return v
+
+
+def garbage(record: dict) -> dict:
+    """No process crashed, every bad payload was counted as rejected by each process that receives its
+    key, and the mission completed."""
+    v = common(record)
+    s, log = record["summary"], record["log"]
+    sent: dict[str, int] = next(f for f in record["faults"] if f["action"] == "garbage")["sent"]
+
+    def on(topic: str, robot: str = "*") -> int:
+        return sum(n for key, n in sent.items() if key.endswith(f"/{topic}") and
+                   (robot == "*" or f"/robot/{robot}/" in key))
+
+    alloc = sum(n for key, n in sent.items() if "/alloc/" in key)
+    expected = {f"agent/{k}": on("scan", str(k)) + on("odom", str(k)) + on("task") + alloc for k in range(s["robots"])}
+    expected["world"] = on("cmd_vel")
+    rejected = log["rejected"]
+    v["sent"] = sum(sent.values())
+    v["rejected"] = {p: {"expected": n, "counted": rejected.get(p)} for p, n in expected.items()}
+    v["crashed"] = sorted(role for role, code in s["exit_codes"].items() if code != 0)
+    v["passed"] = bool(v["passed"] and not v["crashed"] and v["sent"] >= record["check"]["min_sent"]
+                       and all(rejected.get(p) == n for p, n in expected.items()))
+    return v
+
+
+def lidar_fault(record: dict) -> dict:
+    """While its lidar reads garbage the robot stands still and says why; then it goes on and the
+    mission completes."""
+    v = common(record)
+    log = record["log"]
+    windows = []
+    for f in (f for f in record["faults"] if f["action"] == "lidar"):
+        k, first, last = f["robot"], f["first_tick"], f["last_tick"]
+        moving = [t for t, speed, turn in log["odom"].get(str(k), [])
+                  if first + REACTION_TICKS <= t <= last and (speed != 0.0 or turn != 0.0)]
+        said = sorted({st["state"] for st in log["statuses"] if st["robot"] == k and st["state"] in ("sensor", "watchdog")})
+        windows.append({"robot": k, "mode": f["mode"], "ticks": [first, last], "moving_ticks": moving[:20],
+                        "reported": said})
+    v["faults"] = windows
+    v["passed"] = bool(v["passed"] and windows and all(not w["moving_ticks"] and w["reported"] for w in windows))
+    return v
+
+
+def battery_fault(record: dict) -> dict:
+    """After a sudden loss of charge the team re-plans, the robot gets home (it could), its goal is
+    done by someone, and nobody is stranded."""
+    v = common(record)
+    f = next(f for f in record["faults"] if f["action"] == "battery")
+    k = f["robot"]
+    rounds = record["summary"]["agent_reports"].get(f"agent/{k}", {}).get("allocation", [])
+    v["replanned"] = any(r["started_at"] > f["t_mono"] for r in rounds)
+    v["robot_home"] = record["summary"]["per_robot"][k]["home"]
+    v["passed"] = bool(v["passed"] and v["replanned"] and v["robot_home"])
+    return v
+
+
+CHECKS: dict[str, Callable[[dict], dict]] = {
+    "common": common, "kill-agent": kill_agent, "kill-world": kill_world, "kill-logger": kill_logger,
+    "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault,
+}

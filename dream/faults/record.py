@@ -1,0 +1,59 @@
+"""What a fault scenario's checker reads from a run's log: who published what, and what the robots did.
+
+Only the raw wire channels are read. Every valid message carries its sender and a per-sender
+sequence number, so a message that was published but never logged shows up as a missing number:
+below the count in its sender's final report, or (for a sender killed before it could report) a
+hole below the highest number logged.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+from logs.stream import read_stream
+from protocol.messages import (DecodeError, Odometry, ProcessReport, RobotStatus, VelocityCommand, decode)
+
+MAX_LISTED = 20   # missing sequence numbers listed per sender (all are counted)
+
+
+def read_log(path: Path) -> dict:
+    """The log's messages boiled down for the checkers (JSON-ready)."""
+    seqs: dict[str, set[int]] = defaultdict(set)
+    published: dict[str, int] = {}
+    rejected: dict[str, int] = {}
+    statuses: list[dict] = []
+    odom: dict[int, list[tuple[int, float, float]]] = defaultdict(list)
+    commands: dict[int, list[tuple[int, float, float, int]]] = defaultdict(list)
+    undecodable = 0
+
+    def on_message(schema, channel, record) -> None:
+        nonlocal undecodable
+        if channel.message_encoding != "msgpack":
+            return
+        try:
+            msg = decode(record.data)
+        except DecodeError:
+            undecodable += 1   # what a rogue publisher put on the bus
+            return
+        seqs[msg.sender].add(msg.seq)
+        if isinstance(msg, ProcessReport):
+            published[msg.sender] = msg.published
+            rejected[msg.sender] = msg.rejected
+        elif isinstance(msg, RobotStatus):
+            statuses.append({"robot": msg.robot, "state": msg.state, "stamp": msg.stamp, "log_ns": record.log_time})
+        elif isinstance(msg, Odometry):
+            odom[msg.robot].append((msg.tick, msg.v, msg.omega))
+        elif isinstance(msg, VelocityCommand):
+            commands[msg.robot].append((msg.tick, msg.v, msg.omega, record.log_time))
+
+    info = read_stream(path, on_message)
+    lost = {}
+    for sender, seen in seqs.items():
+        expected = published.get(sender, max(seen) + 1)
+        missing = sorted(set(range(expected)) - seen)
+        if missing:
+            lost[sender] = {"count": len(missing), "first": missing[:MAX_LISTED], "reported": sender in published}
+    return {"path": str(path), "complete": info.complete, "messages": info.wire_messages,
+            "undecodable": undecodable, "lost": lost, "published": published, "rejected": rejected, "statuses": statuses,
+            "odom": {str(k): v for k, v in odom.items()}, "commands": {str(k): v for k, v in commands.items()}}

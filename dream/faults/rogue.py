@@ -1,0 +1,85 @@
+"""A rogue process for the `garbage` scenario: bad payloads on every key of a run.
+
+Kinds, in turn: random bytes, valid messages cut short, oversized payloads, a valid message with
+another schema version, a valid message of the wrong type for the key, msgpack that is not a map,
+and maps with a missing, an unknown or an out-of-range field. Everything is published reliably, so
+that every subscriber receives every payload and its reject count can be checked exactly. Prints
+what it sent per key as JSON on stdout.
+
+    python -m dream.faults.rogue --run RUN --robots 3 --count 10000 --connect tcp/127.0.0.1:7447
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+
+import msgpack
+import numpy as np
+import zenoh
+
+from protocol.keys import Keys
+from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, AllocMessage, ClockTick,
+                               Odometry, TaskState, encode)
+from protocol.session import add_arguments, open_session, options_from_args
+
+ROBOT_TOPICS = ("scan", "odom", "cmd_vel", "battery", "task", "status")
+
+
+def payloads(rng: np.random.Generator) -> list[bytes]:
+    """One of each kind of bad payload (fresh random parts each call)."""
+    valid = encode(Odometry(robot=0, tick=1, x=1.0, y=2.0))
+    body = msgpack.unpackb(encode(TaskState(robot=0, phase="to_goal")))
+    return [
+        rng.bytes(int(rng.integers(1, 300))),                                    # noise
+        valid[: int(rng.integers(1, len(valid)))],                               # truncated
+        b"\x00" * (MAX_PAYLOAD_BYTES + 1),                                       # oversized
+        msgpack.packb({**msgpack.unpackb(valid), VERSION_KEY: SCHEMA_VERSION + 7}),  # wrong version
+        encode(ClockTick(tick=3)),                                               # wrong type on any robot key
+        msgpack.packb([1, 2, 3]),                                                # not a map
+        msgpack.packb({k: v for k, v in body.items() if k != "phase"}),          # missing field
+        msgpack.packb({**body, "extra": 1}),                                     # unknown field
+        msgpack.packb({**body, "robot": -5}),                                    # out of range
+        msgpack.packb({**body, TYPE_KEY: "alloc", "parts": "x"}),                # type confusion
+        msgpack.packb({**msgpack.unpackb(encode(AllocMessage(robot=1))), "members": [10**9]}),  # alloc, bad member
+    ]
+
+
+def keys_of(keys: Keys, robots: int) -> list[str]:
+    """Every data key of a run with `robots` robots."""
+    out = [keys.robot(k, t) for k in range(robots) for t in ROBOT_TOPICS]
+    out += [keys.alloc(str(k)) for k in range(robots)]
+    out += [keys.clock, keys.report("agent", 0)]
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run", required=True)
+    parser.add_argument("--robots", type=int, required=True)
+    parser.add_argument("--count", type=int, default=10_000, help="payloads in all, spread over every key")
+    parser.add_argument("--seed", type=int, default=0)
+    add_arguments(parser)
+    args = parser.parse_args()
+    rng = np.random.default_rng(args.seed)
+    keys = keys_of(Keys(args.run), args.robots)
+    sent: Counter[str] = Counter()
+    with open_session(options_from_args(args)) as session:
+        pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK) for k in keys}
+        kinds: list[bytes] = []
+        for i in range(args.count):
+            if not kinds:
+                kinds = payloads(rng)
+            key = keys[i % len(keys)]
+            pubs[key].put(kinds.pop())
+            sent[key] += 1
+        for pub in pubs.values():
+            pub.undeclare()
+    json.dump(dict(sent), sys.stdout)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,185 @@
+"""`dream faults list` and `dream faults run SCENARIO`: fly a mission, inject its faults, judge the run.
+
+A scenario is a TOML file (the built-in ones are in `dream/faults/scenarios/`):
+
+    description = "what is injected and what must happen"
+    check = "kill-agent"                  # the verdict function (dream.faults.checks)
+    [mission]                             # dream run options (robots, seed, allocator, soc, ...)
+    robots = 3
+    [[fault]]                             # one or more, each at a sim time
+    at = 2.0
+    action = "kill"                       # kill | lidar | battery | garbage
+    target = "agent/1"                    # kill: a role; lidar, battery: robot = K
+    [limits]                              # numbers the verdict compares with
+    detected_ms = 200
+
+Faults act through the real interfaces: SIGKILL of a process, the world's and agents' `ctl`
+queries (a broken lidar, a drained battery), and a rogue process on the bus.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from dataclasses import fields
+from pathlib import Path
+
+from dream.faults.checks import CHECKS
+from dream.faults.record import read_log
+from dream.fleet import FleetConfig, Flight, fly, free_port, parse_soc
+from logs.logger import CHUNK_BYTES
+from logs.stream import recover
+
+SCENARIOS = Path(__file__).resolve().parent / "scenarios"
+
+
+def scenario_path(name: str) -> Path:
+    path = Path(name)
+    if path.suffix == ".toml" and path.exists():
+        return path
+    builtin = SCENARIOS / f"{name}.toml"
+    if not builtin.exists():
+        raise SystemExit(f"no scenario {name!r}: `dream faults list` shows the built-in ones")
+    return builtin
+
+
+def query(flight: Flight, name: str, payload: dict) -> dict:
+    """Ask a process's `ctl` queryable; its JSON answer."""
+    for reply in flight.session.get(flight.keys.ctl(name), payload=json.dumps(payload), timeout=5.0):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+    raise RuntimeError(f"ctl/{name} did not answer")
+
+
+class Injector:
+    """Does each fault once its sim time has come, and records what it did and when."""
+
+    def __init__(self, faults: list[dict], garbage_seed: int) -> None:
+        self.pending = sorted(faults, key=lambda f: f["at"])
+        self.done: list[dict] = []
+        self.garbage_seed = garbage_seed
+        self.rogue: tuple[subprocess.Popen, dict] | None = None
+
+    def __call__(self, flight: Flight) -> None:
+        while self.pending and flight.monitor.sim_time >= self.pending[0]["at"]:
+            fault = self.pending.pop(0)
+            record = {**fault, "sim_time": flight.monitor.sim_time}
+            record.update(getattr(self, fault["action"])(flight, fault))
+            record.setdefault("t_mono", time.monotonic())
+            self.done.append(record)
+
+    def kill(self, flight: Flight, fault: dict) -> dict:
+        extra = {}
+        if fault["target"] == "logger":   # how far the file had got: what a recovery must save
+            for reply in flight.session.get(flight.keys.ctl("logger"), timeout=5.0):
+                if reply.ok is not None:
+                    extra["written_before"] = json.loads(reply.ok.payload.to_bytes())["written"]
+        t_wall, t_mono = time.time_ns(), time.monotonic()
+        flight.fleet.procs[fault["target"]].kill()
+        return {"t_wall_ns": t_wall, "t_mono": t_mono, **extra}
+
+    def lidar(self, flight: Flight, fault: dict) -> dict:
+        answer = query(flight, "world", {"lidar_fault": {"robot": fault["robot"], "mode": fault["mode"],
+                                                         "ticks": fault["ticks"]}})
+        if not answer.get("ok"):
+            raise RuntimeError(f"the world refused the lidar fault: {answer}")
+        return answer
+
+    def battery(self, flight: Flight, fault: dict) -> dict:
+        answer = query(flight, f"agent/{fault['robot']}", {"battery_fault": {"soc": fault["soc"]}})
+        if not answer.get("ok"):
+            raise RuntimeError(f"agent {fault['robot']} refused the battery fault: {answer}")
+        return {}
+
+    def garbage(self, flight: Flight, fault: dict) -> dict:
+        cmd = [sys.executable, "-m", "dream.faults.rogue", "--run", flight.cfg.run, "--robots",
+               str(flight.cfg.robots), "--count", str(fault["count"]), "--seed", str(self.garbage_seed),
+               "--connect", flight.cfg.endpoint]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
+        entry: dict = {}
+        self.rogue = (proc, entry)
+        return entry   # filled in by `finish`
+
+    def finish(self) -> None:
+        """Collect what the rogue process sent (it may still be running when the mission ends)."""
+        if self.rogue:
+            proc, entry = self.rogue
+            out, _ = proc.communicate(timeout=300)
+            entry["sent"] = json.loads(out) if proc.returncode == 0 else {}
+            entry["rogue_exit"] = proc.returncode
+
+
+def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool = True) -> dict:
+    path = scenario_path(name)
+    spec = tomllib.loads(path.read_text())
+    mission = dict(spec.get("mission", {}))
+    if seed is not None:
+        mission["seed"] = seed
+    soc = mission.pop("soc", None)
+    known = {f.name for f in fields(FleetConfig)}
+    unknown = set(mission) - known
+    if unknown:
+        raise SystemExit(f"{path}: unknown mission options {sorted(unknown)}")
+    cfg = FleetConfig(**mission)
+    cfg.soc = parse_soc(soc, cfg.robots, cfg.seed)
+    cfg.out = out or Path(tempfile.mkdtemp(prefix="dream-faults-")) / f"{path.stem}.mcap"
+    cfg.endpoint = f"tcp/127.0.0.1:{free_port()}"
+    injector = Injector(spec["fault"], cfg.seed)
+    summary = fly(cfg, progress=progress, inject=injector)
+    injector.finish()
+    log_path = cfg.out
+    if any(f["action"] == "kill" and f["target"] == "logger" for f in injector.done):
+        log_path = cfg.out.with_name(cfg.out.stem + "-recovered.mcap")   # read what a recovery saves
+        recover(cfg.out, log_path)
+    limits = dict(spec.get("limits", {}))
+    limits.setdefault("chunk_messages", CHUNK_BYTES // 64)
+    record = {"scenario": path.stem, "description": spec.get("description", ""), "seed": cfg.seed,
+              "check": limits, "faults": injector.done, "not_done": injector.pending, "summary": summary,
+              "log": read_log(log_path)}
+    record = json.loads(json.dumps(record))   # the checkers see what a saved record holds
+    record["verdict"] = CHECKS[spec.get("check", path.stem)](record)
+    if injector.pending:
+        record["verdict"]["passed"] = False
+        record["verdict"]["error"] = f"the mission ended before {len(injector.pending)} fault(s) were injected"
+    return record
+
+
+def print_verdict(record: dict) -> None:
+    v = record["verdict"]
+    print(f"{record['scenario']} (seed {record['seed']}): {'PASSED' if v['passed'] else 'FAILED'}")
+    for f in record["faults"]:
+        what = {k: f[k] for k in ("action", "target", "robot", "mode", "soc", "count") if k in f}
+        print(f"  injected at {f['sim_time']:.1f} s sim: {what}")
+    for key, value in v.items():
+        if key not in ("passed", "goals"):
+            print(f"  {key}: {json.dumps(value)[:300]}")
+    print(f"  goals reached by: {json.dumps(v.get('goals', {}).get('reached_by', {}))}")
+
+
+def build_parser(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+    sub.add_parser("list", help="the built-in scenarios")
+    run = sub.add_parser("run", help="run one scenario and print its verdict")
+    run.add_argument("scenario", help="a built-in scenario's name or a TOML file")
+    run.add_argument("--seed", type=int, default=None, help="layout seed (default: the scenario's)")
+    run.add_argument("--json", type=Path, default=None, help="write the whole record and verdict here")
+    run.add_argument("--out", type=Path, default=None, help="MCAP file of the run (default: a temporary one)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.verb == "list":
+        for path in sorted(SCENARIOS.glob("*.toml")):
+            print(f"{path.stem:<14} {tomllib.loads(path.read_text()).get('description', '')}")
+        return 0
+    record = run_scenario(args.scenario, args.seed, args.out, progress=not args.quiet)
+    print_verdict(record)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(record, indent=2))
+    return 0 if record["verdict"]["passed"] else 1
