@@ -46,6 +46,7 @@ from protocol.session import ZenohOptions, open_session
 log = logging.getLogger(__name__)
 GRACE_S = 5.0
 SETTLE_S = 2.0
+WORLD_GONE_S = 2.0
 
 
 def free_port() -> int:
@@ -249,7 +250,11 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
         try:
             while not stop.is_set() and not monitor.complete and monitor.sim_time < cfg.max_sim_time:
                 if not fleet.alive("world"):
-                    log.error("the world process exited")
+                    # The mission cannot go on: a new world would start from a new layout, not from
+                    # where the robots are. Give the agents time to notice (their watchdogs stop the
+                    # robots and report it), then end the run in order.
+                    log.error("the world process exited: ending the mission in %.0f s", WORLD_GONE_S)
+                    stop.wait(WORLD_GONE_S)
                     break
                 monitor.changed.wait(0.2)
                 monitor.changed.clear()
