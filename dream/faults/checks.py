@@ -32,11 +32,15 @@ def common(record: dict) -> dict:
     with_dead = sorted(g for r, (g, _) in final.items() if int(r) in dead and g is not None
                        and str(g) not in reached)
     home = all(r["home"] for r in s["per_robot"] if r["id"] not in dead)
+    log = record["log"]
+    logger_killed = any(f["action"] == "kill" and f["target"] == "logger" for f in record["faults"])
+    # unless the scenario kills the logger, the log is whole: complete, with every process's report
+    whole = logger_killed or (log["complete"] and all(role in log["published"] for role in s["reports"]))
     verdict = {"mission_complete": once and home, "collisions": s["collisions"], "stranded": s["stranded"],
                "goals": {"reached_by": reached, "every_goal_once": once, "left_with_dead_robots": with_dead},
-               "lost": record["log"]["lost"]}
+               "lost": log["lost"], "log_whole": whole}
     verdict["passed"] = (verdict["mission_complete"] and not s["collisions"] and not s["stranded"]
-                         and not with_dead and not verdict["lost"])
+                         and not with_dead and not verdict["lost"] and whole)
     return verdict
 
 

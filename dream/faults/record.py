@@ -11,10 +11,23 @@ from __future__ import annotations
 from collections import defaultdict
 from pathlib import Path
 
+import msgpack
+
 from logs.stream import read_stream
 from protocol.messages import (DecodeError, Odometry, ProcessReport, RobotStatus, VelocityCommand, decode)
 
 MAX_LISTED = 20   # missing sequence numbers listed per sender (all are counted)
+
+
+def envelope(data: bytes) -> tuple[str, int]:
+    """(sender, seq) of an invalid message, or ("", 0) where they cannot be read."""
+    try:
+        body = msgpack.unpackb(data, raw=False)
+    except Exception:   # anything at all may be in a rogue's payload
+        return "", 0
+    if isinstance(body, dict) and isinstance(body.get("sender"), str) and isinstance(body.get("seq"), int):
+        return body["sender"], body["seq"]
+    return "", 0
 
 
 def read_log(path: Path) -> dict:
@@ -34,7 +47,13 @@ def read_log(path: Path) -> dict:
         try:
             msg = decode(record.data)
         except DecodeError:
-            undecodable += 1   # what a rogue publisher put on the bus
+            # Logged but invalid (a rogue's garbage, an injected NaN scan): it still counts as logged
+            # if its envelope names a sender and a sequence number.
+            sender, seq = envelope(record.data)
+            if sender:
+                seqs[sender].add(seq)
+            else:
+                undecodable += 1
             return
         seqs[msg.sender].add(msg.seq)
         if isinstance(msg, ProcessReport):

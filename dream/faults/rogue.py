@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
+import time
 from collections import Counter
 
 import msgpack
@@ -64,10 +66,25 @@ def main() -> int:
     add_arguments(parser)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
-    keys = keys_of(Keys(args.run), args.robots)
+    run_keys = Keys(args.run)
+    keys = keys_of(run_keys, args.robots)
     sent: Counter[str] = Counter()
     with open_session(options_from_args(args)) as session:
+        # Publish only once this session has met every process (their liveliness tokens) and the
+        # routes to their subscribers are in place: what is sent before would reach only some.
+        seen: set[str] = set()
+        met = threading.Event()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            seen.add(str(sample.key_expr))
+            if len(seen) >= args.robots + 1:
+                met.set()
+        token_sub = session.liveliness().declare_subscriber(run_keys.alive_all("*"), on_token, history=True)
         pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK) for k in keys}
+        if not met.wait(30):
+            print(f"rogue: met only {sorted(seen)}", file=sys.stderr)
+        time.sleep(1.0)
+        token_sub.undeclare()
         kinds: list[bytes] = []
         for i in range(args.count):
             if not kinds:

@@ -63,7 +63,6 @@ class Injector:
         self.pending = sorted(faults, key=lambda f: f["at"])
         self.done: list[dict] = []
         self.garbage_seed = garbage_seed
-        self.rogue: tuple[subprocess.Popen, dict] | None = None
 
     def __call__(self, flight: Flight) -> None:
         while self.pending and flight.monitor.sim_time >= self.pending[0]["at"]:
@@ -97,21 +96,13 @@ class Injector:
         return {}
 
     def garbage(self, flight: Flight, fault: dict) -> dict:
+        """A rogue process floods the bus; the mission flies on meanwhile, but is not let end before
+        the flood is over (the reject counts are checked against what was sent)."""
         cmd = [sys.executable, "-m", "dream.faults.rogue", "--run", flight.cfg.run, "--robots",
                str(flight.cfg.robots), "--count", str(fault["count"]), "--seed", str(self.garbage_seed),
                "--connect", flight.cfg.endpoint]
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
-        entry: dict = {}
-        self.rogue = (proc, entry)
-        return entry   # filled in by `finish`
-
-    def finish(self) -> None:
-        """Collect what the rogue process sent (it may still be running when the mission ends)."""
-        if self.rogue:
-            proc, entry = self.rogue
-            out, _ = proc.communicate(timeout=300)
-            entry["sent"] = json.loads(out) if proc.returncode == 0 else {}
-            entry["rogue_exit"] = proc.returncode
+        rogue = subprocess.run(cmd, capture_output=True, stdin=subprocess.DEVNULL, text=True, timeout=300)
+        return {"sent": json.loads(rogue.stdout) if rogue.returncode == 0 else {}, "rogue_exit": rogue.returncode}
 
 
 def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool = True) -> dict:
@@ -131,7 +122,6 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
     cfg.endpoint = f"tcp/127.0.0.1:{free_port()}"
     injector = Injector(spec["fault"], cfg.seed)
     summary = fly(cfg, progress=progress, inject=injector)
-    injector.finish()
     log_path = cfg.out
     if any(f["action"] == "kill" and f["target"] == "logger" for f in injector.done):
         log_path = cfg.out.with_name(cfg.out.stem + "-recovered.mcap")   # read what a recovery saves
