@@ -1,0 +1,99 @@
+"""Fault scenarios: each runs a real fleet with its fault, passes, and its checker fails the record of
+a run in which the fault was not handled."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+
+import pytest
+
+from conftest import DREAM, ROOT
+from dream.faults.checks import CHECKS
+from dream.faults.runner import SCENARIOS, run_scenario
+
+SCENARIO_NAMES = sorted(p.stem for p in SCENARIOS.glob("*.toml"))
+
+
+def unhandled_goal_twice(record: dict) -> None:
+    record["summary"]["reached_by"]["0"] = [0, 2]
+
+
+def unhandled_goal_never(record: dict) -> None:
+    del record["summary"]["reached_by"]["1"]
+
+
+def unhandled_lost_message(record: dict) -> None:
+    record["log"]["lost"]["agent/0"] = {"count": 1, "first": [17], "reported": True}
+
+
+def unhandled_slow_detection(record: dict) -> None:
+    record["summary"]["agent_reports"]["agent/0"]["peers_lost"]["1"] += 1.0
+
+
+def unhandled_kept_driving(record: dict) -> None:
+    record["log"]["commands"]["1"][-1][1] = 0.4
+
+
+def unhandled_watchdog_silent(record: dict) -> None:
+    record["log"]["statuses"] = [s for s in record["log"]["statuses"] if s["robot"] != 2]
+
+
+def unhandled_lost_chunks(record: dict) -> None:
+    record["log"]["messages"] = record["faults"][0]["written_before"] - record["check"]["chunk_messages"] - 1
+
+
+def unhandled_uncounted_garbage(record: dict) -> None:
+    record["log"]["rejected"]["agent/1"] -= 1
+
+
+def unhandled_drove_blind(record: dict) -> None:
+    fault = next(f for f in record["faults"] if f["action"] == "lidar")
+    odom = record["log"]["odom"][str(fault["robot"])]
+    tick = fault["last_tick"] - 1
+    odom.append([tick, 0.3, 0.0])
+
+
+def unhandled_stranded(record: dict) -> None:
+    k = next(f for f in record["faults"] if f["action"] == "battery")["robot"]
+    record["summary"]["per_robot"][k]["home"] = False
+    record["summary"]["stranded"] = 1
+
+
+#: scenario -> ways the record of a run looks when the fault was not handled
+UNHANDLED = {
+    "kill-agent": [unhandled_goal_twice, unhandled_goal_never, unhandled_lost_message, unhandled_slow_detection],
+    "kill-world": [unhandled_kept_driving, unhandled_watchdog_silent, unhandled_lost_message],
+    "kill-logger": [unhandled_lost_chunks, unhandled_goal_never],
+    "garbage": [unhandled_uncounted_garbage, unhandled_lost_message],
+    "lidar-fault": [unhandled_drove_blind, unhandled_goal_twice],
+    "battery-fault": [unhandled_stranded, unhandled_goal_never],
+}
+
+
+@pytest.fixture(scope="module", params=SCENARIO_NAMES)
+def record(request) -> dict:
+    return run_scenario(request.param, seed=None, out=None, progress=False)
+
+
+def test_every_builtin_scenario_has_checks_and_failure_cases() -> None:
+    assert set(SCENARIO_NAMES) <= set(CHECKS) and set(SCENARIO_NAMES) == set(UNHANDLED)
+
+
+def test_the_fleet_survives_the_fault(record: dict) -> None:
+    assert record["verdict"]["passed"], json.dumps(record["verdict"], indent=1)[:3000]
+    assert not record["not_done"], "every fault was injected"
+
+
+def test_the_checker_fails_a_run_where_the_fault_was_not_handled(record: dict) -> None:
+    check = CHECKS[record["scenario"]]
+    for unhandled in UNHANDLED[record["scenario"]]:
+        broken = copy.deepcopy(record)
+        unhandled(broken)
+        assert check(broken)["passed"] is False, unhandled.__name__
+
+
+def test_faults_command_lists_the_scenarios() -> None:
+    out = subprocess.run(DREAM + ["faults", "list"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    assert [line.split()[0] for line in out.splitlines()] == SCENARIO_NAMES
