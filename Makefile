@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 DREAM  := $(VENV)/bin/dream
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup run test test-slow bench clean
+.PHONY: setup run test test-slow bench faults clean
 
 setup: $(STAMP)
 
@@ -29,6 +29,10 @@ test-slow: setup
 
 bench: setup
 	$(DREAM) bench system
+
+# Every fault scenario, one real mission each; writes docs/reliability.md.
+faults: setup
+	$(DREAM) faults all
 
 clean:
 	rm -rf $(VENV) .pytest_cache

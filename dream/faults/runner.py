@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -29,6 +30,7 @@ import tomllib
 from dataclasses import fields
 from pathlib import Path
 
+from benchmarks.report import machine
 from dream.faults.checks import CHECKS
 from dream.faults.record import read_log
 from dream.fleet import FleetConfig, Flight, fly, free_port, parse_soc
@@ -151,9 +153,36 @@ def print_verdict(record: dict) -> None:
     print(f"  goals reached by: {json.dumps(v.get('goals', {}).get('reached_by', {}))}")
 
 
+def reliability_markdown(records: list[dict], command: str) -> str:
+    """The table of `docs/reliability.md`: scenario, what was injected, what was measured, the verdict."""
+    lines = ["# Reliability: fault-injection scenarios", "",
+             f"Written by `{command}` on {machine()}. Each row is one real mission (world, agents with PyBaMM "
+             "batteries, logger, all separate processes on loopback Zenoh) with the fault injected through a "
+             "real interface; the verdict is `dream.faults.checks`. Run one with `dream faults run NAME --json PATH`.", "",
+             "| scenario | injected | measured | verdict |", "|---|---|---|---|"]
+    for r in records:
+        v = r["verdict"]
+        injected = "; ".join(f"{f['action']} " + ", ".join(f"{k}={f[k]}" for k in ("target", "robot", "mode", "ticks",
+                                                                                   "soc", "count") if k in f)
+                             + f" at {f['sim_time']:.1f} s sim" for f in r["faults"])
+        measured = {k: val for k, val in v.items() if k not in ("passed", "goals", "lost", "faults", "rejected")}
+        if "rejected" in v:
+            measured["rejected (counted/expected)"] = {p: f"{x['counted']}/{x['expected']}" for p, x in v["rejected"].items()}
+        if "faults" in v:
+            measured["faults"] = [{k: w[k] for k in ("robot", "mode", "ticks", "reported")} for w in v["faults"]]
+        measured["lost"] = v.get("lost", {})
+        lines.append(f"| {r['scenario']} (seed {r['seed']}) | {injected} | `{json.dumps(measured)}` | "
+                     f"{'passed' if v['passed'] else '**failed**'} |")
+    lines += ["", "Not built yet: `restart-agent`, `partition`, `netem` and `rogue` (see the open issue).", ""]
+    return "\n".join(lines)
+
+
 def build_parser(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
     sub.add_parser("list", help="the built-in scenarios")
+    every = sub.add_parser("all", help="run every built-in scenario and write the reliability report")
+    every.add_argument("--out", type=Path, default=Path("docs/reliability.md"), help="markdown report")
+    every.add_argument("--json", type=Path, default=None, help="write every record here")
     run = sub.add_parser("run", help="run one scenario and print its verdict")
     run.add_argument("scenario", help="a built-in scenario's name or a TOML file")
     run.add_argument("--seed", type=int, default=None, help="layout seed (default: the scenario's)")
@@ -167,6 +196,17 @@ def main(args: argparse.Namespace) -> int:
         for path in sorted(SCENARIOS.glob("*.toml")):
             print(f"{path.stem:<14} {tomllib.loads(path.read_text()).get('description', '')}")
         return 0
+    if args.verb == "all":
+        records = []
+        for path in sorted(SCENARIOS.glob("*.toml")):
+            print(f"{path.stem} ...", file=sys.stderr)
+            records.append(run_scenario(path.stem, None, None, progress=False))
+            print_verdict(records[-1])
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(reliability_markdown(records, "dream faults all " + shlex.join(sys.argv[3:])))
+        if args.json:
+            args.json.write_text(json.dumps(records, indent=2))
+        return 0 if all(r["verdict"]["passed"] for r in records) else 1
     record = run_scenario(args.scenario, args.seed, args.out, progress=not args.quiet)
     print_verdict(record)
     if args.json:
