@@ -164,19 +164,13 @@ class Agent:
             self.publish_task(scan.stamp)
 
     def allocate(self) -> None:
-        """Take part in the allocation rounds and follow what is agreed. The first round starts as soon
-        as the whole team is up (from the start poses), or at the first tick if some robot never comes."""
-        if self.allocation is None:
+        """Take part in the allocation rounds, from the first tick on (the pose is the world's: a
+        restarted agent finds its robot where it stopped), and follow what is agreed."""
+        if self.allocation is None or self.odom is None:
             return
-        if self.odom is None:
-            if len(self.allocation.live | {self.robot}) < len(self.spec.starts):
-                return
-            start = self.spec.starts[self.robot]
-            pose = (start.x, start.y, start.yaw)
-        else:
-            pose = (self.odom.x, self.odom.y, self.odom.yaw)
+        pose = (self.odom.x, self.odom.y, self.odom.yaw)
         soc = self.battery.reading.soc
-        if self.odom is not None and self.tasks.phase in ("to_goal", "to_home"):
+        if self.tasks.phase in ("to_goal", "to_home"):
             self.allocation.check_plan(*pose, soc, self.tasks.target[0] if self.tasks.phase == "to_goal" else None)
         out, agreed = self.allocation.poll((*pose, soc))
         if out is not None:

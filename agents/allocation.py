@@ -77,7 +77,10 @@ class Allocation:
 
     def on_message(self, msg: AllocMessage) -> None:
         if self.robot in msg.members:
+            # What a peer knows that this agent may not (it restarted, or missed a task state): a
+            # later generation, and goals it counts as reached (a goal reached stays reached).
             self.generation = max(self.generation, msg.generation)
+            self.reached.update(set(range(self.n_goals)) - set(msg.open_goals))
         self.consensus.receive(msg, time.monotonic())
 
     def check_plan(self, x: float, y: float, yaw: float, soc: float, goal: int | None) -> None:

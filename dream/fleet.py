@@ -192,6 +192,11 @@ class Fleet:
                 pass
         return out
 
+    def agents_up(self, live: set[int]) -> bool:
+        """Every agent process that is running has joined (one being restarted has not yet)."""
+        return all(int(role.split("/")[1]) in live for role in self.procs
+                   if role.startswith("agent/") and self.alive(role))
+
     def alive(self, role: str) -> bool:
         return role in self.procs and self.procs[role].poll() is None
 
@@ -248,7 +253,8 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
         bar = tqdm(total=round(cfg.max_sim_time), unit="sim s", disable=not progress, file=sys.stderr,
                    desc=f"{cfg.robots} robots")
         try:
-            while not stop.is_set() and not monitor.complete and monitor.sim_time < cfg.max_sim_time:
+            while not stop.is_set() and not (monitor.complete and fleet.agents_up(monitor.live)) \
+                    and monitor.sim_time < cfg.max_sim_time:
                 if not fleet.alive("world"):
                     # The mission cannot go on: a new world would start from a new layout, not from
                     # where the robots are. Give the agents time to notice (their watchdogs stop the

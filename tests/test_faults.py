@@ -61,6 +61,12 @@ def unhandled_stranded(record: dict) -> None:
     record["summary"]["stranded"] = 1
 
 
+def unhandled_never_rejoined(record: dict) -> None:
+    f = next(f for f in record["faults"] if f["action"] == "restart")
+    rounds = record["summary"]["agent_reports"][f["target"]]["allocation"]
+    rounds[:] = [r for r in rounds if r["started_at"] <= f["t_restart_mono"]]
+
+
 #: scenario -> ways the record of a run looks when the fault was not handled
 UNHANDLED = {
     "kill-agent": [unhandled_goal_twice, unhandled_goal_never, unhandled_lost_message, unhandled_slow_detection],
@@ -69,6 +75,7 @@ UNHANDLED = {
     "garbage": [unhandled_uncounted_garbage, unhandled_lost_message],
     "lidar-fault": [unhandled_drove_blind, unhandled_goal_twice],
     "battery-fault": [unhandled_stranded, unhandled_goal_never],
+    "restart-agent": [unhandled_never_rejoined, unhandled_goal_twice],
 }
 
 

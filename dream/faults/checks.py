@@ -150,7 +150,20 @@ def battery_fault(record: dict) -> dict:
     return v
 
 
+def restart_agent(record: dict) -> dict:
+    """The restarted agent rejoins (a round after its restart counts it in), takes up work from what
+    the others know, gets home, and the mission completes."""
+    v = common(record)
+    f = next(f for f in record["faults"] if f["action"] == "restart")
+    k = int(f["target"].split("/")[1])
+    rounds = record["summary"]["agent_reports"].get(f["target"], {}).get("allocation", [])
+    v["rejoined"] = any(r["started_at"] > f["t_restart_mono"] and k in r["members"] for r in rounds)
+    v["robot_home"] = record["summary"]["per_robot"][k]["home"]
+    v["passed"] = bool(v["passed"] and v["rejoined"] and v["robot_home"])
+    return v
+
+
 CHECKS: dict[str, Callable[[dict], dict]] = {
     "common": common, "kill-agent": kill_agent, "kill-world": kill_world, "kill-logger": kill_logger,
-    "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault,
+    "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault, "restart-agent": restart_agent,
 }

@@ -8,8 +8,8 @@ A scenario is a TOML file (the built-in ones are in `dream/faults/scenarios/`):
     robots = 3
     [[fault]]                             # one or more, each at a sim time
     at = 2.0
-    action = "kill"                       # kill | lidar | battery | garbage
-    target = "agent/1"                    # kill: a role; lidar, battery: robot = K
+    action = "kill"                       # kill | restart | lidar | battery | garbage
+    target = "agent/1"                    # kill, restart: a role; lidar, battery: robot = K
     [limits]                              # numbers the verdict compares with
     detected_ms = 200
 
@@ -83,6 +83,22 @@ class Injector:
         t_wall, t_mono = time.time_ns(), time.monotonic()
         flight.fleet.procs[fault["target"]].kill()
         return {"t_wall_ns": t_wall, "t_mono": t_mono, **extra}
+
+    def restart(self, flight: Flight, fault: dict) -> dict:
+        """SIGKILL an agent, wait until the others have seen it go, start it again. Its battery is the
+        same physical pack: the new process starts from the charge the old one last reported."""
+        role = fault["target"]
+        k = int(role.split("/")[1])
+        done = self.kill(flight, fault)
+        deadline = time.monotonic() + 10
+        while k in flight.monitor.live and time.monotonic() < deadline:
+            time.sleep(0.02)
+        last = flight.monitor.battery.get(k)
+        cmd = flight.fleet.commands[role]
+        if last is not None:
+            cmd[cmd.index("--soc") + 1] = f"{last.soc:.4f}"
+        flight.fleet.start(role)
+        return {**done, "t_restart_mono": time.monotonic(), "soc_restart": last.soc if last else None}
 
     def lidar(self, flight: Flight, fault: dict) -> dict:
         answer = query(flight, "world", {"lidar_fault": {"robot": fault["robot"], "mode": fault["mode"],
@@ -173,7 +189,7 @@ def reliability_markdown(records: list[dict], command: str) -> str:
         measured["lost"] = v.get("lost", {})
         lines.append(f"| {r['scenario']} (seed {r['seed']}) | {injected} | `{json.dumps(measured)}` | "
                      f"{'passed' if v['passed'] else '**failed**'} |")
-    lines += ["", "Not built yet: `restart-agent`, `partition`, `netem` and `rogue` (see the open issue).", ""]
+    lines += ["", "Not built yet: `partition`, `netem` and `rogue` (see the open issue).", ""]
     return "\n".join(lines)
 
 
