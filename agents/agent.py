@@ -164,11 +164,19 @@ class Agent:
             self.publish_task(scan.stamp)
 
     def allocate(self) -> None:
-        """Take part in the allocation rounds, from the first tick on (the pose is the world's: a
-        restarted agent finds its robot where it stopped), and follow what is agreed."""
-        if self.allocation is None or self.odom is None:
+        """Take part in the allocation rounds and follow what is agreed. In a mission that has not
+        begun (the world sent the mission at tick 0, and no robot moves before this agent answers
+        tick 0) the first round starts from the start pose as soon as the whole team is up; an agent
+        that joins later (a restart) waits for the world's odometry: its robot is where it stopped."""
+        if self.allocation is None:
             return
-        pose = (self.odom.x, self.odom.y, self.odom.yaw)
+        if self.odom is not None:
+            pose = (self.odom.x, self.odom.y, self.odom.yaw)
+        elif self.spec.tick == 0 and len(self.allocation.live | {self.robot}) == len(self.spec.starts):
+            start = self.spec.starts[self.robot]
+            pose = (start.x, start.y, start.yaw)
+        else:
+            return
         soc = self.battery.reading.soc
         if self.tasks.phase in ("to_goal", "to_home"):
             self.allocation.check_plan(*pose, soc, self.tasks.target[0] if self.tasks.phase == "to_goal" else None)

@@ -173,6 +173,7 @@ class MissionSpec(Message):
     homes: tuple[Pose2D, ...] = field(default=(), metadata={"max_len": 1024})
     assignment: tuple[int, ...] = field(default=(), metadata=_lim(-1, 1024, max_len=1024))
     goal_radius: float = field(default=0.3, metadata=_lim(0.0, 100.0))
+    tick: int = field(default=0, metadata=_lim(0, 2**53))   # the world's tick when it sent this copy
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -75,7 +75,7 @@ class WorldNode:
             self._cond.notify_all()
 
     def on_query(self, query: zenoh.Query) -> None:
-        query.reply(self.keys.mission, encode(self.world.spec))
+        query.reply(self.keys.mission, encode(dataclasses.replace(self.world.spec, tick=self.world.tick)))
 
     def on_ctl(self, query: zenoh.Query) -> None:
         """`{"lidar_fault": {"robot": K, "mode": "nan"|"inf"|"zeros", "ticks": N}}`: break robot K's lidar."""
