@@ -73,11 +73,17 @@ class FleetConfig:
     energy_model: str = "fitted"
     alloc_seed: int = 0
     docks: str = "start"
+    #: For fleets spread over network namespaces (fault scenarios): a command prefix per role (such as
+    #: `ip netns exec NS`), the endpoint each role connects to instead of `endpoint`, and Zenoh flags
+    #: given to every child (such as `--mode client`).
+    role_prefix: dict[str, list[str]] = field(default_factory=dict)
+    role_connect: dict[str, str] = field(default_factory=dict)
+    zenoh_args: list[str] = field(default_factory=list)
 
     def commands(self) -> dict[str, list[str]]:
         """Role name -> the command line of each process of the fleet."""
         dream = [sys.executable, "-m", "dream.cli"]
-        common = ["--run", self.run, "--connect", self.endpoint]
+        common = ["--run", self.run, "--connect", self.endpoint, *self.zenoh_args]
         world = ["--robots", str(self.robots), "--seed", str(self.seed), "--clock", self.clock, "--arena",
                  str(self.arena), "--docks", self.docks, "--expect-logger"]
         if self.obstacles is not None:
@@ -90,6 +96,10 @@ class FleetConfig:
                                           self.battery_model, "--soc", f"{soc:g}", "--allocator", self.allocator,
                                           "--energy-model", self.energy_model, "--alloc-seed", str(self.alloc_seed),
                                           "--expect-logger"] + common
+        for role, cmd in cmds.items():
+            if role in self.role_connect:
+                cmd[cmd.index("--connect") + 1] = self.role_connect[role]
+            cmds[role] = self.role_prefix.get(role, []) + cmd
         return cmds
 
 
