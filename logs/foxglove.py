@@ -54,13 +54,17 @@ LOG_TOPIC = "/log"
 TASKS_TOPIC = "/fleet/tasks"
 SIM_TIME_METADATA = "dream.sim_time"
 SCENE_PERIOD_S = 0.5   # sim seconds between scene updates: 2 Hz is plenty for walls and paths
-PATH_STEP_M = 0.05     # a path point every 5 cm keeps a long mission's scene small
+PATH_STEP_M = 0.05     # a new path point once the robot has moved 5 cm ...
+PATH_POINTS = 400      # ... until a path has this many: then every other point goes, and the step doubles.
+                       # Every scene holds every path, so this bounds a scene (≈8 kB a robot) and the file.
+LEAVE_GRACE_NS = 2_000_000_000  # how long a vanished process's final report may lag its token (wall)
 # display only: the world's walls and obstacles are this thick and tall (world.core builds them)
 WALL_THICKNESS = 0.1
 OBSTACLE_HEIGHT = 0.5
 PALETTE = ((0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74),
            (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81))
-STATUS_LEVEL = {"ok": Log.INFO, "watchdog": Log.WARNING, "stopped": Log.WARNING, "depleted": Log.ERROR}
+STATUS_LEVEL = {"ok": Log.INFO, "watchdog": Log.WARNING, "sensor": Log.WARNING, "stopped": Log.WARNING,
+                "depleted": Log.ERROR}
 
 
 # ---------------------------------------------------------------- frames and times
@@ -192,9 +196,9 @@ def scene_update(mission: MissionSpec | None, robots: list[int], paths: dict[int
     for k in robots:
         entities.append(robot_entity(k, t_ns))
         points = paths.get(k, [])
-        if len(points) >= 2:
-            line = LinePrimitive(type=LinePrimitive.LINE_STRIP, pose=pose(), thickness=0.03, color=color(k, 0.9),
-                                 points=[Point3(x=x, y=y, z=0.02) for x, y in points])
+        if len(points) >= 2:  # z = 0 in the points costs no bytes (proto3): the line's pose lifts them
+            line = LinePrimitive(type=LinePrimitive.LINE_STRIP, pose=pose(z=0.02), thickness=0.03,
+                                 color=color(k, 0.9), points=[Point3(x=x, y=y) for x, y in points])
             entities.append(_entity(f"path_{k}", MAP, t_ns, lines=[line]))
     return SceneUpdate(entities=entities)
 
@@ -251,8 +255,13 @@ TASKS_SCHEMA = _schema("dream.FleetTasks", {
 JSON_TOPIC = {BatteryState: "battery", Odometry: "odom", VelocityCommand: "cmd_vel", TaskState: "task"}
 
 
+def json_body(msg: Message) -> dict:
+    """The fields of a flat message (no nested dataclasses), several times faster than `asdict`."""
+    return dict(vars(msg))
+
+
 def json_record(msg: Message) -> JsonRecord:
-    return JsonRecord(JSON_SCHEMAS[type(msg)], dataclasses.asdict(msg))
+    return JsonRecord(JSON_SCHEMAS[type(msg)], json_body(msg))
 
 
 # ---------------------------------------------------------------- the view
@@ -276,9 +285,11 @@ class FoxgloveView:
         self.next_scene = 0.0
         self.robots: set[int] = set()
         self.paths: dict[int, list[tuple[float, float]]] = {}
+        self.path_step: dict[int, float] = {}
         self.tasks: dict[int, TaskState] = {}
         self.status: dict[int, RobotStatus] = {}
         self.reported: set[tuple[str, int]] = set()
+        self.vanished: dict[tuple[str, int], tuple[int, int]] = {}  # no report yet: (wall ns, log time)
 
     def time_ns(self, stamp: float, log_ns: int) -> int:
         """Log time of sim time `stamp`; the first call fixes the epoch."""
@@ -306,12 +317,15 @@ class FoxgloveView:
             out.append(Out(TF_TOPIC, t, frame_transforms(msg, t)))
         elif isinstance(msg, TaskState):
             self.tasks[msg.robot] = msg
-            body = {"stamp": msg.stamp, "robots": [dataclasses.asdict(self.tasks[k]) for k in sorted(self.tasks)]}
+            body = {"stamp": msg.stamp, "robots": [json_body(self.tasks[k]) for k in sorted(self.tasks)]}
             out.append(Out(TASKS_TOPIC, t, JsonRecord(TASKS_SCHEMA, body)))
         elif isinstance(msg, RobotStatus):
             out += self.on_status(msg, t)
         elif isinstance(msg, ProcessReport):
             self.reported.add((msg.role, msg.index))
+            if (msg.role, msg.index) in self.vanished:  # its report came in after its token went
+                _, left = self.vanished.pop((msg.role, msg.index))
+                out.append(Out(LOG_TOPIC, left, log_message(Log.INFO, f"{msg.role} {msg.index} left", "logger", left)))
             if msg.rejected:
                 out.append(Out(LOG_TOPIC, t, log_message(
                     Log.WARNING, f"{msg.role} {msg.index} rejected {msg.rejected} messages", msg.sender, t)))
@@ -322,7 +336,7 @@ class FoxgloveView:
         last = self.status.get(msg.robot)
         self.status[msg.robot] = msg
         text = f"robot {msg.robot}: {msg.state}" + (f" ({msg.detail})" if msg.detail else "")
-        out = [Out(LOG_TOPIC, t, log_message(STATUS_LEVEL[msg.state], text, msg.sender, t))]
+        out = [Out(LOG_TOPIC, t, log_message(STATUS_LEVEL.get(msg.state, Log.WARNING), text, msg.sender, t))]
         if msg.rejected > (last.rejected if last else 0):
             out.append(Out(LOG_TOPIC, t, log_message(
                 Log.WARNING, f"robot {msg.robot} has rejected {msg.rejected} messages", msg.sender, t)))
@@ -334,20 +348,36 @@ class FoxgloveView:
         return [Out(LOG_TOPIC, t, log_message(Log.WARNING, f"rejected a message on {key}: {err}", "logger", t))]
 
     def on_alive(self, role: str, index: int, alive: bool, log_ns: int) -> list[Out]:
-        """A process joined, left after its final report, or vanished without one (a crash)."""
+        """A process joined, or left: after its final report, or (see `expire`) without one."""
         t = self.time_ns(self.stamp, log_ns)
         if alive:
-            level, text = Log.INFO, f"{role} {index} joined"
-        elif (role, index) in self.reported:
-            level, text = Log.INFO, f"{role} {index} left"
-        else:
-            level, text = Log.ERROR, f"{role} {index} lost: its liveliness token vanished before its report"
-        return [Out(LOG_TOPIC, t, log_message(level, text, "logger", t))]
+            return [Out(LOG_TOPIC, t, log_message(Log.INFO, f"{role} {index} joined", "logger", t))]
+        if (role, index) in self.reported:
+            return [Out(LOG_TOPIC, t, log_message(Log.INFO, f"{role} {index} left", "logger", t))]
+        self.vanished[role, index] = (log_ns, t)  # its report may still be on its way, by another path
+        return []
+
+    def expire(self, now_ns: int | None, grace_ns: int = LEAVE_GRACE_NS) -> list[Out]:
+        """Processes whose token vanished `grace_ns` ago (or, with None, at all) and sent no report:
+        they were lost (a crash, a cut link)."""
+        out = []
+        for (role, index), (wall, t) in list(self.vanished.items()):
+            if now_ns is None or now_ns - wall >= grace_ns:
+                del self.vanished[role, index]
+                out.append(Out(LOG_TOPIC, t, log_message(
+                    Log.ERROR, f"{role} {index} lost: its liveliness token vanished without a final report",
+                    "logger", t)))
+        return out
 
     def extend_path(self, odom: Odometry) -> None:
         path = self.paths.setdefault(odom.robot, [])
-        if not path or math.hypot(odom.x - path[-1][0], odom.y - path[-1][1]) >= PATH_STEP_M:
-            path.append((odom.x, odom.y))
+        step = self.path_step.setdefault(odom.robot, PATH_STEP_M)
+        if path and math.hypot(odom.x - path[-1][0], odom.y - path[-1][1]) < step:
+            return
+        path.append((odom.x, odom.y))
+        if len(path) > PATH_POINTS:
+            path[:] = path[::2]
+            self.path_step[odom.robot] = 2 * step
 
     def scene(self, t_ns: int) -> SceneUpdate:
         reached = {j for task in self.tasks.values() for j in task.goals_reached}

@@ -165,6 +165,7 @@ class Logger:
     def drain(self, idle: float) -> None:
         """Write records until none arrives for `idle` seconds."""
         while True:
+            self.write_all(self.view.expire(time.time_ns()))
             try:
                 item = self.inbox.get(timeout=idle)
             except queue.Empty:
@@ -174,6 +175,11 @@ class Logger:
                 self.write_all(self.derive(item))
             else:
                 self.write_all(self.view.on_alive(item.role, item.index, item.alive, item.log_ns))
+
+    def finish(self) -> None:
+        """Write what is left once nothing more can arrive: a process still without its report is lost."""
+        self.drain(0.0)
+        self.write_all(self.view.expire(None))
 
     def derive(self, rec: Record) -> list[Out]:
         try:
@@ -241,7 +247,7 @@ def main(args: argparse.Namespace) -> int:
         bus.close()
         queryable.undeclare()
         subscriber.undeclare()
-        logger.drain(0.0)
+        logger.finish()
     out.close()
     log.info("wrote %d messages and %d for Foxglove to %s", out.written, out.derived, out.path)
     return 0
