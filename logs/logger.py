@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import queue
 import threading
 import time
@@ -37,6 +38,8 @@ from protocol.session import add_arguments, open_session, options_from_args
 log = logging.getLogger(__name__)
 CHUNK_BYTES = 32 * 1024
 MISSION_QUERY_S = 2.0
+STOP_CHECK_S = 0.5     # the longest a stop request waits while messages keep coming
+FINAL_DRAIN_S = 2.0    # the longest the in-flight tail may take once asked to stop
 WATCHED_ROLES = ("world", "agent")
 
 
@@ -158,13 +161,13 @@ class Logger:
                 "rejected": self.rejected, "path": str(self.out.path)}
 
     def run(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            self.drain(0.05)
-        self.drain(0.2)  # what is still in flight when asked to stop
+        while not stop.is_set():  # a steady stream never leaves the inbox idle: look at `stop` anyway
+            self.drain(0.05, until=time.monotonic() + STOP_CHECK_S)
+        self.drain(0.2, until=time.monotonic() + FINAL_DRAIN_S)  # what is still in flight when asked to stop
 
-    def drain(self, idle: float) -> None:
-        """Write records until none arrives for `idle` seconds."""
-        while True:
+    def drain(self, idle: float, until: float = math.inf) -> None:
+        """Write records until none arrives for `idle` seconds, or the monotonic clock reaches `until`."""
+        while time.monotonic() < until:
             self.write_all(self.view.expire(time.time_ns()))
             try:
                 item = self.inbox.get(timeout=idle)

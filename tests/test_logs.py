@@ -75,3 +75,34 @@ def test_log_info_reports_channels_and_completeness(tmp_path: Path) -> None:
     assert sum(c["messages"] for c in info["channels"]) == info["messages"] > info["wire_messages"]
     assert {c["encoding"] for c in info["channels"]} == {"msgpack", "protobuf", "json"}
     assert all(c["schema"] == "" for c in wire), "the wire channels are schemaless msgpack, as they came"
+
+
+def test_logger_stops_under_a_steady_stream(tmp_path: Path, hub, endpoint) -> None:
+    """A stop request is seen even while messages keep coming faster than the logger's idle timeout."""
+    path = tmp_path / "stream.mcap"
+    logger = spawn("logger", "--run", KEYS.run, "--out", str(path), "--connect", endpoint)
+    with open_session(hub) as session:
+        bus = Bus(session, KEYS, "test")
+        up = threading.Event()
+        bus.watch_alive("logger", lambda k, alive: up.set() if alive else None)
+        assert up.wait(60)
+        done = threading.Event()
+
+        def stream() -> None:
+            tick = 0
+            while not done.wait(0.005):  # 200 Hz: never 50 ms of quiet
+                bus.publish(KEYS.cmd_vel(0), VelocityCommand(robot=0, tick=tick, v=0.1))
+                tick += 1
+
+        streamer = threading.Thread(target=stream)
+        streamer.start()
+        try:
+            time.sleep(1.0)
+            logger.send_signal(signal.SIGINT)
+            t0 = time.monotonic()
+            assert logger.wait(10) == 0
+            assert time.monotonic() - t0 < 5.0
+        finally:
+            done.set()
+            streamer.join()
+    assert read_stream(path).complete
