@@ -44,7 +44,7 @@ from protocol.messages import BatteryState, ClockTick, ProcessReport, TaskState
 from protocol.session import ZenohOptions, open_session
 
 log = logging.getLogger(__name__)
-GRACE_S = 5.0
+GRACE_S = 10.0  # for the last reports, and for the processes to exit: generous, a loaded machine is slow
 SETTLE_S = 2.0
 WORLD_GONE_S = 2.0
 
@@ -79,6 +79,8 @@ class FleetConfig:
     role_prefix: dict[str, list[str]] = field(default_factory=dict)
     role_connect: dict[str, str] = field(default_factory=dict)
     zenoh_args: list[str] = field(default_factory=list)
+    #: The `dream run` process's own session (default: a peer listening on `endpoint`).
+    own_session: ZenohOptions | None = None
 
     def commands(self) -> dict[str, list[str]]:
         """Role name -> the command line of each process of the fleet."""
@@ -248,7 +250,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
     fleet = Fleet(cfg.commands())
     stop = stop_event(watch_parent=False)
     t0 = time.monotonic()
-    with open_session(ZenohOptions(listen=[cfg.endpoint])) as session:
+    with open_session(cfg.own_session or ZenohOptions(listen=[cfg.endpoint])) as session:
         bus = Bus(session, keys, "run")
         monitor = Monitor(bus, cfg.robots)
         flight = Flight(cfg, monitor, fleet, session, keys)

@@ -30,14 +30,17 @@ from protocol.session import add_arguments, open_session, options_from_args
 ROBOT_TOPICS = ("scan", "odom", "cmd_vel", "battery", "task", "status")
 
 
-def payloads(rng: np.random.Generator) -> list[bytes]:
+OVERSIZED_EVERY = 10   # rounds of payloads per oversized one: 64 KiB each, they are kept to about 1 %
+
+
+def payloads(rng: np.random.Generator, oversized: bool) -> list[bytes]:
     """One of each kind of bad payload (fresh random parts each call)."""
     valid = encode(Odometry(robot=0, tick=1, x=1.0, y=2.0))
     body = msgpack.unpackb(encode(TaskState(robot=0, phase="to_goal")))
-    return [
+    big = [b"\x00" * (MAX_PAYLOAD_BYTES + 1)] if oversized else []                # oversized
+    return big + [
         rng.bytes(int(rng.integers(1, 300))),                                    # noise
         valid[: int(rng.integers(1, len(valid)))],                               # truncated
-        b"\x00" * (MAX_PAYLOAD_BYTES + 1),                                       # oversized
         msgpack.packb({**msgpack.unpackb(valid), VERSION_KEY: SCHEMA_VERSION + 7}),  # wrong version
         encode(ClockTick(tick=3)),                                               # wrong type on any robot key
         msgpack.packb([1, 2, 3]),                                                # not a map
@@ -86,12 +89,15 @@ def main() -> int:
         time.sleep(1.0)
         token_sub.undeclare()
         kinds: list[bytes] = []
+        rounds = 0
         for i in range(args.count):
             if not kinds:
-                kinds = payloads(rng)
+                kinds = payloads(rng, oversized=rounds % OVERSIZED_EVERY == 0)
+                rounds += 1
             key = keys[i % len(keys)]
             pubs[key].put(kinds.pop())
             sent[key] += 1
+        time.sleep(2.0)   # let the queues drain: closing the session drops what is still queued
         for pub in pubs.values():
             pub.undeclare()
     json.dump(dict(sent), sys.stdout)
