@@ -161,8 +161,13 @@ class GNNMethod:
     """The graph network, one node per agent: layer-1 features, then score rows, are exchanged."""
 
     def __init__(self, net: object | None = None) -> None:
-        from allocator.gnn import GNNAllocator  # torch only where the GNN is asked for
-        self.net = GNNAllocator().net if net is None else net
+        import torch  # only where the GNN is asked for
+
+        from allocator.gnn import WEIGHTS, AllocatorGNN
+        if net is None:
+            net = AllocatorGNN(pyg=False)
+            net.load_state_dict(torch.load(WEIGHTS, map_location="cpu", weights_only=True))
+        self.net = net.eval()
         self._cache: tuple[Problem, object, object] | None = None
 
     def _graph(self, problem: Problem, mission: Mission):

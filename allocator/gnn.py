@@ -38,7 +38,6 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 from torch import Tensor, nn
-from torch_geometric.nn import GCNConv
 
 from allocator.energy import EnergyModel, Leg
 from allocator.problem import Costs, Instance, Plan
@@ -138,18 +137,38 @@ def _head(inputs: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(inputs, 64), nn.ReLU(), nn.Linear(64, 1))
 
 
-class AllocatorGNN(nn.Module):
-    """GCNConv(->128) ReLU, GCNConv(->64) ReLU, dropout 0.5; pair heads robot-goal and goal-dock."""
+class NodeLayer(nn.Module):
+    """A GCNConv's parameters under GCNConv's own names (`lin`, `bias`), without PyG: the per-node
+    computations of decentralized execution need only these, and an agent that skips PyG's import
+    starts about 2.5 s of CPU sooner. The same weights file loads into either."""
 
-    def __init__(self, dropout: float = 0.5) -> None:
+    def __init__(self, inputs: int, outputs: int) -> None:
         super().__init__()
-        self.convs = nn.ModuleList([GCNConv(NODE_FEATURES, HIDDEN[0]), GCNConv(HIDDEN[0], HIDDEN[1])])
+        self.lin = nn.Linear(inputs, outputs, bias=False)
+        self.bias = nn.Parameter(torch.zeros(outputs))
+
+
+class AllocatorGNN(nn.Module):
+    """GCNConv(->128) ReLU, GCNConv(->64) ReLU, dropout 0.5; pair heads robot-goal and goal-dock.
+
+    `pyg=False` builds the graph layers as `NodeLayer`s: enough for `node_layer`, `LocalGraph` and
+    the heads (what agents run), not for the batched `embed` of training and evaluation."""
+
+    def __init__(self, dropout: float = 0.5, pyg: bool = True) -> None:
+        super().__init__()
+        if pyg:
+            from torch_geometric.nn import GCNConv
+            layer: type[nn.Module] = GCNConv
+        else:
+            layer = NodeLayer
+        self.convs = nn.ModuleList([layer(NODE_FEATURES, HIDDEN[0]), layer(HIDDEN[0], HIDDEN[1])])
         self.dropout = nn.Dropout(dropout)
         self.rg_head = _head(2 * HIDDEN[1] + RG_FEATURES)
         self.gd_head = _head(2 * HIDDEN[1] + GD_FEATURES)
+        inner = {id(conv.lin) for conv in self.convs}
         for module in self.modules():
-            if isinstance(module, (nn.Linear, GCNConv)):
-                weight = module.lin.weight if isinstance(module, GCNConv) else module.weight
+            if isinstance(module, layer) or (isinstance(module, nn.Linear) and id(module) not in inner):
+                weight = module.lin.weight if isinstance(module, layer) else module.weight
                 nn.init.xavier_uniform_(weight)
                 nn.init.zeros_(module.bias)
 
