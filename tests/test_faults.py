@@ -10,7 +10,8 @@ import subprocess
 import pytest
 
 from conftest import DREAM, ROOT
-from dream.faults.checks import CHECKS
+from dream.faults.checks import CHECKS, REACTION_TICKS
+from dream.faults.network import NetworkUnavailable
 from dream.faults.runner import SCENARIOS, run_scenario
 
 SCENARIO_NAMES = sorted(p.stem for p in SCENARIOS.glob("*.toml"))
@@ -67,6 +68,37 @@ def unhandled_never_rejoined(record: dict) -> None:
     rounds[:] = [r for r in rounds if r["started_at"] <= f["t_restart_mono"]]
 
 
+def unhandled_drove_while_cut(record: dict) -> None:
+    f = next(f for f in record["faults"] if f["action"] == "cut")
+    record["log"]["odom"][str(f["robot"])].append([f["tick"] + REACTION_TICKS + 2, 0.3, 0.0])
+
+
+def unhandled_no_round_without_it(record: dict) -> None:
+    k = next(f for f in record["faults"] if f["action"] == "cut")["robot"]
+    for role, rep in record["summary"]["agent_reports"].items():
+        rep["allocation"] = [r for r in rep["allocation"] if k in r["members"]]
+
+
+def unhandled_not_back_after_heal(record: dict) -> None:
+    f = next(f for f in record["faults"] if f["action"] == "heal")
+    for rep in record["summary"]["agent_reports"].values():
+        rep["allocation"] = [r for r in rep["allocation"] if r["started_at"] <= f["t_mono"] or f["robot"] not in r["members"]]
+
+
+def unhandled_stale_command(record: dict) -> None:
+    f = next(f for f in record["faults"] if f["action"] == "netem")
+    record["log"]["odom"]["0"].append([f["tick"] + 5, 0.4321, 0.0])   # matches no command robot 0 sent
+
+
+def unhandled_collision(record: dict) -> None:
+    record["summary"]["collisions"] = 1
+
+
+def unhandled_no_delay(record: dict) -> None:
+    for st in record["network"]["relay_stats"].values():
+        st["held_ms"]["p50"] = 0.0
+
+
 #: scenario -> ways the record of a run looks when the fault was not handled
 UNHANDLED = {
     "kill-agent": [unhandled_goal_twice, unhandled_goal_never, unhandled_lost_message, unhandled_slow_detection],
@@ -76,12 +108,18 @@ UNHANDLED = {
     "lidar-fault": [unhandled_drove_blind, unhandled_goal_twice],
     "battery-fault": [unhandled_stranded, unhandled_goal_never],
     "restart-agent": [unhandled_never_rejoined, unhandled_goal_twice],
+    "partition": [unhandled_drove_while_cut, unhandled_no_round_without_it, unhandled_not_back_after_heal,
+                  unhandled_goal_twice, unhandled_lost_message],
+    "netem": [unhandled_stale_command, unhandled_collision, unhandled_no_delay, unhandled_lost_message],
 }
 
 
 @pytest.fixture(scope="module", params=SCENARIO_NAMES)
 def record(request) -> dict:
-    return run_scenario(request.param, seed=None, out=None, progress=False)
+    try:
+        return run_scenario(request.param, seed=None, out=None, progress=False)
+    except NetworkUnavailable as why:   # partition, netem: one network namespace per robot
+        pytest.skip(f"{request.param} needs Linux network namespaces, which cannot be made here: {why}")
 
 
 def test_every_builtin_scenario_has_checks_and_failure_cases() -> None:

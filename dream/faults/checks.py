@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from world.robot import OMEGA_MAX, V_MAX
+
 #: How long after an injected fault a robot may still be moving, in ticks: its answer to the first
 #: bad tick takes effect in the step after it.
 REACTION_TICKS = 2
@@ -163,7 +165,103 @@ def restart_agent(record: dict) -> dict:
     return v
 
 
+def partition(record: dict) -> dict:
+    """Robot K's link is cut, then healed. While cut off it stands still (the world hears no command
+    from it, and its own watchdog stops it: the clearing of that stop is logged after the heal; the
+    stop itself was published into the cut link). Its peers see it go and agree a round without it;
+    after the heal a round counts it in again, it gets home, and every goal is reached once.
+    Only what robot K published while cut off may be missing from the log: that is what a cut destroys."""
+    s, log, limits = record["summary"], record["log"], record["check"]
+    cut = next(f for f in record["faults"] if f["action"] == "cut")
+    k = cut["robot"]
+    heal = next(f for f in record["faults"] if f["action"] == "heal" and f["robot"] == k)
+    role = f"agent/{k}"
+    lost = {sender: x for sender, x in log["lost"].items() if sender != role}
+    destroyed = log["lost"].get(role)
+    v = common({**record, "log": {**log, "lost": lost}})
+    v["destroyed_while_cut"] = destroyed
+    # standing still: the world's odometry of robot K from the first tick the cut can act on to the heal
+    first, last = cut["tick"] + REACTION_TICKS + 1, heal["tick"]
+    seen = [(t, speed, turn) for t, speed, turn in log["odom"].get(str(k), []) if first <= t <= last]
+    v["cut_ticks"] = [first, last]
+    v["odom_ticks_while_cut"] = len(seen)
+    v["moving_while_cut"] = [t for t, speed, turn in seen if speed != 0.0 or turn != 0.0][:20]
+    v["watchdog_cleared_after_heal"] = any(st["robot"] == k and st["state"] == "ok" and st["log_ns"] >= heal["t_wall_ns"]
+                                           for st in log["statuses"])
+    reports = s["agent_reports"]
+    peers = {r: rep for r, rep in reports.items() if r != role}
+    noticed = [rep["peers_lost"].get(str(k)) for rep in peers.values()]
+    v["detected_ms"] = (round(1e3 * (max(noticed) - cut["t_mono"]), 1) if noticed and all(t is not None for t in noticed)
+                        else None)
+    v["round_without_it"] = any(cut["t_mono"] < r["started_at"] < heal["t_mono"] and k not in r["members"]
+                                for rep in peers.values() for r in rep.get("allocation", []))
+    v["round_with_it_after_heal"] = any(r["started_at"] > heal["t_mono"] and k in r["members"]
+                                        for rep in reports.values() for r in rep.get("allocation", []))
+    v["robot_home"] = s["per_robot"][k]["home"]
+    v["passed"] = bool(v["passed"] and seen and not v["moving_while_cut"] and v["watchdog_cleared_after_heal"]
+                       and v["detected_ms"] is not None and v["detected_ms"] <= limits["detected_ms"]
+                       and v["round_without_it"] and v["round_with_it_after_heal"] and v["robot_home"]
+                       and (destroyed is None or destroyed["count"] <= limits["max_destroyed"]))
+    return v
+
+
+def _applied(v: float, omega: float) -> tuple[float, float]:
+    """What the world makes of a command (world.core.World.step)."""
+    return min(max(v, 0.0), V_MAX), min(max(omega, -OMEGA_MAX), OMEGA_MAX)
+
+
+def netem(record: dict) -> dict:
+    """Every robot's link delays and loses traffic (from the `netem` fault to the `clear`, if any).
+    The mission completes with no collision and nothing lost, more slowly: the scan-to-command loop
+    takes at least the round trip, the world ticks slower than before the fault, and no robot ever
+    moves on stale data: what the world applied to robot K in tick t is K's command for tick t, or a
+    stop when that command came too late (the lockstep world waits for it only so long)."""
+    s, log, limits = record["summary"], record["log"], record["check"]
+    v = common(record)
+    fault = next(f for f in record["faults"] if f["action"] == "netem")
+    end = next((f["tick"] for f in record["faults"] if f["action"] == "clear"), None)
+    stats = record.get("network", {}).get("relay_stats", {})
+    v["relays"] = {name: {key: st[key] for key in ("impaired_chunks", "lost_chunks", "loss_fraction", "held_ms")}
+                   for name, st in sorted(stats.items())}
+    real = len(stats) == s["robots"] and all(st["impaired_chunks"] > 0 and st["held_ms"]["p50"] is not None
+                                             and st["held_ms"]["p50"] >= limits["min_held_ms"] for st in stats.values())
+    v["scan_to_command_ms"] = s["world"].get("scan_to_command_ms")
+    # (the world's numbers cover the whole run: its slowest answers must have taken a round trip)
+    slow_loop = bool(v["scan_to_command_ms"] and v["scan_to_command_ms"]["p99"] >= limits["min_loop_ms"])
+    stale, stood = [], 0
+    stamps: dict[int, list[int]] = {}
+    for key, cmds in log["commands"].items():
+        by_tick: dict[int, list[tuple[float, float]]] = {}
+        for tick, speed, turn, log_ns in cmds:
+            by_tick.setdefault(tick, []).append(_applied(speed, turn))
+            if fault["tick"] < tick <= (end if end is not None else tick):
+                stamps.setdefault(tick, []).append(log_ns)
+        for t, speed, turn in log["odom"].get(key, []):
+            sent = by_tick.get(t - 1)
+            if t - 1 <= fault["tick"] or sent is None:
+                continue
+            if speed == 0.0 and turn == 0.0:
+                stood += any(c != (0.0, 0.0) for c in sent)
+            elif not any(abs(speed - a) < 1e-6 and abs(turn - b) < 1e-6 for a, b in sent):
+                stale.append([int(key), t])
+    v["moved_on_stale_command"] = stale[:20]
+    v["stood_for_late_command"] = stood
+    v["watchdog_trips"] = sum(st["state"] == "watchdog" for st in log["statuses"])
+    before = [ns for tick, ns in ((c[0], c[3]) for cmds in log["commands"].values() for c in cmds) if tick <= fault["tick"]]
+    after = [min(ns) for ns in stamps.values()]
+    rate = lambda ns, n: round(n / ((max(ns) - min(ns)) / 1e9), 2) if len(ns) > 1 and max(ns) > min(ns) else None
+    v["ticks_per_wall_s"] = {"before": rate(before, fault["tick"]), "impaired": rate(after, len(stamps))}
+    v["impaired_ticks"] = [fault["tick"], end]
+    slower = bool(v["ticks_per_wall_s"]["before"] and v["ticks_per_wall_s"]["impaired"]
+                  and v["ticks_per_wall_s"]["impaired"] < v["ticks_per_wall_s"]["before"])
+    v["impairment_real"], v["loop_slowed"], v["ticks_slowed"] = real, slow_loop, slower
+    v["sim_time_s"], v["wall_time_s"] = s["sim_time_s"], s["wall_time_s"]
+    v["passed"] = bool(v["passed"] and real and slow_loop and slower and not stale)
+    return v
+
+
 CHECKS: dict[str, Callable[[dict], dict]] = {
     "common": common, "kill-agent": kill_agent, "kill-world": kill_world, "kill-logger": kill_logger,
     "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault, "restart-agent": restart_agent,
+    "partition": partition, "netem": netem,
 }

@@ -8,13 +8,17 @@ A scenario is a TOML file (the built-in ones are in `dream/faults/scenarios/`):
     robots = 3
     [[fault]]                             # one or more, each at a sim time
     at = 2.0
-    action = "kill"                       # kill | restart | lidar | battery | garbage
-    target = "agent/1"                    # kill, restart: a role; lidar, battery: robot = K
+    action = "kill"                       # kill | restart | lidar | battery | garbage | cut | heal | netem | clear
+    target = "agent/1"                    # kill, restart: a role; lidar, battery, cut, heal: robot = K
     [limits]                              # numbers the verdict compares with
     detected_ms = 200
+    [network]                             # optional: every robot its own network namespace
+    relay = { delay_ms = 100, jitter_ms = 20, loss = 0.1 }   # optional: robots' links through a relay
 
 Faults act through the real interfaces: SIGKILL of a process, the world's and agents' `ctl`
-queries (a broken lidar, a drained battery), and a rogue process on the bus.
+queries (a broken lidar, a drained battery), a rogue process on the bus, and (with `[network]`,
+`dream.faults.network`) a robot's veth link taken down and up again, or a relay on its link that
+holds back and loses traffic.
 """
 
 from __future__ import annotations
@@ -32,12 +36,14 @@ from pathlib import Path
 
 from benchmarks.report import machine
 from dream.faults.checks import CHECKS
+from dream.faults.network import Network, NetworkUnavailable
 from dream.faults.record import read_log
 from dream.fleet import FleetConfig, Flight, fly, free_port, parse_soc
 from logs.logger import CHUNK_BYTES
 from logs.stream import recover
 
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
+SIM_DT = 0.1   # the world's tick (world.scenario.generate): faults also record the tick they came at
 
 
 def scenario_path(name: str) -> Path:
@@ -61,15 +67,16 @@ def query(flight: Flight, name: str, payload: dict) -> dict:
 class Injector:
     """Does each fault once its sim time has come, and records what it did and when."""
 
-    def __init__(self, faults: list[dict], garbage_seed: int) -> None:
+    def __init__(self, faults: list[dict], garbage_seed: int, network: Network | None = None) -> None:
         self.pending = sorted(faults, key=lambda f: f["at"])
         self.done: list[dict] = []
         self.garbage_seed = garbage_seed
+        self.network = network
 
     def __call__(self, flight: Flight) -> None:
         while self.pending and flight.monitor.sim_time >= self.pending[0]["at"]:
             fault = self.pending.pop(0)
-            record = {**fault, "sim_time": flight.monitor.sim_time}
+            record = {**fault, "sim_time": flight.monitor.sim_time, "tick": round(flight.monitor.sim_time / SIM_DT)}
             record.update(getattr(self, fault["action"])(flight, fault))
             record.setdefault("t_mono", time.monotonic())
             self.done.append(record)
@@ -113,6 +120,26 @@ class Injector:
             raise RuntimeError(f"agent {fault['robot']} refused the battery fault: {answer}")
         return {}
 
+    def _net(self, fault: dict) -> Network:
+        if self.network is None:
+            raise RuntimeError(f"the {fault['action']} fault needs the scenario's [network] table")
+        return self.network
+
+    def cut(self, flight: Flight, fault: dict) -> dict:
+        """Robot K's veth link goes down: its agent can neither hear nor be heard."""
+        return self._net(fault).cut(fault["robot"])
+
+    def heal(self, flight: Flight, fault: dict) -> dict:
+        return self._net(fault).heal(fault["robot"])
+
+    def netem(self, flight: Flight, fault: dict) -> dict:
+        """Every robot's relay starts to delay and lose its traffic."""
+        return self._net(fault).netem(on=True)
+
+    def clear(self, flight: Flight, fault: dict) -> dict:
+        """The relays pass traffic straight through again: the network has recovered."""
+        return self._net(fault).netem(on=False)
+
     def garbage(self, flight: Flight, fault: dict) -> dict:
         """A rogue process floods the bus; the mission flies on meanwhile, but is not let end before
         the flood is over (the reject counts are checked against what was sent)."""
@@ -138,8 +165,16 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
     cfg.soc = parse_soc(soc, cfg.robots, cfg.seed)
     cfg.out = out or Path(tempfile.mkdtemp(prefix="dream-faults-")) / f"{path.stem}.mcap"
     cfg.endpoint = f"tcp/127.0.0.1:{free_port()}"
-    injector = Injector(spec["fault"], cfg.seed)
-    summary = fly(cfg, progress=progress, inject=injector)
+    network = None
+    if "network" in spec:   # raises NetworkUnavailable where namespaces cannot be made
+        network = Network(cfg.robots, relay=spec["network"].get("relay"), seed=cfg.seed)
+    injector = Injector(spec["fault"], cfg.seed, network)
+    if network is None:
+        summary = fly(cfg, progress=progress, inject=injector)
+    else:
+        with network:
+            network.configure(cfg)
+            summary = fly(cfg, progress=progress, inject=injector)
     log_path = cfg.out
     if any(f["action"] == "kill" and f["target"] == "logger" for f in injector.done):
         log_path = cfg.out.with_name(cfg.out.stem + "-recovered.mcap")   # read what a recovery saves
@@ -149,6 +184,8 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
     record = {"scenario": path.stem, "description": spec.get("description", ""), "seed": cfg.seed,
               "check": limits, "faults": injector.done, "not_done": injector.pending, "summary": summary,
               "log": read_log(log_path)}
+    if network is not None:
+        record["network"] = network.report()
     record = json.loads(json.dumps(record))   # the checkers see what a saved record holds
     record["verdict"] = CHECKS[spec.get("check", path.stem)](record)
     if injector.pending:
@@ -169,7 +206,7 @@ def print_verdict(record: dict) -> None:
     print(f"  goals reached by: {json.dumps(v.get('goals', {}).get('reached_by', {}))}")
 
 
-def reliability_markdown(records: list[dict], command: str) -> str:
+def reliability_markdown(records: list[dict], command: str, skipped: dict[str, str] | None = None) -> str:
     """The table of `docs/reliability.md`: scenario, what was injected, what was measured, the verdict."""
     lines = ["# Reliability: fault-injection scenarios", "",
              f"Written by `{command}` on {machine()}. Each row is one real mission (world, agents with PyBaMM "
@@ -179,7 +216,8 @@ def reliability_markdown(records: list[dict], command: str) -> str:
     for r in records:
         v = r["verdict"]
         injected = "; ".join(f"{f['action']} " + ", ".join(f"{k}={f[k]}" for k in ("target", "robot", "mode", "ticks",
-                                                                                   "soc", "count") if k in f)
+                                                                                   "soc", "count", "delay_ms",
+                                                                                   "jitter_ms", "loss") if k in f)
                              + f" at {f['sim_time']:.1f} s sim" for f in r["faults"])
         measured = {k: val for k, val in v.items() if k not in ("passed", "goals", "lost", "faults", "rejected")}
         if "rejected" in v:
@@ -189,7 +227,9 @@ def reliability_markdown(records: list[dict], command: str) -> str:
         measured["lost"] = v.get("lost", {})
         lines.append(f"| {r['scenario']} (seed {r['seed']}) | {injected} | `{json.dumps(measured)}` | "
                      f"{'passed' if v['passed'] else '**failed**'} |")
-    lines += ["", "Not built yet: `partition`, `netem` and `rogue` (see the open issue).", ""]
+    for name, why in (skipped or {}).items():
+        lines.append(f"| {name} | - | - | skipped: {why} |")
+    lines += ["", "Not built yet: `rogue` (see the open issue).", ""]
     return "\n".join(lines)
 
 
@@ -213,17 +253,26 @@ def main(args: argparse.Namespace) -> int:
             print(f"{path.stem:<14} {tomllib.loads(path.read_text()).get('description', '')}")
         return 0
     if args.verb == "all":
-        records = []
+        records, skipped = [], {}
         for path in sorted(SCENARIOS.glob("*.toml")):
             print(f"{path.stem} ...", file=sys.stderr)
-            records.append(run_scenario(path.stem, None, None, progress=False))
+            try:
+                records.append(run_scenario(path.stem, None, None, progress=False))
+            except NetworkUnavailable as why:
+                skipped[path.stem] = f"network namespaces cannot be made here ({why})"
+                print(f"{path.stem}: SKIPPED: {skipped[path.stem]}")
+                continue
             print_verdict(records[-1])
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(reliability_markdown(records, "dream faults all " + shlex.join(sys.argv[3:])))
+        args.out.write_text(reliability_markdown(records, "dream faults all " + shlex.join(sys.argv[3:]), skipped))
         if args.json:
             args.json.write_text(json.dumps(records, indent=2))
         return 0 if all(r["verdict"]["passed"] for r in records) else 1
-    record = run_scenario(args.scenario, args.seed, args.out, progress=not args.quiet)
+    try:
+        record = run_scenario(args.scenario, args.seed, args.out, progress=not args.quiet)
+    except NetworkUnavailable as why:
+        print(f"{args.scenario}: SKIPPED: network namespaces cannot be made here ({why})")
+        return 0
     print_verdict(record)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
