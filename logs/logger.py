@@ -138,7 +138,9 @@ class Logger:
         self.out = out
         self.view = FoxgloveView()
         self.fetch_mission = fetch_mission
-        self.inbox: queue.SimpleQueue[Record | Alive] = queue.SimpleQueue()
+        # not a SimpleQueue: in CPython 3.11 its get(timeout) blocks until the next put if a signal
+        # (our Ctrl-C) is handled past the timeout, and after a stop nothing more is put
+        self.inbox: queue.Queue[Record | Alive] = queue.Queue()
         self.received = 0
         self.rejected = 0
         self._epoch_written = False
