@@ -24,6 +24,7 @@ from protocol.messages import AllocMessage, MissionSpec, TaskState
 
 log = logging.getLogger(__name__)
 METHODS = ("gnn", "optimal", "greedy", "random", "auction")
+ENERGY_AWARE = ("gnn", "optimal", "auction")   # the methods that plan with the batteries
 MAX_BUMPS = 3   # new rounds one robot may ask for because its plan became infeasible
 
 
@@ -42,6 +43,7 @@ class Allocation:
         if method not in METHODS:
             raise ValueError(f"unknown allocator {method!r}; choose from {METHODS}")
         self.robot, self.method = robot, method
+        self.energy_aware = method in ENERGY_AWARE
         mission = Mission(np.array([[g.x, g.y] for g in spec.goals]).reshape(-1, 2),
                           np.array([[h.x, h.y] for h in spec.homes]).reshape(-1, 2), model, spec.arena)
         self.consensus = Consensus(robot, make_method(method), mission, timeout, seed=spec.seed ^ (seed << 20))
@@ -87,6 +89,8 @@ class Allocation:
         """Ask for a new round if the charge left no longer covers this robot's journey: what is left
         of it (to `goal`, if not reached yet, then the dock) against all its usable energy, margin
         spent too. Once per plan."""
+        if not self.energy_aware:
+            return   # random and greedy would ignore the battery again: the paper's baseline stays blind
         if (self.plan is None or self.robot not in self.plan or self._bumped_for is self.plan_view
                 or self.plan[self.robot][0] is None or self.bumps >= MAX_BUMPS):
             return   # (a robot without a goal already has the cheapest dock: a new round cannot help it)
