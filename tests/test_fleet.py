@@ -166,11 +166,12 @@ def test_the_allocation_keeps_a_low_robot_home_and_its_goal_is_taken(tmp_path: P
 
 @pytest.mark.parametrize("allocator", ["gnn", "random"])
 def test_gnn_spares_the_low_robot_that_random_strands(tmp_path: Path, allocator: str) -> None:
-    """Seed 9, robot 0 at 12 %: it can afford the goal and dock nearest to it and nothing much more.
-    The GNN gives it those; the paper's random allocation sends it 4-5x as far, and it is stranded."""
-    summary = dream_run(tmp_path, "--robots", "3", "--seed", "9", "--soc", "0.12,1,1", "--allocator", allocator)
-    low = summary["per_robot"][0]
-    assert low["soc_start"] == 0.12
+    """Seed 6, robot 1 at 12.1 %: it can afford the goal and dock nearest to it and not much more.
+    The GNN gives it those (0.11 Wh by the planning model); the paper's random allocation sends it
+    five times as far (0.53 Wh), and it is stranded."""
+    summary = dream_run(tmp_path, "--robots", "3", "--seed", "6", "--soc", "1,0.121,1", "--allocator", allocator)
+    low = summary["per_robot"][1]
+    assert low["soc_start"] == 0.121
     if allocator == "gnn":
         assert summary["stranded"] == 0 and summary["robots_home"] == 3 and summary["goals_reached"] == 3
     else:
