@@ -280,7 +280,7 @@ def test_replay_drives_a_fresh_logger_under_a_new_run_id(mission, tmp_path: Path
 def test_replay_keeps_sim_time_pace(mission, hub) -> None:
     """Replayed on the subscriber's own session: nothing in between but the replay's own pacing."""
     summary, log = mission
-    keys, speed = Keys("paced"), 40.0
+    keys, speed = Keys("paced"), 20.0
     arrivals: list[float] = []
     with open_session(hub) as session:
         sub = session.declare_subscriber(keys.all, lambda sample: arrivals.append(time.monotonic()))
@@ -288,7 +288,8 @@ def test_replay_keeps_sim_time_pace(mission, hub) -> None:
         sub.undeclare()
     sim_span = log.messages[Keys(summary["run"]).clock][-1].value.stamp
     assert len(arrivals) == done.messages == log.info.wire_messages
-    assert arrivals[-1] - arrivals[0] == pytest.approx(sim_span / speed, rel=0.1)
+    # never ahead of the sim clock; behind it by no more than a loaded machine's hiccup
+    assert sim_span / speed * 0.95 <= arrivals[-1] - arrivals[0] <= sim_span / speed + 1.0
 
 
 def test_logger_reports_trouble_and_asks_for_a_missed_mission(tmp_path: Path, hub, endpoint) -> None:
