@@ -67,6 +67,16 @@ STATUS_LEVEL = {"ok": Log.INFO, "watchdog": Log.WARNING, "sensor": Log.WARNING, 
                 "depleted": Log.ERROR}
 
 
+# the last part of every key whose messages are drawn; the rest (allocation rounds: most of an
+# allocating fleet's traffic) is only logged raw, and not even decoded
+SOURCE_TOPICS = frozenset({"scan", "odom", "cmd_vel", "battery", "task", "status", "clock", "mission"})
+
+
+def derives_from(key: str) -> bool:
+    """Whether messages on wire key `key` feed a Foxglove channel."""
+    return key.rsplit("/", 1)[-1] in SOURCE_TOPICS or "/report/" in key
+
+
 # ---------------------------------------------------------------- frames and times
 
 def base_link(k: int) -> str:

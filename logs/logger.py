@@ -28,7 +28,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from dream.runtime import stop_event
-from logs.foxglove import SIM_TIME_METADATA, FoxgloveView, JsonRecord, Out
+from logs.foxglove import SIM_TIME_METADATA, FoxgloveView, JsonRecord, Out, derives_from
 from logs.stream import WIRE_ENCODING
 from protocol.bus import Bus
 from protocol.keys import Keys
@@ -187,6 +187,8 @@ class Logger:
         self.write_all(self.view.expire(None))
 
     def derive(self, rec: Record) -> list[Out]:
+        if not derives_from(rec.key):
+            return []
         try:
             msg = decode(rec.data)
         except DecodeError as err:
