@@ -96,26 +96,33 @@ def markdown(result: dict, plot: Path | None) -> str:
     lines = ["## GAEM: allocation energy in full missions (the paper's table)", "",
              f"Command: `{result['command']}`  ", f"Machine: {result['machine']}  ",
              f"{result['robots']} robots, docks placed apart, {result['battery_model'].upper()} batteries, states of "
-             f"charge uniform in {SOC_RANGE[0]}-{SOC_RANGE[1]} per run. Planned: the paper's energy model (its units) "
-             "over the first agreed assignment. Drawn: Wh from the PyBaMM batteries until each robot was home. "
+             f"charge uniform in {SOC_RANGE[0]}-{SOC_RANGE[1]} per run. Planned: Wh by the fitted energy model the agents "
+             "planned with, over the first agreed assignment (the paper's units are in the JSON as `planned_paper`). "
+             "Drawn: Wh from the PyBaMM batteries until each robot was home. "
              "epsilon = (E_random - E) / E_random from the means of each environment.", ""]
-    header = (["Env", "Avg E random (planned)", "Avg E GNN (planned)", "epsilon GNN %"]
+    header = (["Env", "Avg Wh random (planned)", "Avg Wh GNN (planned)", "epsilon GNN %"]
               + [f"epsilon {m} %" for m in others]
               + ["Avg Wh random (drawn)", "Avg Wh GNN (drawn)", "epsilon GNN drawn %"]
               + [f"epsilon {m} drawn %" for m in others] + ["complete / stranded: random ; GNN"])
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for env, cells in sorted(t.items()):
         r, g = cells["random"], cells["gnn"]
-        row = ([str(env), f"{r['planned_paper']:.2f}", f"{g['planned_paper']:.2f}",
-                f"{epsilon(cells, 'gnn', 'planned_paper'):.1f}"]
-               + [f"{epsilon(cells, m, 'planned_paper'):.1f}" for m in others]
+        row = ([str(env), f"{r['planned_wh']:.3f}", f"{g['planned_wh']:.3f}",
+                f"{epsilon(cells, 'gnn', 'planned_wh'):.1f}"]
+               + [f"{epsilon(cells, m, 'planned_wh'):.1f}" for m in others]
                + [f"{r['drawn_wh']:.3f}", f"{g['drawn_wh']:.3f}", f"{epsilon(cells, 'gnn', 'drawn_wh'):.1f}"]
                + [f"{epsilon(cells, m, 'drawn_wh'):.1f}" for m in others]
                + [f"{r['complete']}/{r['n']}, {r['stranded']} ; {g['complete']}/{g['n']}, {g['stranded']}"])
         lines.append("| " + " | ".join(row) + " |")
-    eps = [epsilon(c, "gnn", "planned_paper") for c in t.values()]
-    lines += ["", f"GNN epsilon over the environments (planned): {np.median(eps):.1f} % median "
-                  f"[{min(eps):.1f}-{max(eps):.1f}]; the paper reports 21-25 % in its 5 environments.", ""]
+    lines.append("")
+    for key, what in (("planned_wh", "planned"), ("drawn_wh", "drawn")):
+        for m in ["gnn"] + others:
+            eps = [epsilon(c, m, key) for c in t.values()]
+            lines.append(f"- {m} epsilon ({what}): {np.median(eps):.1f} % median over the environments "
+                         f"[{min(eps):.1f} to {max(eps):.1f}]")
+    lines += ["", "The paper reports 21-25 % for its GNN in its 5 environments.", ""]
+    if result.get("remarks"):
+        lines += [f"Remarks: {result['remarks']}", ""]
     if plot:
         lines += [f"![GAEM bar plot]({plot.name})", ""]
     return "\n".join(lines)
@@ -131,7 +138,7 @@ def bar_plot(result: dict, path: Path) -> None:
     methods = [m for m in METHODS if all(m in t[e] for e in envs)]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     width = 0.8 / len(methods)
-    for ax, key, label in ((axes[0], "planned_paper", "planned energy (paper units)"),
+    for ax, key, label in ((axes[0], "planned_wh", "planned energy (Wh, fitted model)"),
                            (axes[1], "drawn_wh", "drawn by the batteries (Wh)")):
         for i, m in enumerate(methods):
             ax.bar(np.arange(len(envs)) + i * width, [t[e][m][key] for e in envs], width, label=m)
@@ -153,12 +160,14 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'gaem' section gets the table")
     parser.add_argument("--plot", type=Path, default=DEFAULT.parent / "gaem.png", help="bar plot (PNG)")
     parser.add_argument("--json", type=Path, default=None, help="write every run as JSON here")
+    parser.add_argument("--from-json", type=Path, default=None,
+                        help="redraw the table and plot from a --json file of an earlier run, flying nothing")
 
 
 def main(args: argparse.Namespace) -> int:
     if not {"random", "gnn"} <= set(args.methods):
         raise SystemExit("--methods must include random and gnn: the table compares them")
-    result = run(args)
+    result = json.loads(args.from_json.read_text()) if args.from_json else run(args)
     bar_plot(result, args.plot)
     report = markdown(result, args.plot)
     print(report)

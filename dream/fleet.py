@@ -381,7 +381,10 @@ def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> dict:
             "first_agreed_ms": percentiles(first),
             "all_agreed_ms": percentiles([r["agreed_ms"] for rs in rounds.values() for r in rs]),
             "same_final_assignment": len(last) <= 1,
-            "first_assignment": next((rs[0]["assignment"] for rs in rounds.values() if rs), None),
+            # the plan the mission started with: the earliest round of the whole team (a member left
+            # out of a round under load would make a partial plan look cheap)
+            "first_assignment": min((r for rs in rounds.values() for r in rs if len(r["members"]) == cfg.robots),
+                                    key=lambda r: r["agreed_at"], default={}).get("assignment"),
             "final_assignment": json.loads(last.pop()) if len(last) == 1 else None}
 
 
