@@ -90,7 +90,9 @@ class Agent:
         self.allocation = allocation
         self.tasks = TaskFollower.for_robot(spec, robot, allocated=allocation is not None)
         self.watchdog = Watchdog(watchdog)
-        self.inbox: queue.SimpleQueue[Message | Liveness | BatteryFault] = queue.SimpleQueue()
+        # a Queue, not a SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout) can block until the next
+        # put when a signal handler runs past the timeout, and after a Ctrl-C nothing more may come
+        self.inbox: queue.Queue[Message | Liveness | BatteryFault] = queue.Queue()
         self.scan: LidarScan | None = None
         self.odom: Odometry | None = None
         self.odom_prev: Odometry | None = None
