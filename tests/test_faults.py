@@ -114,7 +114,12 @@ UNHANDLED = {
 }
 
 
-@pytest.fixture(scope="module", params=SCENARIO_NAMES)
+#: a minute or more each (a namespace per robot, a delaying relay): kept out of `make test`
+SLOW_SCENARIOS = ("netem", "partition")
+
+
+@pytest.fixture(scope="module", params=[pytest.param(name, marks=pytest.mark.slow) if name in SLOW_SCENARIOS
+                                        else name for name in SCENARIO_NAMES])
 def record(request) -> dict:
     try:
         return run_scenario(request.param, seed=None, out=None, progress=False)
