@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 import zenoh
 
-from agents.allocation import METHODS as ALLOCATORS
 from agents.allocation import Allocation, Liveness
+from agents.allocation import add_arguments as add_allocation_arguments
 from agents.battery import MODELS as BATTERY_MODELS
 from agents.battery import Battery
 from agents.observation import Observation, blind, goal_polar
@@ -31,7 +31,6 @@ from agents.tasks import TaskFollower
 from dream.runtime import stop_event
 from protocol.bus import Bus
 from protocol.keys import Keys
-from allocator.energy import MODELS as ENERGY_MODELS
 from allocator.energy import energy_model
 from protocol.messages import (AllocMessage, BatteryState, DecodeError, LidarScan, Message, MissionSpec, Odometry,
                                RobotStatus, TaskState, VelocityCommand, decode)
@@ -285,12 +284,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
     parser.add_argument("--battery-model", choices=BATTERY_MODELS, default="dfn", help="PyBaMM battery model")
     parser.add_argument("--soc", type=float, default=1.0, help="initial state of charge, 0..1")
-    parser.add_argument("--allocator", choices=ALLOCATORS + ("fixed",), default="gnn",
-                        help="how the agents share out goals and docks among themselves; "
-                             "fixed: the mission's own assignment, no rounds")
-    parser.add_argument("--energy-model", choices=ENERGY_MODELS, default="fitted",
-                        help="energy model the allocation plans with")
-    parser.add_argument("--alloc-seed", type=int, default=0, help="seed of the random allocator's draws")
+    add_allocation_arguments(parser)
     parser.add_argument("--alloc-timeout", type=float, default=1.0,
                         help="seconds a peer may take to answer an allocation stage before it is left out")
     parser.add_argument("--expect-logger", action="store_true", help="wait for the logger before joining")

@@ -10,6 +10,7 @@ no longer covers what is left of its journey (it raises the view's generation; p
 
 from __future__ import annotations
 
+import argparse
 import logging
 import time
 from collections.abc import Sequence
@@ -19,6 +20,7 @@ import numpy as np
 
 from allocator.consensus import Assignment, Consensus, Mission, View, make_method
 from allocator.budget import usable_wh, wh_per_unit
+from allocator.energy import MODELS as ENERGY_MODELS
 from allocator.energy import EnergyModel
 from protocol.messages import AllocMessage, MissionSpec, TaskState
 
@@ -26,6 +28,16 @@ log = logging.getLogger(__name__)
 METHODS = ("gnn", "optimal", "greedy", "random", "auction")
 ENERGY_AWARE = ("gnn", "optimal", "auction")   # the methods that plan with the batteries
 MAX_BUMPS = 3   # new rounds one robot may ask for because its plan became infeasible
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--allocator`, `--energy-model`, `--alloc-seed`: the same for one agent and for `dream run`."""
+    parser.add_argument("--allocator", choices=METHODS + ("fixed",), default="gnn",
+                        help="how the agents share out goals and docks among themselves over Zenoh "
+                             "(fixed: robot k to goal k, no allocation)")
+    parser.add_argument("--energy-model", choices=ENERGY_MODELS, default="fitted",
+                        help="energy model the allocation plans with")
+    parser.add_argument("--alloc-seed", type=int, default=0, help="seed of the random allocator's draws")
 
 
 @dataclass(frozen=True)

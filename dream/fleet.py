@@ -30,8 +30,7 @@ import zenoh
 from tqdm import tqdm
 
 from agents.agent import POLICIES
-from agents.allocation import METHODS as ALLOCATORS
-from allocator.energy import MODELS as ENERGY_MODELS
+from agents.allocation import add_arguments as add_allocation_arguments
 from world.scenario import DOCKS
 from agents.battery import MODELS as BATTERY_MODELS
 from dream.runtime import stop_event
@@ -438,12 +437,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--soc", default=None, metavar="S1,S2,...|random",
                         help="initial state of charge: one value for all, one per robot, or 'random' "
                              "(uniform in 0.3..1, by seed); default full")
-    parser.add_argument("--allocator", choices=ALLOCATORS + ("fixed",), default="gnn",
-                        help="how the agents share out goals and docks among themselves over Zenoh "
-                             "(fixed: robot k to goal k, no allocation)")
-    parser.add_argument("--energy-model", choices=ENERGY_MODELS, default="fitted",
-                        help="energy model the allocation plans with")
-    parser.add_argument("--alloc-seed", type=int, default=0, help="seed of the random allocator's draws")
+    add_allocation_arguments(parser)
     parser.add_argument("--docks", choices=DOCKS, default="start",
                         help="home docks at the robots' starts, or placed apart by seed")
     parser.add_argument("--listen", default=None, metavar="ENDPOINT",

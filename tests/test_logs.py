@@ -7,6 +7,8 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from conftest import DREAM, ROOT, dream_run, spawn
@@ -20,6 +22,18 @@ from protocol.session import open_session
 KEYS = Keys("logs-test")
 
 
+@contextmanager
+def running_logger(path: Path, hub, endpoint: str) -> Iterator[tuple[subprocess.Popen, Bus]]:
+    """A real logger process recording KEYS into `path`, up and listening, and a bus to feed it."""
+    logger = spawn("logger", "--run", KEYS.run, "--out", str(path), "--connect", endpoint)
+    with open_session(hub) as session:
+        bus = Bus(session, KEYS, "test")
+        up = threading.Event()
+        bus.watch_alive("logger", lambda k, alive: up.set() if alive else None)
+        assert up.wait(60)
+        yield logger, bus
+
+
 def logger_written(session) -> int:
     for reply in session.get(KEYS.ctl("logger"), timeout=2.0):
         if reply.ok is not None:
@@ -29,12 +43,8 @@ def logger_written(session) -> int:
 
 def test_killed_logger_loses_at_most_its_last_chunk(tmp_path: Path, hub, endpoint) -> None:
     path = tmp_path / "killed.mcap"
-    logger = spawn("logger", "--run", KEYS.run, "--out", str(path), "--connect", endpoint)
-    with open_session(hub) as session:
-        bus = Bus(session, KEYS, "test")
-        up = threading.Event()
-        bus.watch_alive("logger", lambda k, alive: up.set() if alive else None)
-        assert up.wait(60)
+    with running_logger(path, hub, endpoint) as (logger, bus):
+        session = bus.session
         sent = 3000
         for i in range(sent):
             bus.publish(KEYS.cmd_vel(0), VelocityCommand(robot=0, tick=i, v=0.1))
@@ -80,12 +90,7 @@ def test_log_info_reports_channels_and_completeness(tmp_path: Path) -> None:
 def test_logger_stops_under_a_steady_stream(tmp_path: Path, hub, endpoint) -> None:
     """A stop request is seen even while messages keep coming faster than the logger's idle timeout."""
     path = tmp_path / "stream.mcap"
-    logger = spawn("logger", "--run", KEYS.run, "--out", str(path), "--connect", endpoint)
-    with open_session(hub) as session:
-        bus = Bus(session, KEYS, "test")
-        up = threading.Event()
-        bus.watch_alive("logger", lambda k, alive: up.set() if alive else None)
-        assert up.wait(60)
+    with running_logger(path, hub, endpoint) as (logger, bus):
         done = threading.Event()
 
         def stream() -> None:
