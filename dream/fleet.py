@@ -46,6 +46,7 @@ log = logging.getLogger(__name__)
 GRACE_S = 10.0  # for the last reports, and for the processes to exit: generous, a loaded machine is slow
 SETTLE_S = 2.0
 WORLD_GONE_S = 2.0
+STALL_S = 60.0  # wall seconds without a clock tick, once it has ticked: the mission is stuck, end it
 
 
 def free_port() -> int:
@@ -263,9 +264,19 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
                 fleet.start(role)
         bar = tqdm(total=round(cfg.max_sim_time), unit="sim s", disable=not progress, file=sys.stderr,
                    desc=f"{cfg.robots} robots")
+        stalled = False
+        last_tick = (monitor.sim_time, time.monotonic())
         try:
             while not stop.is_set() and not (monitor.complete and fleet.agents_up(monitor.live)) \
                     and monitor.sim_time < cfg.max_sim_time:
+                if monitor.sim_time != last_tick[0]:
+                    last_tick = (monitor.sim_time, time.monotonic())
+                elif monitor.sim_time > 0 and time.monotonic() - last_tick[1] > STALL_S:
+                    # A lockstep world waits for every live agent: one that hangs stops the clock.
+                    log.error("no clock tick for %.0f s at %.1f s sim: ending the stalled mission",
+                              STALL_S, monitor.sim_time)
+                    stalled = True
+                    break
                 if not fleet.alive("world"):
                     # The mission cannot go on: a new world would start from a new layout, not from
                     # where the robots are. Give the agents time to notice (their watchdogs stop the
@@ -299,6 +310,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
     startup = [monitor.joined_at[k] - fleet.started_at[f"agent/{k}"] for k in monitor.joined_at]
     summary = summarize(cfg, monitor, wall, rss, startup)
     summary["exit_codes"] = {role: proc.returncode for role, proc in fleet.procs.items()}
+    summary["stalled"] = stalled
     return summary
 
 

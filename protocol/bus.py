@@ -32,14 +32,17 @@ class Bus:
         self.block_all = block_all
         self.published = 0
         self.rejected = 0
-        self._lock = threading.Lock()
+        # Two locks: a publisher may block in `put` (congestion control BLOCK) while Zenoh's threads
+        # wait to deliver; they must never wait on that one to count a reject (a deadlock under garbage).
+        self._publish_lock = threading.Lock()
+        self._reject_lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._handles: list[object] = []  # subscribers, tokens: kept alive until close
 
     # ------------------------------------------------------------ publishing
     def publish(self, key: str, msg: Message, *, reliable: bool = True) -> Message:
         """Put `msg` on `key`. Reliable messages block when congested; others may be dropped."""
-        with self._lock:
+        with self._publish_lock:
             pub = self._publishers.get(key)
             if pub is None:
                 block = reliable or self.block_all
@@ -75,7 +78,7 @@ class Bus:
         self._handles.append(self.session.declare_subscriber(key, on_sample))
 
     def reject(self, key: str, err: Exception) -> None:
-        with self._lock:
+        with self._reject_lock:
             self.rejected += 1
             n = self.rejected
         if n <= 10 or n % 1000 == 0:  # a flood of garbage must not flood the log as well
