@@ -387,16 +387,21 @@ def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> dict:
     rounds = {k: json.loads(r.extra).get("allocation", []) for k, r in monitor.reports.items()
               if k.startswith("agent/") and r.extra}
     first = [rs[0]["agreed_ms"] for rs in rounds.values() if rs]
-    last = {json.dumps(rs[-1]["assignment"], sort_keys=True) for rs in rounds.values() if rs}
+    # The final round is the latest one agreed; the robots it left out (one that stopped for good,
+    # say) keep an older plan, and rightly so: only its members must end with its assignment.
+    final = max((rs[-1] for rs in rounds.values() if rs), key=lambda r: r["agreed_at"], default=None)
+    last = {json.dumps(rounds[f"agent/{k}"][-1]["assignment"], sort_keys=True) if rounds.get(f"agent/{k}") else None
+            for k in (final["members"] if final else [])}
+    same = len(last) <= 1 and None not in last
     return {"method": cfg.allocator, "rounds": max((len(rs) for rs in rounds.values()), default=0),
             "first_agreed_ms": percentiles(first),
             "all_agreed_ms": percentiles([r["agreed_ms"] for rs in rounds.values() for r in rs]),
-            "same_final_assignment": len(last) <= 1,
+            "same_final_assignment": same,
             # the plan the mission started with: the earliest round of the whole team (a member left
             # out of a round under load would make a partial plan look cheap)
             "first_assignment": min((r for rs in rounds.values() for r in rs if len(r["members"]) == cfg.robots),
                                     key=lambda r: r["agreed_at"], default={}).get("assignment"),
-            "final_assignment": json.loads(last.pop()) if len(last) == 1 else None}
+            "final_assignment": final["assignment"] if final and same else None}
 
 
 def print_summary(summary: dict) -> None:
