@@ -27,7 +27,7 @@ import numpy as np
 import zenoh
 
 from benchmarks.report import DEFAULT, machine, spread, write_section
-from dream.fleet import free_port
+from dream.runtime import free_port
 from protocol.session import ZenohOptions, open_session
 
 PING, PONG = "bench/ping", "bench/pong"

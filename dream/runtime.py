@@ -1,10 +1,14 @@
-"""What every long-running process of the fleet needs: a stop flag set by signals or by orphaning."""
+"""What every long-running process of the fleet needs (a stop flag set by signals or by orphaning),
+and what starting one needs (a free port, and waiting until a child listens on it)."""
 
 from __future__ import annotations
 
 import os
 import signal
+import socket
+import subprocess
 import threading
+import time
 
 
 def stop_event(watch_parent: bool = True) -> threading.Event:
@@ -30,3 +34,23 @@ def stop_event(watch_parent: bool = True) -> threading.Event:
 
         threading.Thread(target=watch, name="parent-watch", daemon=True).start()
     return stop
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def wait_listening(port: int, procs: dict[str, subprocess.Popen], timeout: float = 30.0) -> None:
+    """Until something accepts connections on 127.0.0.1:`port`; fails early if one of `procs` exits."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for name, proc in procs.items():
+            if proc.poll() is not None:
+                raise RuntimeError(f"{name} exited with {proc.returncode} before it listened on port {port}")
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    raise RuntimeError(f"nothing listened on port {port} within {timeout:.0f} s")

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from dream.fleet import free_port
+from dream.runtime import free_port
 from protocol.session import ZenohOptions
 
 ROOT = Path(__file__).resolve().parents[1]

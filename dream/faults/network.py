@@ -42,6 +42,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from dream.runtime import free_port, wait_listening
 from protocol.session import ZenohOptions
 
 LEASE_MS = 1000
@@ -90,13 +91,6 @@ def _free_subnet() -> int:
         if n not in used:
             return n
     raise NetworkUnavailable("no free 10.N.0.0/16 subnet for the namespaces")
-
-
-def _free_port(host: str = "127.0.0.1") -> int:
-    import socket
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -149,7 +143,7 @@ class Network:
     def _build(self) -> None:
         zenoh_config(self.config, self.lease_ms)
         n = _free_subnet()
-        self.port = _free_port()
+        self.port = free_port()
         for k in range(self.robots):
             link = Link(k, f"dream-{self.tag}-r{k}", f"dv{self.tag}h{k}", f"dv{self.tag}a{k}",
                         f"10.{n}.{k}.1", f"10.{n}.{k}.2")
@@ -171,7 +165,7 @@ class Network:
         self._start("router", [sys.executable, "-m", "dream.cli", "router", *args, "--zenoh-config", str(self.config)])
         if self.relay is not None:
             for link in self.links:
-                rport = _free_port()
+                rport = free_port()
                 link.endpoint = f"tcp/{link.host_ip}:{rport}"
                 r = self.relay
                 self._start(f"relay/{link.robot}", [
@@ -180,23 +174,10 @@ class Network:
                     "--jitter-ms", str(r.get("jitter_ms", 20)), "--loss", str(r.get("loss", 0.1)),
                     "--rto-ms", str(r.get("rto_ms", 250)), "--seed", str(self.seed * 1000 + link.robot),
                     "--stats", str(self.dir / f"relay-{link.robot}.json")] + (["--on"] if r.get("from_start") else []))
-        self._wait_listening(self.port)
+        wait_listening(self.port, self.procs)
 
     def _start(self, name: str, cmd: list[str]) -> None:
         self.procs[name] = subprocess.Popen(cmd, start_new_session=True, stdin=subprocess.DEVNULL)
-
-    def _wait_listening(self, port: int, timeout: float = 30.0) -> None:
-        import socket
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for name, proc in self.procs.items():
-                if proc.poll() is not None:
-                    raise RuntimeError(f"{name} exited with {proc.returncode} while the network was set up")
-            with socket.socket() as s:
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    return
-            time.sleep(0.1)
-        raise RuntimeError(f"the router did not listen on port {port} within {timeout:.0f} s")
 
     def configure(self, cfg) -> None:
         """Spread the fleet of `cfg` (a FleetConfig) over this network."""
