@@ -23,6 +23,7 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
     "agent": ("agents.agent", "one robot's agent process: policy, tasks, watchdog"),
     "logger": ("logs.logger", "record every message of a run into an MCAP file"),
     "router": ("dream.router", "a Zenoh router, for fleets spread over several hosts"),
+    "credentials": ("dream.secure", "passwords and access rules of a secure run, for a router and processes started by hand"),
     "faults": ("dream.faults.runner", "fault-injection scenarios: `list`, or `run SCENARIO` for a verdict"),
     "log": ("log tools", {
         "info": ("logs.info", "channels, schemas, counts and time span of an MCAP file; is it complete?"),

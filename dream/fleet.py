@@ -15,7 +15,6 @@ import logging
 import os
 import shlex
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -33,7 +32,8 @@ from agents.agent import POLICIES
 from agents.allocation import add_arguments as add_allocation_arguments
 from world.scenario import DOCKS
 from agents.battery import MODELS as BATTERY_MODELS
-from dream.runtime import stop_event
+from dream.runtime import free_port, stop_event
+from dream.secure import SecureRouter
 from dream.stats import percentiles
 from logs.logger import default_path
 from logs.stream import read_stream
@@ -47,12 +47,6 @@ GRACE_S = 10.0  # for the last reports, and for the processes to exit: generous,
 SETTLE_S = 2.0
 WORLD_GONE_S = 2.0
 STALL_S = 60.0  # wall seconds without a clock tick, once it has ticked: the mission is stuck, end it
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -79,6 +73,8 @@ class FleetConfig:
     role_prefix: dict[str, list[str]] = field(default_factory=dict)
     role_connect: dict[str, str] = field(default_factory=dict)
     zenoh_args: list[str] = field(default_factory=list)
+    #: Flags for one role only (a secure run's credentials).
+    role_args: dict[str, list[str]] = field(default_factory=dict)
     #: The `dream run` process's own session (default: a peer listening on `endpoint`).
     own_session: ZenohOptions | None = None
 
@@ -101,7 +97,7 @@ class FleetConfig:
         for role, cmd in cmds.items():
             if role in self.role_connect:
                 cmd[cmd.index("--connect") + 1] = self.role_connect[role]
-            cmds[role] = self.role_prefix.get(role, []) + cmd
+            cmds[role] = self.role_prefix.get(role, []) + cmd + self.role_args.get(role, [])
         return cmds
 
 
@@ -461,6 +457,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
                         help="Zenoh endpoint of this process that the children connect to (default: a free loopback port)")
     parser.add_argument("--print-commands", action="store_true",
                         help="print the commands that start the same fleet by hand, and exit")
+    parser.add_argument("--secure", action="store_true",
+                        help="every process a client of a Zenoh router with a password for each and "
+                             "access control: only robot k speaks for robot k (docs/security.md)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -480,7 +479,12 @@ def main(args: argparse.Namespace) -> int:
             print(shlex.join(["dream"] + cmds[role][3:]))
         return 0
     cfg.endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
-    summary = fly(cfg, progress=not args.quiet)
+    if args.secure:
+        with SecureRouter(cfg.run, cfg.robots) as router:
+            router.configure(cfg)
+            summary = fly(cfg, progress=not args.quiet)
+    else:
+        summary = fly(cfg, progress=not args.quiet)
     print_summary(summary)
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)

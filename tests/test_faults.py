@@ -99,6 +99,18 @@ def unhandled_no_delay(record: dict) -> None:
         st["held_ms"]["p50"] = 0.0
 
 
+def unhandled_intruder_logged(record: dict) -> None:
+    record["log"]["logged_by"]["rogue"] = 1   # one forged message reached the logger
+
+
+def unhandled_intruder_joined(record: dict) -> None:
+    next(f for f in record["faults"] if f["action"] == "intrude")["attempts"]["wrong_password"]["connected"] = True
+
+
+def unhandled_intruder_answered(record: dict) -> None:
+    next(f for f in record["faults"] if f["action"] == "intrude")["attempts"]["stolen_credentials"]["ctl_answered"] = True
+
+
 #: scenario -> ways the record of a run looks when the fault was not handled
 UNHANDLED = {
     "kill-agent": [unhandled_goal_twice, unhandled_goal_never, unhandled_lost_message, unhandled_slow_detection],
@@ -111,6 +123,7 @@ UNHANDLED = {
     "partition": [unhandled_drove_while_cut, unhandled_no_round_without_it, unhandled_not_back_after_heal,
                   unhandled_goal_twice, unhandled_lost_message],
     "netem": [unhandled_stale_command, unhandled_collision, unhandled_no_delay, unhandled_lost_message],
+    "rogue": [unhandled_intruder_logged, unhandled_intruder_joined, unhandled_intruder_answered, unhandled_goal_never],
 }
 
 

@@ -121,6 +121,24 @@ def garbage(record: dict) -> dict:
     return v
 
 
+def rogue(record: dict) -> dict:
+    """The router turned the intruder away without credentials and with a wrong password; with robot
+    1's it reached nobody as robot 2: not one of its messages is in the log, its `ctl` query went
+    unanswered; and the mission completed as if nothing had happened."""
+    v = common(record)
+    attempts = next(f for f in record["faults"] if f["action"] == "intrude")["attempts"]
+    stolen = attempts.get("stolen_credentials", {})
+    v["refused"] = {name: not attempts.get(name, {"connected": True})["connected"]
+                    for name in ("no_credentials", "wrong_password")}
+    v["sent_as_victim"] = sum(stolen.get("sent", {}).values())
+    v["logged_from_intruder"] = record["log"]["logged_by"].get("rogue", 0)
+    v["ctl_answered"] = stolen.get("ctl_answered")
+    v["passed"] = bool(v["passed"] and all(v["refused"].values()) and stolen.get("connected")
+                       and v["sent_as_victim"] >= record["check"]["min_sent"] and v["logged_from_intruder"] == 0
+                       and v["ctl_answered"] is False)
+    return v
+
+
 def lidar_fault(record: dict) -> dict:
     """While its lidar reads garbage the robot stands still and says why; then it goes on and the
     mission completes."""
@@ -263,5 +281,5 @@ def netem(record: dict) -> dict:
 CHECKS: dict[str, Callable[[dict], dict]] = {
     "common": common, "kill-agent": kill_agent, "kill-world": kill_world, "kill-logger": kill_logger,
     "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault, "restart-agent": restart_agent,
-    "partition": partition, "netem": netem,
+    "partition": partition, "netem": netem, "rogue": rogue,
 }

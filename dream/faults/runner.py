@@ -4,11 +4,11 @@ A scenario is a TOML file (the built-in ones are in `dream/faults/scenarios/`):
 
     description = "what is injected and what must happen"
     check = "kill-agent"                  # the verdict function (dream.faults.checks)
-    [mission]                             # dream run options (robots, seed, allocator, soc, ...)
+    [mission]                             # dream run options (robots, seed, allocator, soc, secure, ...)
     robots = 3
     [[fault]]                             # one or more, each at a sim time
     at = 2.0
-    action = "kill"                       # kill | restart | lidar | battery | garbage | cut | heal | netem | clear
+    action = "kill"                       # kill | restart | lidar | battery | garbage | intrude | cut | heal | netem | clear
     target = "agent/1"                    # kill, restart: a role; lidar, battery, cut, heal: robot = K
     [limits]                              # numbers the verdict compares with
     detected_ms = 200
@@ -31,6 +31,7 @@ import sys
 import tempfile
 import time
 import tomllib
+from contextlib import ExitStack
 from dataclasses import fields
 from pathlib import Path
 
@@ -38,7 +39,10 @@ from benchmarks.report import machine
 from dream.faults.checks import CHECKS
 from dream.faults.network import Network, NetworkUnavailable
 from dream.faults.record import read_log
-from dream.fleet import FleetConfig, Flight, fly, free_port, parse_soc
+from dream.fleet import FleetConfig, Flight, fly, parse_soc
+from dream.runtime import free_port
+from dream.secure import SecureRouter
+from protocol.access import agent_user
 from logs.logger import CHUNK_BYTES
 from logs.stream import recover
 
@@ -67,11 +71,13 @@ def query(flight: Flight, name: str, payload: dict) -> dict:
 class Injector:
     """Does each fault once its sim time has come, and records what it did and when."""
 
-    def __init__(self, faults: list[dict], garbage_seed: int, network: Network | None = None) -> None:
+    def __init__(self, faults: list[dict], garbage_seed: int, network: Network | None = None,
+                 router: SecureRouter | None = None) -> None:
         self.pending = sorted(faults, key=lambda f: f["at"])
         self.done: list[dict] = []
         self.garbage_seed = garbage_seed
         self.network = network
+        self.router = router
 
     def __call__(self, flight: Flight) -> None:
         while self.pending and flight.monitor.sim_time >= self.pending[0]["at"]:
@@ -140,6 +146,19 @@ class Injector:
         """The relays pass traffic straight through again: the network has recovered."""
         return self._net(fault).netem(on=False)
 
+    def intrude(self, flight: Flight, fault: dict) -> dict:
+        """An intruder tries to join a secure run without (right) credentials, then with robot K's
+        stolen ones to speak for another robot (`dream.faults.intruder`)."""
+        if self.router is None:
+            raise RuntimeError("the intrude fault needs a secure mission (secure = true)")
+        robot = fault.get("robot", 1)
+        cmd = [sys.executable, "-m", "dream.faults.intruder", "--run", flight.cfg.run, "--connect", self.router.endpoint,
+               "--password-file", str(self.router.passwords[agent_user(robot)]), "--robot", str(robot),
+               "--victim", str(fault.get("victim", 2)), "--rounds", str(fault.get("rounds", 100))]
+        intruder = subprocess.run(cmd, capture_output=True, stdin=subprocess.DEVNULL, text=True, timeout=120)
+        return {"attempts": json.loads(intruder.stdout) if intruder.returncode == 0 else {},
+                "intruder_exit": intruder.returncode}
+
     def garbage(self, flight: Flight, fault: dict) -> dict:
         """A rogue process floods the bus; the mission flies on meanwhile, but is not let end before
         the flood is over (the reject counts are checked against what was sent)."""
@@ -157,6 +176,7 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
     if seed is not None:
         mission["seed"] = seed
     soc = mission.pop("soc", None)
+    secure = mission.pop("secure", False)
     known = {f.name for f in fields(FleetConfig)}
     unknown = set(mission) - known
     if unknown:
@@ -165,16 +185,16 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
     cfg.soc = parse_soc(soc, cfg.robots, cfg.seed)
     cfg.out = out or Path(tempfile.mkdtemp(prefix="dream-faults-")) / f"{path.stem}.mcap"
     cfg.endpoint = f"tcp/127.0.0.1:{free_port()}"
-    network = None
-    if "network" in spec:   # raises NetworkUnavailable where namespaces cannot be made
-        network = Network(cfg.robots, relay=spec["network"].get("relay"), seed=cfg.seed)
-    injector = Injector(spec["fault"], cfg.seed, network)
-    if network is None:
-        summary = fly(cfg, progress=progress, inject=injector)
-    else:
-        with network:
+    network = router = None
+    with ExitStack() as stack:
+        if "network" in spec:   # raises NetworkUnavailable where namespaces cannot be made
+            network = stack.enter_context(Network(cfg.robots, relay=spec["network"].get("relay"), seed=cfg.seed))
             network.configure(cfg)
-            summary = fly(cfg, progress=progress, inject=injector)
+        if secure:
+            router = stack.enter_context(SecureRouter(cfg.run, cfg.robots))
+            router.configure(cfg)
+        injector = Injector(spec["fault"], cfg.seed, network, router)
+        summary = fly(cfg, progress=progress, inject=injector)
     log_path = cfg.out
     if any(f["action"] == "kill" and f["target"] == "logger" for f in injector.done):
         log_path = cfg.out.with_name(cfg.out.stem + "-recovered.mcap")   # read what a recovery saves

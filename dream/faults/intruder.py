@@ -1,0 +1,97 @@
+"""An intruder for the `rogue` scenario: tries to get into a secure run (`dream run --secure`).
+
+Three attempts, in turn:
+
+1. a session with no credentials at all;
+2. a session with robot 1's user name and a wrong password;
+3. a session with robot 1's real credentials (a robot taken over) that tries to speak for robot 2:
+   full-speed commands on its `cmd_vel`, a finished task, an empty battery, a blank scan (only the
+   world may publish scans), a clock tick, an allocation message, robot 2's liveliness token, and a
+   `ctl` query that would drain robot 2's battery.
+
+Every message is stamped with the sender `rogue`, so the log shows whether any got through. Prints
+what happened as JSON on stdout.
+
+    python -m dream.faults.intruder --run RUN --connect tcp/127.0.0.1:P --password-file agent-1.password
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from protocol.access import agent_user
+from protocol.bus import Bus
+from protocol.keys import Keys
+from protocol.messages import (AllocMessage, BatteryState, ClockTick, LidarScan, TaskState, VelocityCommand)
+from protocol.session import ZenohOptions, open_session
+
+CONNECT_TIMEOUT_MS = 2000
+SENDER = "rogue"
+
+
+def options(endpoint: str, user: str | None = None, password_file: str | None = None) -> ZenohOptions:
+    return ZenohOptions(mode="client", listen=[], connect=[endpoint], user=user, password_file=password_file,
+                        extra=[("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))])
+
+
+def try_to_join(opts: ZenohOptions) -> dict:
+    """Open a session and close it again: did the router let it in?"""
+    try:
+        with open_session(opts):
+            return {"connected": True}
+    except zenoh.ZError as err:
+        return {"connected": False, "error": str(err).split(" at ")[0]}
+
+
+def speak_for(session: zenoh.Session, keys: Keys, victim: int, rounds: int) -> dict:
+    """Publish as robot `victim` `rounds` times over; what was sent, and whether the ctl query got an answer."""
+    bus = Bus(session, keys, SENDER)
+    token = session.liveliness().declare_token(keys.alive("agent", victim))
+    fakes = [(keys.cmd_vel(victim), VelocityCommand(robot=victim, v=1.0, omega=1.0)),
+             (keys.task(victim), TaskState(robot=victim, phase="home", goals_reached=[0, 1, 2])),
+             (keys.battery(victim), BatteryState(robot=victim, soc=0.0, depleted=True)),
+             (keys.scan(victim), LidarScan(robot=victim, ranges=[0.0] * 30)),
+             (keys.clock, ClockTick(tick=10**6)),
+             (keys.alloc(str(victim)), AllocMessage(robot=victim))]
+    sent: dict[str, int] = {}
+    for _ in range(rounds):
+        for key, msg in fakes:
+            bus.publish(key, msg)
+            sent[key] = sent.get(key, 0) + 1
+        time.sleep(0.01)
+    answers = [r for r in session.get(keys.ctl(f"agent/{victim}"), payload=json.dumps({"battery_fault": {"soc": 0.0}}),
+                                      timeout=2.0) if r.ok is not None]
+    token.undeclare()
+    bus.close()
+    return {"sent": sent, "ctl_answered": bool(answers)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run", required=True)
+    parser.add_argument("--connect", required=True, help="the secure run's router")
+    parser.add_argument("--password-file", required=True, type=Path, help="robot 1's password (the stolen credentials)")
+    parser.add_argument("--robot", type=int, default=1, help="whose credentials were stolen")
+    parser.add_argument("--victim", type=int, default=2, help="the robot the intruder tries to speak for")
+    parser.add_argument("--rounds", type=int, default=100, help="times each fake message is sent")
+    args = parser.parse_args()
+    keys, user = Keys(args.run), agent_user(args.robot)
+    wrong = args.password_file.with_name("wrong.password")
+    wrong.write_text(args.password_file.read_text().strip() + "x")
+    out = {"no_credentials": try_to_join(options(args.connect)),
+           "wrong_password": try_to_join(options(args.connect, user, str(wrong)))}
+    with open_session(options(args.connect, user, str(args.password_file))) as session:
+        out["stolen_credentials"] = {"user": user, "victim": args.victim, "connected": True,
+                                     **speak_for(session, keys, args.victim, args.rounds)}
+    json.dump(out, sys.stdout)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+"""TLS for links that leave the machine: `dream router` on a tls/ endpoint with a self-made
+certificate; clients that trust its authority get through, others do not. (Authentication and
+access control are shown by the `rogue` fault scenario, in test_faults.py.)"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import threading
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from conftest import DREAM, ROOT
+from dream.runtime import free_port, wait_listening
+from protocol.session import ZenohOptions, open_session
+
+pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command to make certificates")
+
+
+def openssl(*args: str, cwd: Path) -> None:
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
+
+
+def make_authority(directory: Path, name: str) -> Path:
+    """A certificate authority of our own: its key and self-signed certificate."""
+    openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-days", "2",
+            "-subj", f"/CN={name}", "-keyout", f"{name}.key", "-out", f"{name}.pem", cwd=directory)
+    return directory / f"{name}.pem"
+
+
+def make_router_certificate(directory: Path, authority: str) -> tuple[Path, Path]:
+    """The router's key, and its certificate for 127.0.0.1 signed by `authority`."""
+    openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-subj", "/CN=localhost",
+            "-keyout", "router.key", "-out", "router.csr", cwd=directory)
+    (directory / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    openssl("x509", "-req", "-in", "router.csr", "-CA", f"{authority}.pem", "-CAkey", f"{authority}.key",
+            "-CAcreateserial", "-days", "2", "-extfile", "san.cnf", "-out", "router.pem", cwd=directory)
+    return directory / "router.pem", directory / "router.key"
+
+
+@pytest.fixture
+def tls_router(tmp_path: Path):
+    ca = make_authority(tmp_path, "dream-ca")
+    cert, key = make_router_certificate(tmp_path, "dream-ca")
+    port = free_port()
+    router = subprocess.Popen(DREAM + ["router", "--listen", f"tls/127.0.0.1:{port}", "--tls-cert", str(cert),
+                                       "--tls-key", str(key)], cwd=ROOT, stdin=subprocess.DEVNULL)
+    try:
+        wait_listening(port, {"router": router})
+        yield f"tls/127.0.0.1:{port}", ca
+    finally:
+        router.terminate()
+        router.wait(10)
+
+
+def client(endpoint: str, ca: Path | None) -> ZenohOptions:
+    return ZenohOptions(mode="client", listen=[], connect=[endpoint], tls_root_ca=str(ca) if ca else None,
+                        extra=[("connect/timeout_ms", "3000")])
+
+
+def test_clients_that_trust_the_authority_talk_over_tls(tls_router) -> None:
+    endpoint, ca = tls_router
+    got = threading.Event()
+    with open_session(client(endpoint, ca)) as sub_side, open_session(client(endpoint, ca)) as pub_side:
+        sub = sub_side.declare_subscriber("tls-test/**", lambda s: got.set() if s.payload.to_bytes() == b"hi" else None)
+        for _ in range(50):   # until the subscription has reached the publisher's side
+            pub_side.put("tls-test/x", b"hi")
+            if got.wait(0.1):
+                break
+        sub.undeclare()
+    assert got.is_set()
+
+
+def test_a_client_without_the_authority_or_with_another_is_refused(tls_router, tmp_path: Path) -> None:
+    endpoint, _ = tls_router
+    other = tmp_path / "other"
+    other.mkdir()
+    for ca in (None, make_authority(other, "someone-else")):
+        with pytest.raises(zenoh.ZError):
+            with open_session(client(endpoint, ca)):
+                pass
