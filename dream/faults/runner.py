@@ -235,8 +235,8 @@ def reliability_markdown(records: list[dict], command: str, skipped: dict[str, s
              "| scenario | injected | measured | verdict |", "|---|---|---|---|"]
     for r in records:
         v = r["verdict"]
-        injected = "; ".join(f"{f['action']} " + ", ".join(f"{k}={f[k]}" for k in ("target", "robot", "mode", "ticks",
-                                                                                   "soc", "count", "delay_ms",
+        injected = "; ".join(f"{f['action']} " + ", ".join(f"{k}={f[k]}" for k in ("target", "robot", "victim", "mode", "ticks",
+                                                                                   "soc", "count", "rounds", "delay_ms",
                                                                                    "jitter_ms", "loss") if k in f)
                              + f" at {f['sim_time']:.1f} s sim" for f in r["faults"])
         measured = {k: val for k, val in v.items() if k not in ("passed", "goals", "lost", "faults", "rejected")}
@@ -249,7 +249,7 @@ def reliability_markdown(records: list[dict], command: str, skipped: dict[str, s
                      f"{'passed' if v['passed'] else '**failed**'} |")
     for name, why in (skipped or {}).items():
         lines.append(f"| {name} | - | - | skipped: {why} |")
-    lines += ["", "Not built yet: `rogue` (see the open issue).", ""]
+    lines.append("")
     return "\n".join(lines)
 
 
