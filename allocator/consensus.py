@@ -267,13 +267,13 @@ class Round:
     def message(self) -> AllocMessage:
         return AllocMessage(robot=self.me, view=self.view.digest, attempt=self.attempt,
                             generation=self.view.generation, members=self.view.members, open_goals=self.view.open_goals,
-                            parts=tuple(AllocPart(values=p) for p in self.parts[self.me]))
+                            parts=tuple(AllocPart(values=p) for p in self.parts[self.me]), agreed=self.agreed is not None)
 
 
 class Consensus:
     """One agent's side of the allocation rounds."""
 
-    def __init__(self, me: int, method: Method, mission: Mission, timeout: float = 1.0, resend: float = 0.05,
+    def __init__(self, me: int, method: Method, mission: Mission, timeout: float = 1.0, resend: float = 0.2,
                  seed: int = 0) -> None:
         self.me, self.method, self.mission = me, method, mission
         self.timeout, self.resend, self.seed = timeout, resend, seed
@@ -302,9 +302,10 @@ class Consensus:
         rnd = self.round
         if rnd is not None and msg.view == rnd.view.digest:
             if msg.attempt == rnd.attempt:
-                # A peer behind this agent gets its parts again soon; so does one still sending after
-                # this agent agreed (it sends only while it has not: it misses someone's plan).
-                behind = len(msg.parts) < len(rnd.parts[self.me]) or rnd.agreed is not None
+                # A peer behind this agent gets its parts again soon; so does one that has not agreed
+                # yet while this agent has (it misses someone's plan). Never answer an agreed peer:
+                # two agreed agents would answer each other for good.
+                behind = not msg.agreed and (len(msg.parts) < len(rnd.parts[self.me]) or rnd.agreed is not None)
                 self._store(msg)
                 self._advance(now)
                 self._lagging |= behind

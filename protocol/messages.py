@@ -187,7 +187,8 @@ class AllocPart:
 class AllocMessage(Message):
     """A robot's contributions so far to one allocation round: the round is named by the digest
     of the view it allocates (members, open goals) and an attempt number. The message is
-    cumulative (every stage done so far), so a peer that missed one catches up from the next."""
+    cumulative (every stage done so far), so a peer that missed one catches up from the next.
+    `agreed` says the sender has settled the round: peers answer only a sender that has not."""
 
     TYPE: ClassVar[str] = "alloc"
     robot: int = field(default=0, metadata=_lim(0, 10_000))
@@ -197,6 +198,7 @@ class AllocMessage(Message):
     members: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=1024))
     open_goals: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=1024))
     parts: tuple[AllocPart, ...] = field(default=(), metadata={"max_len": 256})
+    agreed: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)
