@@ -41,6 +41,9 @@ log = logging.getLogger(__name__)
 Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
 POLICIES = ("reactive", "rtd3")
 TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
+#: How long an agent may hold back its answer to tick 0 while the first plan is agreed: below the
+#: watchdog (0.5 s) and the world's lockstep timeout (0.5 s), so that neither trips over it.
+FIRST_PLAN_WAIT_S = 0.4
 
 
 def make_policy(name: str, weights: str | None = None) -> Policy:
@@ -96,6 +99,7 @@ class Agent:
         self.odom: Odometry | None = None
         self.odom_prev: Odometry | None = None
         self.answered = -1
+        self.first_tick_at: float | None = None
         self.distance = 0.0
         self.turned = 0.0
         self.state = "ok"
@@ -223,11 +227,23 @@ class Agent:
             self.watchdog.feed()
         elif isinstance(msg, Odometry):
             self.odom = msg
+        self.answer()
+
+    def answer(self) -> None:
+        """Step on a tick whose scan and odometry are both in, unless this is the mission's first
+        tick and the first plan is still being agreed: a lockstep world then waits (at most its
+        lockstep timeout), so the first round has the machine to itself instead of sharing it with
+        every agent's control loop and battery."""
         scan, odom = self.scan, self.odom
-        if scan and odom and scan.tick == odom.tick and scan.tick > self.answered:
-            if self.state == "watchdog":
-                self.set_state("ok", scan.stamp)
-            self.step(scan, odom)
+        if not (scan and odom and scan.tick == odom.tick and scan.tick > self.answered):
+            return
+        if scan.tick == 0 and self.allocation is not None and self.allocation.plan is None:
+            self.first_tick_at = self.first_tick_at or time.monotonic()
+            if time.monotonic() - self.first_tick_at < FIRST_PLAN_WAIT_S:
+                return
+        if self.state == "watchdog":
+            self.set_state("ok", scan.stamp)
+        self.step(scan, odom)
 
     def report(self) -> dict:
         """What the final report adds: the allocation rounds, and when (monotonic clock) peers were seen to go."""
@@ -244,6 +260,7 @@ class Agent:
             except queue.Empty:
                 pass
             self.allocate()
+            self.answer()
             if self.watchdog.tripped and self.state == "ok":
                 stamp = self.scan.stamp if self.scan else 0.0
                 self.command(self.answered, stamp, 0.0, 0.0)
