@@ -50,6 +50,12 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
 }
 
 
+#: The processes a fleet runs many of side by side get one BLAS/OpenMP thread each: pools of idle
+#: workers spin after every call, and N agents' pools would fight over the same few cores.
+SINGLE_THREADED = ("agent", "world", "logger")
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter):
     """Show defaults, except the empty ones (None, False) that only add noise."""
 
@@ -91,6 +97,9 @@ def main(argv: list[str] | None = None) -> int:
         (module_name, text), name, rest = text[rest[0]], f"{name} {rest[0]}", rest[1:]
     logging.basicConfig(level=os.environ.get("DREAM_LOG", "INFO"),
                         format=f"%(asctime)s dream {name} %(levelname)s %(message)s", stream=sys.stderr)
+    if name in SINGLE_THREADED:   # before the module imports numpy or torch, which read them
+        for var in THREAD_VARS:
+            os.environ.setdefault(var, "1")
     module = importlib.import_module(module_name)
     parser = argparse.ArgumentParser(prog=f"dream {name}", description=text, formatter_class=_Formatter)
     module.build_parser(parser)
