@@ -113,6 +113,12 @@ class Agent:
             self.bus.watch_alive("agent", lambda k, alive: self.inbox.put(Liveness(k, alive)))
 
     # ------------------------------------------------------------ publishing
+    def publishes(self) -> list[str]:
+        """Every key this agent publishes on (declared before it joins)."""
+        k = self.robot
+        keys = [self.keys.cmd_vel(k), self.keys.battery(k), self.keys.task(k), self.keys.status(k)]
+        return keys + ([self.keys.alloc(str(k))] if self.allocation is not None else [])
+
     def publish_task(self, stamp: float) -> None:
         goal, tx, ty = self.tasks.target
         self.bus.publish(self.keys.task(self.robot), TaskState(
@@ -330,6 +336,8 @@ def main(args: argparse.Namespace) -> int:
         if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):
             log.warning("robot %d: no logger seen; going on", args.id)
         ctl = session.declare_queryable(bus.keys.ctl(f"agent/{args.id}"), agent.on_ctl)
+        for key in agent.publishes():
+            bus.declare(key)
         bus.declare_alive("agent", args.id)
         agent.run(stop)
         ctl.undeclare()

@@ -40,16 +40,27 @@ class Bus:
         self._handles: list[object] = []  # subscribers, tokens: kept alive until close
 
     # ------------------------------------------------------------ publishing
+    def declare(self, key: str, *, reliable: bool = True) -> None:
+        """Declare the publisher for `key` ahead of the first message. A publisher that has just been
+        declared does not know its remote subscribers yet: what it puts in its first few tens of
+        milliseconds can reach none of them. Processes declare theirs before they join."""
+        with self._publish_lock:
+            self._publisher(key, reliable)
+
+    def _publisher(self, key: str, reliable: bool) -> zenoh.Publisher:
+        pub = self._publishers.get(key)
+        if pub is None:
+            block = reliable or self.block_all
+            pub = self.session.declare_publisher(
+                key, express=True,
+                congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP)
+            self._publishers[key] = pub
+        return pub
+
     def publish(self, key: str, msg: Message, *, reliable: bool = True) -> Message:
         """Put `msg` on `key`. Reliable messages block when congested; others may be dropped."""
         with self._publish_lock:
-            pub = self._publishers.get(key)
-            if pub is None:
-                block = reliable or self.block_all
-                pub = self.session.declare_publisher(
-                    key, express=True,
-                    congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP)
-                self._publishers[key] = pub
+            pub = self._publisher(key, reliable)
             msg = dataclasses.replace(msg, sender=self.sender, seq=self.published)
             self.published += 1
             pub.put(encode(msg))

@@ -202,6 +202,9 @@ def main(args: argparse.Namespace) -> int:
         bus.subscribe(keys.robots("cmd_vel"), VelocityCommand, node.on_command)
         bus.watch_alive("agent", node.on_agent)
         bus.watch_alive("logger", node.on_logger)
+        for key in [keys.clock, keys.mission, *(keys.odom(k) for k in range(args.robots)),
+                    *(keys.scan(k) for k in range(args.robots))]:
+            bus.declare(key, reliable=key == keys.mission)
         bus.declare_alive("world")
         node.wait_for_fleet(args.expect_logger, args.startup_timeout, stop)
         bus.publish(keys.mission, spec)
