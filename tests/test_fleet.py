@@ -197,9 +197,10 @@ def test_no_orphans_when_dream_run_is_killed(tmp_path: Path) -> None:
 
 
 def test_summary_counts_everything_after_a_clean_stop(tmp_path: Path) -> None:
-    """An interrupted mission (Ctrl-C) still stops in order: every report in, nothing lost."""
+    """An interrupted mission (Ctrl-C) still stops in order: every report in, nothing lost. (In
+    lockstep: a realtime world publishes scans and odometry best-effort, and may drop one.)"""
     summary_path = tmp_path / "s.json"
-    run = subprocess.Popen(DREAM + ["run", "--quiet", "--robots", "2", "--clock", "realtime", "--out",
+    run = subprocess.Popen(DREAM + ["run", "--quiet", "--robots", "2", "--out",
                                     str(tmp_path / "int.mcap"), "--summary", str(summary_path)],
                            cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     mcap = tmp_path / "int.mcap"
