@@ -155,8 +155,9 @@ def allocation_markdown(r: dict) -> str:
     lines = ["## Decentralized allocation: time to an agreed assignment", "",
              f"Command: `{r['command']}`  ", f"Machine: {r['machine']}  ",
              "Each agent's wall time from starting the first round (when the whole team is up) to the "
-             "agreed assignment; median [min-max] over runs. The agents keep stepping their batteries and "
-             "answering the world's ticks meanwhile; every agent of the run is one process on the same 2 cores.",
+             "agreed assignment; median [min-max] over runs. Each agent holds back its answer to the world's "
+             "tick 0 until then (at most 0.4 s), so the round has the machine to itself; every agent of the "
+             "run is one process on the same cores, and each of a round's stages waits for the last of them.",
              "", "| robots (allocator) | median agent ms | slowest agent ms | agents agreeing |", "|---|---|---|---|"]
     for name, v in r["allocation"].items():
         lines.append(f"| {name} | {spread(v['p50_ms'])} | {spread(v['slowest_ms'])} | "
