@@ -82,7 +82,7 @@ class SecureRouter:
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dir", type=Path, help="folder for the password files (keep it private)")
     parser.add_argument("--run", required=True, help="the run id the processes will use (--run)")
-    parser.add_argument("--robots", type=int, required=True)
+    parser.add_argument("--robots", type=int, required=True, help="number of robots (one agent-<k> user each)")
     parser.add_argument("--router", default="tcp/127.0.0.1:7447", help="the router's endpoint")
 
 

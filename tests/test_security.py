@@ -1,10 +1,13 @@
 """TLS for links that leave the machine: `dream router` on a tls/ endpoint with a self-made
-certificate; clients that trust its authority get through, others do not. (Authentication and
-access control are shown by the `rogue` fault scenario, in test_faults.py.)"""
+certificate; clients that trust its authority get through, others do not. `dream credentials`
+for secure runs started by hand. (Authentication and access control at work are shown by the
+`rogue` fault scenario, in test_faults.py.)"""
 
 from __future__ import annotations
 
+import shlex
 import shutil
+import stat
 import subprocess
 import threading
 from pathlib import Path
@@ -16,7 +19,7 @@ from conftest import DREAM, ROOT
 from dream.runtime import free_port, wait_listening
 from protocol.session import ZenohOptions, open_session
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command to make certificates")
+needs_openssl = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command to make certificates")
 
 
 def openssl(*args: str, cwd: Path) -> None:
@@ -60,6 +63,7 @@ def client(endpoint: str, ca: Path | None) -> ZenohOptions:
                         extra=[("connect/timeout_ms", "3000")])
 
 
+@needs_openssl
 def test_clients_that_trust_the_authority_talk_over_tls(tls_router) -> None:
     endpoint, ca = tls_router
     got = threading.Event()
@@ -73,6 +77,7 @@ def test_clients_that_trust_the_authority_talk_over_tls(tls_router) -> None:
     assert got.is_set()
 
 
+@needs_openssl
 def test_a_client_without_the_authority_or_with_another_is_refused(tls_router, tmp_path: Path) -> None:
     endpoint, _ = tls_router
     other = tmp_path / "other"
@@ -81,3 +86,17 @@ def test_a_client_without_the_authority_or_with_another_is_refused(tls_router, t
         with pytest.raises(zenoh.ZError):
             with open_session(client(endpoint, ca)):
                 pass
+
+
+def test_credentials_command_writes_private_files_that_its_commands_name(tmp_path: Path) -> None:
+    out = subprocess.run(DREAM + ["credentials", str(tmp_path), "--run", "demo", "--robots", "2"], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout
+    commands = [shlex.split(line) for line in out.splitlines() if not line.startswith("#")]
+    assert [c[1] for c in commands] == ["router", "world", "logger", "agent", "agent"]
+    named = {Path(c[i + 1]) for c in commands for i, a in enumerate(c)
+             if a in ("--password-file", "--users-file", "--access")}
+    assert len(named) == 2 + 4   # the router's list and rules, a password for each of the 4 processes
+    for path in named:
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    users = dict(line.split(":", 1) for line in (tmp_path / "users.txt").read_text().split())
+    assert users["agent-1"] == (tmp_path / "agent-1.password").read_text() != users["agent-0"]
