@@ -24,6 +24,20 @@ from protocol.keys import Keys
 from protocol.session import ZenohOptions
 
 
+def router_args(directory: Path, endpoint: str) -> list[str]:
+    """`dream router` with the list of passwords and the rules that `write_credentials` put in `directory`."""
+    return ["router", "--listen", endpoint, "--users-file", str(directory / USERS_FILE),
+            "--access", str(directory / ACL_FILE)]
+
+
+def role_credentials(passwords: dict[str, Path], robots: int) -> dict[str, list[str]]:
+    """The credential flags of each process of the fleet, by role (`world`, `logger`, `agent/<k>`)."""
+    def flags(user: str) -> list[str]:
+        return ["--user", user, "--password-file", str(passwords[user])]
+    return {"world": flags(WORLD), "logger": flags(LOGGER),
+            **{f"agent/{k}": flags(agent_user(k)) for k in range(robots)}}
+
+
 class SecureRouter:
     """The router of one secure run, as a context manager: `with SecureRouter(run, n) as r: r.configure(cfg)`."""
 
@@ -44,10 +58,8 @@ class SecureRouter:
             self.dir = Path(tempfile.mkdtemp(prefix="dream-secure-"))
         self.passwords = write_credentials(self.dir, Keys(self.run), self.robots)
         self.port = free_port()
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "dream.cli", "router", "--listen", self.endpoint,
-             "--users-file", str(self.dir / USERS_FILE), "--access", str(self.dir / ACL_FILE)],
-            start_new_session=True, stdin=subprocess.DEVNULL)
+        self.proc = subprocess.Popen([sys.executable, "-m", "dream.cli", *router_args(self.dir, self.endpoint)],
+                                     start_new_session=True, stdin=subprocess.DEVNULL)
         try:
             wait_listening(self.port, {"router": self.proc})
         except BaseException:
@@ -55,15 +67,11 @@ class SecureRouter:
             raise
         return self
 
-    def credentials(self, user: str) -> list[str]:
-        return ["--user", user, "--password-file", str(self.passwords[user])]
-
     def configure(self, cfg) -> None:
         """Make the fleet of `cfg` (a FleetConfig) clients of this router, each with its credentials."""
         cfg.endpoint = self.endpoint
         cfg.zenoh_args = ["--mode", "client"]
-        cfg.role_args = {"world": self.credentials(WORLD), "logger": self.credentials(LOGGER),
-                         **{f"agent/{k}": self.credentials(agent_user(k)) for k in range(self.robots)}}
+        cfg.role_args = role_credentials(self.passwords, self.robots)
         cfg.own_session = ZenohOptions(mode="client", listen=[], connect=[self.endpoint], user=OPERATOR,
                                        password_file=str(self.passwords[OPERATOR]))
 
@@ -88,14 +96,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     """Write the files, and print the command of the router and of each process that uses them."""
-    files = write_credentials(args.dir, Keys(args.run), args.robots)
+    creds = role_credentials(write_credentials(args.dir, Keys(args.run), args.robots), args.robots)
     common = ["--run", args.run, "--mode", "client", "--connect", args.router]
-    lines = [["dream", "router", "--listen", args.router, "--users-file", str(args.dir / USERS_FILE),
-              "--access", str(args.dir / ACL_FILE)],
-             ["dream", "world", "--robots", str(args.robots), *common, "--user", WORLD, "--password-file", str(files[WORLD])],
-             ["dream", "logger", *common, "--user", LOGGER, "--password-file", str(files[LOGGER])]]
-    lines += [["dream", "agent", "--id", str(k), *common, "--user", agent_user(k), "--password-file",
-               str(files[agent_user(k)])] for k in range(args.robots)]
+    lines = [["dream", *router_args(args.dir, args.router)],
+             ["dream", "world", "--robots", str(args.robots), *common, *creds["world"]],
+             ["dream", "logger", *common, *creds["logger"]]]
+    lines += [["dream", "agent", "--id", str(k), *common, *creds[f"agent/{k}"]] for k in range(args.robots)]
     print(f"# credentials and access rules for run {args.run!r} in {args.dir}; start the router first:")
     for line in lines:
         print(shlex.join(line))

@@ -27,6 +27,7 @@ from protocol.keys import Keys
 WORLD, LOGGER, OPERATOR = "world", "logger", "operator"
 USERS_FILE = "users.txt"
 ACL_FILE = "access.json5"
+_SERVE = ["declare_queryable", "reply"]   # answer queries
 _LISTEN = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 _EVERYTHING = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
                "declare_liveliness_subscriber", "liveliness_query"]
@@ -44,11 +45,6 @@ def _rule(rule_id: str, messages: list[str], keys: list[str], flow: str = "ingre
     return {"id": rule_id, "messages": messages, "flows": [flow], "permission": "allow", "key_exprs": keys}
 
 
-def _serves(rule_id: str, keys: Keys, name: str) -> dict:
-    """Answer the queries on one's own `ctl/<name>` key."""
-    return _rule(rule_id, ["declare_queryable", "reply"], [keys.ctl(name)])
-
-
 def access_control(keys: Keys, robots: int) -> dict:
     """The router's `access_control` settings for a run of `robots` robots; default deny."""
     k_all = [keys.all]
@@ -59,10 +55,10 @@ def access_control(keys: Keys, robots: int) -> dict:
         _rule("world-says", ["put"], [keys.robots("scan"), keys.robots("odom"), keys.clock, keys.mission,
                                       keys.report(WORLD)]),
         _rule("world-token", ["liveliness_token"], [keys.alive(WORLD)]),
-        _rule("world-serves", ["declare_queryable", "reply"], [keys.mission, keys.ctl(WORLD)]),
+        _rule("world-serves", _SERVE, [keys.mission, keys.ctl(WORLD)]),
         _rule("logger-says", ["put"], [keys.report(LOGGER)]),
         _rule("logger-token", ["liveliness_token"], [keys.alive(LOGGER)]),
-        _serves("logger-serves", keys, LOGGER),
+        _rule("logger-serves", _SERVE, [keys.ctl(LOGGER)]),
         _rule("operator-asks", ["query"], [keys.ctl("**"), keys.mission]),
     ]
     subjects = [{"id": user, "usernames": [user]} for user in users(robots)]
@@ -76,7 +72,7 @@ def access_control(keys: Keys, robots: int) -> dict:
         rules += [_rule(f"{user}-says", ["put"], [keys.cmd_vel(k), keys.battery(k), keys.task(k), keys.status(k),
                                                    keys.alloc(str(k)), keys.report("agent", k)]),
                   _rule(f"{user}-token", ["liveliness_token"], [keys.alive("agent", k)]),
-                  _serves(f"{user}-serves", keys, f"agent/{k}")]
+                  _rule(f"{user}-serves", _SERVE, [keys.ctl(f"agent/{k}")])]
         policies.append({"id": user, "subjects": [user],
                          "rules": common + ["ask-mission", f"{user}-says", f"{user}-token", f"{user}-serves"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}

@@ -39,8 +39,10 @@ class ZenohOptions:
     #: Extra json5 settings as (path, json value) pairs.
     extra: list[tuple[str, str]] = field(default_factory=list)
 
-    FILE_FLAGS: ClassVar[dict[str, str]] = {"password_file": "--password-file", "users_file": "--users-file", "access_file": "--access",
-                  "tls_root_ca": "--tls-root-ca", "tls_cert": "--tls-cert", "tls_key": "--tls-key"}
+    #: The options that name a file, and their flags.
+    FILE_FLAGS: ClassVar[dict[str, str]] = {
+        "password_file": "--password-file", "users_file": "--users-file", "access_file": "--access",
+        "tls_root_ca": "--tls-root-ca", "tls_cert": "--tls-cert", "tls_key": "--tls-key"}
 
     def cli_args(self) -> list[str]:
         """The command-line flags that reproduce these options in another process."""
