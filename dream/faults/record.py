@@ -74,6 +74,6 @@ def read_log(path: Path) -> dict:
         if missing:
             lost[sender] = {"count": len(missing), "first": missing[:MAX_LISTED], "reported": sender in published}
     return {"path": str(path), "complete": info.complete, "messages": info.wire_messages,
-            "undecodable": undecodable, "lost": lost, "published": published,
-            "logged_by": {sender: len(seen) for sender, seen in sorted(seqs.items())}, "rejected": rejected, "statuses": statuses,
+            "undecodable": undecodable, "lost": lost, "published": published, "rejected": rejected,
+            "logged_by": {sender: len(seen) for sender, seen in sorted(seqs.items())}, "statuses": statuses,
             "odom": {str(k): v for k, v in odom.items()}, "commands": {str(k): v for k, v in commands.items()}}

@@ -152,21 +152,26 @@ class Injector:
         if self.router is None:
             raise RuntimeError("the intrude fault needs a secure mission (secure = true)")
         robot = fault.get("robot", 1)
-        cmd = [sys.executable, "-m", "dream.faults.intruder", "--run", flight.cfg.run, "--connect", self.router.endpoint,
-               "--password-file", str(self.router.passwords[agent_user(robot)]), "--robot", str(robot),
-               "--victim", str(fault.get("victim", 2)), "--rounds", str(fault.get("rounds", 100))]
-        intruder = subprocess.run(cmd, capture_output=True, stdin=subprocess.DEVNULL, text=True, timeout=120)
-        return {"attempts": json.loads(intruder.stdout) if intruder.returncode == 0 else {},
-                "intruder_exit": intruder.returncode}
+        attempts, code = run_tool("dream.faults.intruder", [
+            "--run", flight.cfg.run, "--connect", self.router.endpoint, "--password-file",
+            str(self.router.passwords[agent_user(robot)]), "--robot", str(robot),
+            "--victim", str(fault.get("victim", 2)), "--rounds", str(fault.get("rounds", 100))], timeout=120)
+        return {"attempts": attempts, "intruder_exit": code}
 
     def garbage(self, flight: Flight, fault: dict) -> dict:
         """A rogue process floods the bus; the mission flies on meanwhile, but is not let end before
         the flood is over (the reject counts are checked against what was sent)."""
-        cmd = [sys.executable, "-m", "dream.faults.rogue", "--run", flight.cfg.run, "--robots",
-               str(flight.cfg.robots), "--count", str(fault["count"]), "--seed", str(self.garbage_seed),
-               "--connect", flight.cfg.endpoint]
-        rogue = subprocess.run(cmd, capture_output=True, stdin=subprocess.DEVNULL, text=True, timeout=300)
-        return {"sent": json.loads(rogue.stdout) if rogue.returncode == 0 else {}, "rogue_exit": rogue.returncode}
+        sent, code = run_tool("dream.faults.rogue", [
+            "--run", flight.cfg.run, "--robots", str(flight.cfg.robots), "--count", str(fault["count"]),
+            "--seed", str(self.garbage_seed), "--connect", flight.cfg.endpoint], timeout=300)
+        return {"sent": sent, "rogue_exit": code}
+
+
+def run_tool(module: str, args: list[str], timeout: float) -> tuple[dict, int]:
+    """Run a fault tool to its end: the JSON it printed (empty if it failed), and its exit code."""
+    proc = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, stdin=subprocess.DEVNULL,
+                          text=True, timeout=timeout)
+    return (json.loads(proc.stdout) if proc.returncode == 0 else {}), proc.returncode
 
 
 def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool = True) -> dict:
