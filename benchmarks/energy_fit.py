@@ -1,8 +1,16 @@
 """`dream bench energy`: fit the planning energy model to what the PyBaMM batteries drew, and test it.
 
-Real fleet missions are flown (world, agents with DFN batteries, logger). Each robot's journey
-start -> goal -> home is planned as straight turn-then-drive legs; the battery says what the
-journey really drew (up to the moment the robot got home) and what waiting at home drew after.
+Real fleet missions are flown (world, agents with DFN batteries, logger) with `--allocator fixed`:
+robot k drives from its start to goal k (the mission's assignment is the identity) and home to its
+own dock (its start). That journey is planned as straight turn-then-drive legs; the battery says
+what it really drew (up to the moment the robot got home) and what waiting at home drew after.
+
+Why `fixed` rather than `dream run`'s default allocator: with an allocator the agents choose each
+robot's goal and dock, and may choose again mid-mission, so a plan made from the mission's
+assignment is for a journey the robot did not drive (that bug held R^2 at 0.49). Reading the first
+agreed assignment back from the summary would still miss later rounds and the wait at the start for
+the first one, and would make the data depend on the energy model the agents planned with (the
+previous fit). With `fixed` the planned journey is the flown one by construction.
 
 - per_s (Wh per second of waiting) is the energy drawn at home over the time spent there;
 - per_m and per_rad come from a non-negative least-squares fit of the drawn Wh on the planned
@@ -30,6 +38,7 @@ from tqdm import tqdm
 from allocator.energy import FITTED_PATH, PAPER_STRAIGHT, PAPER_TURN, EnergyModel, Leg, legs, paper_model
 from benchmarks.report import DEFAULT, machine, write_section
 from benchmarks.system import fleet
+from protocol.messages import MissionSpec
 from world.scenario import generate
 
 
@@ -42,6 +51,9 @@ class Journey:
     drawn_wh: float      # what the battery drew until the robot was home
     idle_s: float
     idle_wh: float
+    flown_distance_m: float = 0.0   # odometry, for looking into what the plan misses
+    flown_turn_rad: float = 0.0
+    time_s: float = 0.0             # sim time at which the robot got home
 
     @property
     def plan(self) -> Leg:
@@ -51,17 +63,27 @@ class Journey:
 def fly_missions(seeds: range, robots: int, tmp: Path, progress: bool) -> list[Journey]:
     out = []
     for seed in tqdm(seeds, desc="missions", disable=not progress, file=sys.stderr):
-        summary = fleet(tmp, "--robots", str(robots), "--seed", str(seed))
+        # fixed: robot k visits the goals the mission assigns it (goal k) and docks at homes[k]
+        summary = fleet(tmp, "--robots", str(robots), "--seed", str(seed), "--allocator", "fixed")
         spec = generate(robots, seed)
         for r in summary["per_robot"]:
             if not r["journey"] or r["collisions"]:
                 continue  # a robot that never got home, or hit something, has no clean journey
             k = r["id"]
-            start, goal, home = spec.starts[k], spec.goals[spec.assignment.index(k)], spec.homes[k]
-            plan = legs(start.x, start.y, start.yaw, [(goal.x, goal.y), (home.x, home.y)])
-            out.append(Journey(seed, k, sum(leg.distance_m for leg in plan), sum(leg.turn_rad for leg in plan),
-                               r["journey"]["energy_wh"], r["idle"]["time_s"], r["idle"]["energy_wh"]))
+            out.append(journey(spec, k, r))
     return out
+
+
+def journey(spec: MissionSpec, k: int, r: dict) -> Journey:
+    """Robot k's planned journey under the fixed assignment, and what its battery drew (`r` is its
+    entry in the summary's per_robot)."""
+    start, home = spec.starts[k], spec.homes[k]
+    goals = [(spec.goals[g].x, spec.goals[g].y) for g, robot in enumerate(spec.assignment) if robot == k]
+    plan = legs(start.x, start.y, start.yaw, [*goals, (home.x, home.y)])
+    j, idle = r["journey"], r["idle"]
+    return Journey(spec.seed, k, sum(leg.distance_m for leg in plan),
+                   sum(leg.turn_rad for leg in plan), j["energy_wh"], idle["time_s"], idle["energy_wh"],
+                   j["distance_m"], j["turn_rad"], j["time_s"])
 
 
 def fit(journeys: list[Journey]) -> EnergyModel:
