@@ -5,7 +5,7 @@ these rules on what each one sends it (ingress). Everything the router forwards 
 a process may listen to the whole run, it just cannot speak for another.
 
     world        scans, odometry, the clock, the mission; its report and liveliness token
-    agent-<k>    robot k's commands and state (cmd_vel, battery, task, status), its allocation
+    agent-<k>    robot k's commands and state (cmd_vel, battery, task, status, map), its allocation
                  messages alloc/<k>, its report and token, its `ctl` queryable
     logger       its report, token and `ctl` queryable
     operator     `dream run` and the fault runner: queries (the mission, every `ctl`), nothing else
@@ -70,7 +70,7 @@ def access_control(keys: Keys, robots: int) -> dict:
     for k in range(robots):
         user = agent_user(k)
         rules += [_rule(f"{user}-says", ["put"], [keys.cmd_vel(k), keys.battery(k), keys.task(k), keys.status(k),
-                                                   keys.alloc(str(k)), keys.report("agent", k)]),
+                                                   keys.map(k), keys.alloc(str(k)), keys.report("agent", k)]),
                   _rule(f"{user}-token", ["liveliness_token"], [keys.alive("agent", k)]),
                   _rule(f"{user}-serves", _SERVE, [keys.ctl(f"agent/{k}")])]
         policies.append({"id": user, "subjects": [user],

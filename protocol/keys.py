@@ -51,6 +51,9 @@ class Keys:
     def status(self, k: int) -> str:
         return self.robot(k, "status")
 
+    def map(self, k: int) -> str:
+        return self.robot(k, "map")
+
     def robots(self, topic: str) -> str:
         """One topic of every robot, for a subscriber."""
         return f"{self.prefix}/robot/*/{topic}"

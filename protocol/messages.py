@@ -6,7 +6,7 @@ off the network and raises `DecodeError` -- and nothing else -- for anything mal
 receiver can count and log a bad message and go on.
 
 Field limits live in `field(metadata=...)` next to the field they guard: `lo`/`hi` bound numbers,
-`max_len` bounds strings and arrays, `min_len` arrays. Every float must be finite.
+`max_len` bounds strings, byte strings and arrays, `min_len` arrays. Every float must be finite.
 """
 
 from __future__ import annotations
@@ -121,10 +121,34 @@ class TaskState(Message):
     target_x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
     target_y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
     goals_reached: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=MAX_ARRAY))
+    # exploration goals this robot gave up on (it made no progress towards them): closed for everyone
+    goals_dropped: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=MAX_ARRAY))
     # the journey so far, for planning-model fits: metres driven, radians turned, Wh drawn
     distance_m: float = field(default=0.0, metadata=_lim(0.0, 1e7))
     turn_rad: float = field(default=0.0, metadata=_lim(0.0, 1e7))
     energy_wh: float = field(default=0.0, metadata=_lim(0.0, 1e6))
+
+
+@dataclass(frozen=True, kw_only=True)
+class LocalMap(Message):
+    """A band of rows of one robot's own log-odds occupancy grid (`mapping.grid`), whole, so that a
+    lost message costs nothing once the band is sent again. `cells` holds `rows` x `width` int8
+    log-odds, zlib-compressed; (x, y) is the robot's pose when it sent them, so that peers do not map
+    it as an obstacle."""
+
+    TYPE: ClassVar[str] = "map"
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    tick: int = field(default=0, metadata=_lim(0, 2**53))
+    x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    resolution: float = field(default=0.05, metadata=_lim(1e-3, 10.0))
+    origin_x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    origin_y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    width: int = field(default=1, metadata=_lim(1, 100_000))
+    height: int = field(default=1, metadata=_lim(1, 100_000))
+    row0: int = field(default=0, metadata=_lim(0, 100_000))
+    rows: int = field(default=1, metadata=_lim(1, 100_000))
+    cells: bytes = field(default=b"", metadata={"max_len": MAX_PAYLOAD_BYTES})
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -219,7 +243,7 @@ class ProcessReport(Message):
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
-    for cls in (ClockTick, LidarScan, Odometry, VelocityCommand, BatteryState, TaskState,
+    for cls in (ClockTick, LidarScan, Odometry, VelocityCommand, BatteryState, TaskState, LocalMap,
                 RobotStatus, MissionSpec, AllocMessage, ProcessReport)
 }
 _NESTED: dict[str, type] = {"Obstacle": Obstacle, "Pose2D": Pose2D, "AllocPart": AllocPart}
@@ -287,6 +311,11 @@ def _check_value(name: str, value: Any, hint: Any, meta: dict[str, Any]) -> Any:
     if hint is bool:
         if not isinstance(value, bool):
             raise DecodeError(f"{name}: expected a bool, got {type(value).__name__}")
+        return value
+    if hint is bytes:
+        if not isinstance(value, bytes):
+            raise DecodeError(f"{name}: expected bytes, got {type(value).__name__}")
+        _check_len(name, len(value), meta)
         return value
     if hint is str:
         if not isinstance(value, str):

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from protocol.keys import Keys
 from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, AllocMessage, AllocPart,
                                BatteryState, ClockTick,
-                               DecodeError, LidarScan, MESSAGE_TYPES, MissionSpec, Obstacle, Odometry, Pose2D,
+                               DecodeError, LidarScan, LocalMap, MESSAGE_TYPES, MissionSpec, Obstacle, Odometry, Pose2D,
                                ProcessReport, RobotStatus, TaskState, VelocityCommand, decode, encode)
 
 HEADER = dict(sender="agent/2", seq=41, stamp=12.5)
@@ -24,7 +24,7 @@ SAMPLES = [
     VelocityCommand(**HEADER, robot=2, tick=125, v=0.25, omega=1.0),
     BatteryState(**HEADER, robot=2, soc=0.5, voltage=24.5, current=2.25, energy_wh=3.5, depleted=False),
     TaskState(**HEADER, robot=2, phase="to_home", goal=-1, target_x=1.0, target_y=2.0, goals_reached=(2, 0),
-              distance_m=7.25, turn_rad=3.5, energy_wh=0.25),
+              goals_dropped=(5,), distance_m=7.25, turn_rad=3.5, energy_wh=0.25),
     RobotStatus(**HEADER, robot=2, state="watchdog", rejected=3, detail="no scan"),
     MissionSpec(**HEADER, seed=7, arena=10.0, dt=0.1,
                 obstacles=(Obstacle(shape="box", x=1.0, y=2.0, yaw=0.5, size_x=0.5, size_y=0.75),
@@ -34,7 +34,10 @@ SAMPLES = [
     AllocMessage(**HEADER, robot=2, view="3f2a", attempt=1, members=(0, 2, 4), open_goals=(1, 3),
                  parts=(AllocPart(values=(1.5, -2.0, 0.25, 0.75, 2.0)), AllocPart(values=(0.5,) * 128))),
     ProcessReport(**HEADER, role="agent", index=2, published=1234, rejected=5, extra='{"a": 1}'),
+    LocalMap(**HEADER, robot=2, tick=125, x=1.0, y=-2.0, resolution=0.05, origin_x=-5.25, origin_y=-5.25,
+             width=210, height=210, row0=32, rows=32, cells=bytes(range(256)) * 3),
 ]
+MAP = SAMPLES[-1]
 
 
 def test_samples_cover_every_message_type() -> None:
@@ -81,6 +84,8 @@ MALFORMED = {
     "unknown phase": _pack({**_body(SAMPLES[5]), "phase": "dancing"}),
     "long sender": _pack({**_body(ODOM), "sender": "x" * 1000}),
     "oversized": b"\x00" * (MAX_PAYLOAD_BYTES + 1),
+    "cells as a list": _pack({**_body(MAP), "cells": [1, 2, 3]}),
+    "cells as a string": _pack({**_body(MAP), "cells": "abc"}),
     "bad nested obstacle": _pack({**_body(SAMPLES[7]), "obstacles": [{"shape": "box"}]}),
 }
 
