@@ -2,7 +2,9 @@
 
     scan + odometry of tick t  ->  task follower (where to go)  ->  policy (how)  ->  command for tick t
                                ->  battery (what the last tick drew)  ->  battery state
+                               ->  mapper (its own occupancy grid)  ->  map bands, once a second
     peers' allocation messages, task states, liveliness  ->  allocation (who goes where)  ->  task follower
+    peers' map bands (exploring)  ->  mapper (the merged map's frontiers)  ->  allocation's open goals
 
 The Zenoh callbacks only put messages into the inbox; all work happens in the loop. A watchdog
 commands a stop when scans have not arrived for a while (the world died, or the link did).
@@ -25,6 +27,7 @@ from agents.allocation import Allocation, Liveness
 from agents.allocation import add_arguments as add_allocation_arguments
 from agents.battery import MODELS as BATTERY_MODELS
 from agents.battery import Battery
+from agents.mapper import Mapper
 from agents.observation import Observation, blind, goal_polar
 from agents.power import power
 from agents.tasks import TaskFollower
@@ -32,14 +35,18 @@ from dream.runtime import stop_event
 from protocol.bus import Bus
 from protocol.keys import Keys
 from allocator.energy import energy_model
-from protocol.messages import (AllocMessage, BatteryState, DecodeError, LidarScan, Message, MissionSpec, Odometry,
-                               RobotStatus, TaskState, VelocityCommand, decode)
+from mapping.grid import MapError
+from protocol.messages import (AllocMessage, BatteryState, DecodeError, LidarScan, LocalMap, Message, MissionSpec,
+                               Odometry, RobotStatus, TaskState, VelocityCommand, decode)
 from protocol.session import add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
 #: act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd), SI units, as in agents.policy_api
 Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
 POLICIES = ("reactive", "rtd3")
+MISSIONS = ("goals", "explore")
+REPORT_ROUNDS = 50  # allocation rounds kept in the final report
+GIVE_UP_S = 20.0  # exploring: sim seconds without getting closer before a goal is dropped
 TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 #: How long an agent may hold back its answer to tick 0 while the first plan is agreed: below the
 #: watchdog (0.5 s) and the world's lockstep timeout (0.5 s), so that neither trips over it.
@@ -82,15 +89,22 @@ class BatteryFault:
 
 class Agent:
     def __init__(self, bus: Bus, robot: int, spec: MissionSpec, policy: Policy, battery: Battery,
-                 watchdog: float = 0.5, allocation: Allocation | None = None) -> None:
-        """Without `allocation` the robot follows the mission's fixed assignment."""
+                 watchdog: float = 0.5, allocation: Allocation | None = None, mapper: Mapper | None = None,
+                 explore: bool = False) -> None:
+        """Without `allocation` the robot follows the mission's fixed assignment. `explore`: the goals
+        are the frontiers of the shared map (`allocation` built on `mapper`'s)."""
         self.bus, self.keys, self.robot = bus, bus.keys, robot
         self.spec = spec
         self.policy = policy
         self.battery = battery
         self.dt = spec.dt
         self.allocation = allocation
+        self.mapper = mapper or Mapper(robot, spec)
+        self.explore = explore
         self.tasks = TaskFollower.for_robot(spec, robot, allocated=allocation is not None)
+        if explore:
+            self.tasks.give_up_s = GIVE_UP_S
+        self.mapped = -1
         self.watchdog = Watchdog(watchdog)
         # a Queue, not a SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout) can block until the next
         # put when a signal handler runs past the timeout, and after a Ctrl-C nothing more may come
@@ -106,7 +120,9 @@ class Agent:
 
     def subscribe(self) -> None:
         self.bus.subscribe(self.keys.scan(self.robot), LidarScan, self.inbox.put)
-        self.bus.subscribe(self.keys.odom(self.robot), Odometry, self.inbox.put)
+        self.bus.subscribe(self.keys.robots("odom"), Odometry, self.inbox.put)   # peers': not mapped as obstacles
+        if self.explore:
+            self.bus.subscribe(self.keys.robots("map"), LocalMap, self.inbox.put)
         if self.allocation is not None:
             self.bus.subscribe(self.keys.alloc("*"), AllocMessage, self.inbox.put)
             self.bus.subscribe(self.keys.robots("task"), TaskState, self.inbox.put)
@@ -116,14 +132,15 @@ class Agent:
     def publishes(self) -> list[str]:
         """Every key this agent publishes on (declared before it joins)."""
         k = self.robot
-        keys = [self.keys.cmd_vel(k), self.keys.battery(k), self.keys.task(k), self.keys.status(k)]
+        keys = [self.keys.cmd_vel(k), self.keys.battery(k), self.keys.task(k), self.keys.status(k), self.keys.map(k)]
         return keys + ([self.keys.alloc(str(k))] if self.allocation is not None else [])
 
     def publish_task(self, stamp: float) -> None:
         goal, tx, ty = self.tasks.target
         self.bus.publish(self.keys.task(self.robot), TaskState(
             stamp=stamp, robot=self.robot, phase=self.tasks.phase, goal=goal, target_x=tx, target_y=ty,
-            goals_reached=tuple(self.tasks.reached), distance_m=self.distance, turn_rad=self.turned,
+            goals_reached=tuple(self.tasks.reached), goals_dropped=tuple(self.tasks.dropped),
+            distance_m=self.distance, turn_rad=self.turned,
             energy_wh=self.battery.reading.energy_wh))
 
     def set_state(self, state: str, stamp: float, detail: str = "") -> None:
@@ -152,7 +169,7 @@ class Agent:
     # ------------------------------------------------------------ loop
     def step(self, scan: LidarScan, odom: Odometry) -> None:
         """Answer one tick: follow the task, ask the policy, command; then the slower bookkeeping."""
-        changed = self.tasks.update(odom.x, odom.y)
+        changed = self.tasks.update(odom.x, odom.y, odom.stamp)
         if blind(scan.ranges):
             self.set_state("sensor", scan.stamp, "the lidar reads nothing plausible: holding still")
         elif self.state == "sensor":
@@ -171,8 +188,19 @@ class Agent:
         self.odom_prev = odom
         self.turned += abs(odom.omega) * self.dt
         self.drain_battery(odom)
+        self.update_map(scan, odom)
         if changed or scan.tick % TASK_EVERY == 0:
             self.publish_task(scan.stamp)
+
+    def update_map(self, scan: LidarScan, odom: Odometry) -> None:
+        """Fuse the tick's scan into the robot's own map and publish what is due, once per tick."""
+        if scan.tick <= self.mapped:
+            return
+        self.mapped = scan.tick
+        if not blind(scan.ranges):
+            self.mapper.on_scan(scan, odom)
+        for band in self.mapper.messages(scan.tick, scan.stamp, odom.x, odom.y):
+            self.bus.publish(self.keys.map(self.robot), band)
 
     def allocate(self) -> None:
         """Take part in the allocation rounds and follow what is agreed. In a mission that has not
@@ -197,7 +225,7 @@ class Agent:
         if agreed is not None and self.robot in agreed:
             goal, dock = agreed[self.robot]
             home = self.spec.homes[dock]
-            goals = [] if goal is None else [(goal, self.spec.goals[goal].x, self.spec.goals[goal].y)]
+            goals = [] if goal is None else [(goal, *map(float, self.allocation.goals[goal]))]
             self.tasks.assign(goals, (home.x, home.y))
             self.publish_task(self.odom.stamp if self.odom else 0.0)
 
@@ -228,10 +256,19 @@ class Agent:
         if isinstance(msg, TaskState):   # the peers' and this robot's own
             self.allocation.on_task(msg)
             return
+        if isinstance(msg, LocalMap):
+            try:
+                self.mapper.on_map(msg)
+            except MapError as err:
+                self.bus.reject(self.keys.map(msg.robot), err)
+            return
         if isinstance(msg, LidarScan):
             self.scan = msg
             self.watchdog.feed()
         elif isinstance(msg, Odometry):
+            self.mapper.on_peer(msg)
+            if msg.robot != self.robot:
+                return
             self.odom = msg
         self.answer()
 
@@ -244,6 +281,7 @@ class Agent:
         if not (scan and odom and scan.tick == odom.tick and scan.tick > self.answered):
             return
         if scan.tick == 0 and self.allocation is not None and self.allocation.plan is None:
+            self.update_map(scan, odom)   # exploring, the first plan needs the first map
             self.first_tick_at = self.first_tick_at or time.monotonic()
             if time.monotonic() - self.first_tick_at < FIRST_PLAN_WAIT_S:
                 return
@@ -252,10 +290,14 @@ class Agent:
         self.step(scan, odom)
 
     def report(self) -> dict:
-        """What the final report adds: the allocation rounds, and when (monotonic clock) peers were seen to go."""
+        """What the final report adds: the allocation rounds (the first and the latest ones: an
+        exploration has many, and the report must fit one message), how many there were, and when
+        (monotonic clock) peers were seen to go."""
         if self.allocation is None:
-            return {"allocation": [], "peers_lost": {}}
-        return {"allocation": self.allocation.rounds, "peers_lost": self.allocation.lost_at}
+            return {"allocation": [], "rounds_total": 0, "peers_lost": {}}
+        rounds = self.allocation.rounds
+        kept = rounds if len(rounds) <= REPORT_ROUNDS else rounds[:10] + rounds[10 - REPORT_ROUNDS:]
+        return {"allocation": kept, "rounds_total": len(rounds), "peers_lost": self.allocation.lost_at}
 
     def run(self, stop: threading.Event) -> None:
         self.publish_task(0.0)
@@ -307,6 +349,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
     parser.add_argument("--battery-model", choices=BATTERY_MODELS, default="dfn", help="PyBaMM battery model")
     parser.add_argument("--soc", type=float, default=1.0, help="initial state of charge, 0..1")
+    parser.add_argument("--mission", choices=MISSIONS, default="goals",
+                        help="goals: the mission's goals; explore: goals from the frontiers of the shared map")
     add_allocation_arguments(parser)
     parser.add_argument("--alloc-timeout", type=float, default=1.0,
                         help="seconds a peer may take to answer an allocation stage before it is left out")
@@ -327,11 +371,18 @@ def main(args: argparse.Namespace) -> int:
         if not 0 <= args.id < len(spec.starts):
             log.error("robot %d: the mission has only %d robots", args.id, len(spec.starts))
             return 2
+        explore = args.mission == "explore"
+        if explore and args.allocator == "fixed":
+            log.error("robot %d: an exploration mission needs an allocator (its goals come from the map)", args.id)
+            return 2
+        mapper = Mapper(args.id, spec)
         allocation = None
         if args.allocator != "fixed":
+            goals, frontier = (mapper.lattice, mapper.open_goals) if explore else (None, None)
             allocation = Allocation(args.id, spec, args.allocator, energy_model(args.energy_model, spec.arena),
-                                    args.alloc_timeout, args.alloc_seed)
-        agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), args.watchdog, allocation)
+                                    args.alloc_timeout, args.alloc_seed, goals, frontier)
+        agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), args.watchdog, allocation,
+                      mapper, explore)
         agent.subscribe()
         if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):
             log.warning("robot %d: no logger seen; going on", args.id)

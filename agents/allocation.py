@@ -1,7 +1,8 @@
 """An agent's part in goal allocation: its view of the team, and when a new round is needed.
 
 The view comes from what every agent sees on the bus: liveliness tokens (who is alive) and task
-states (who has stopped for good, which goals are reached). A round is started at mission start,
+states (who has stopped for good, which goals are reached or given up). The goals are the mission's,
+or, exploring, the lattice points that the shared map's frontiers make worth a visit (`frontier`). A round is started at mission start,
 when the members change (a robot died, stopped, rejoined, or stopped answering), when a goal is
 left without a holder while some robot is free to take it, and when a robot finds that its charge
 no longer covers what is left of its journey (it raises the view's generation; peers follow). The rounds themselves are
@@ -13,7 +14,7 @@ from __future__ import annotations
 import argparse
 import logging
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,19 +51,23 @@ class Liveness:
 
 class Allocation:
     def __init__(self, robot: int, spec: MissionSpec, method: str, model: EnergyModel, timeout: float = 1.0,
-                 seed: int = 0) -> None:
-        """`seed` (with the layout's) drives the random allocator's draws."""
+                 seed: int = 0, goals: np.ndarray | None = None,
+                 frontier: Callable[[], list[int] | None] | None = None) -> None:
+        """`seed` (with the layout's) drives the random allocator's draws. `goals` (N, 2) replaces the
+        mission's goals; `frontier` then says which of them are open now (None: not known yet)."""
         if method not in METHODS:
             raise ValueError(f"unknown allocator {method!r}; choose from {METHODS}")
         self.robot, self.method = robot, method
         self.energy_aware = method in ENERGY_AWARE
-        mission = Mission(np.array([[g.x, g.y] for g in spec.goals]).reshape(-1, 2),
-                          np.array([[h.x, h.y] for h in spec.homes]).reshape(-1, 2), model, spec.arena)
+        self.goals = np.array([[g.x, g.y] for g in spec.goals]).reshape(-1, 2) if goals is None else goals
+        self.frontier = frontier
+        mission = Mission(self.goals, np.array([[h.x, h.y] for h in spec.homes]).reshape(-1, 2), model, spec.arena)
         self.consensus = Consensus(robot, make_method(method), mission, timeout, seed=spec.seed ^ (seed << 20))
-        self.n_goals = len(spec.goals)
+        self.n_goals = len(self.goals)
         self.live: set[int] = set()
         self.retired: set[int] = set()
         self.reached: set[int] = set()
+        self.dropped: set[int] = set()
         self.suspects: dict[int, float] = {}   # robot -> until when it is left out
         self.suspect_for = 4 * timeout
         self.plan: Assignment | None = None
@@ -86,15 +91,18 @@ class Allocation:
 
     def on_task(self, msg: TaskState) -> None:
         self.reached.update(msg.goals_reached)
+        self.dropped.update(msg.goals_dropped)
         if msg.phase == "stopped":
             self.retired.add(msg.robot)
 
     def on_message(self, msg: AllocMessage) -> None:
         if self.robot in msg.members:
             # What a peer knows that this agent may not (it restarted, or missed a task state): a
-            # later generation, and goals it counts as reached (a goal reached stays reached).
+            # later generation, and goals it counts as reached (a mission's goal reached stays
+            # reached; a frontier point that is not open now may open later).
             self.generation = max(self.generation, msg.generation)
-            self.reached.update(set(range(self.n_goals)) - set(msg.open_goals))
+            if self.frontier is None:
+                self.reached.update(set(range(self.n_goals)) - set(msg.open_goals))
         self.consensus.receive(msg, time.monotonic())
 
     def check_plan(self, x: float, y: float, yaw: float, soc: float, goal: int | None) -> None:
@@ -107,7 +115,7 @@ class Allocation:
                 or self.plan[self.robot][0] is None or self.bumps >= MAX_BUMPS):
             return   # (a robot without a goal already has the cheapest dock: a new round cannot help it)
         _, dock = self.plan[self.robot]
-        points = [] if goal is None else [(self.spec.goals[goal].x, self.spec.goals[goal].y)]
+        points = [] if goal is None else [tuple(self.goals[goal])]
         points.append((self.spec.homes[dock].x, self.spec.homes[dock].y))
         need = self.model.journey(x, y, yaw, points) * wh_per_unit(self.model)
         if need > usable_wh(soc):
@@ -118,10 +126,11 @@ class Allocation:
             self.bumps += 1
 
     # ------------------------------------------------------------ deciding
-    def view(self, now: float) -> View:
+    def view(self, now: float, frontier: list[int] | None = None) -> View:
         self.suspects = {r: t for r, t in self.suspects.items() if t > now}
         members = (self.live | {self.robot}) - self.retired - set(self.suspects)
-        return View(tuple(sorted(members)), tuple(g for g in range(self.n_goals) if g not in self.reached),
+        candidates = range(self.n_goals) if frontier is None else frontier
+        return View(tuple(sorted(members)), tuple(g for g in candidates if g not in self.reached | self.dropped),
                     self.generation)
 
     def needs_round(self, view: View) -> bool:
@@ -138,7 +147,10 @@ class Allocation:
     def poll(self, state: Sequence[float]) -> tuple[AllocMessage | None, Assignment | None]:
         """What to send, and a newly agreed assignment if there is one. `state` is (x, y, yaw, soc)."""
         now = time.monotonic()
-        view = self.view(now)
+        frontier = self.frontier() if self.frontier is not None else None
+        if self.frontier is not None and frontier is None:
+            return None, None   # exploring, and the map is not in yet: there is nothing to share out
+        view = self.view(now, frontier)
         rnd = self.consensus.round
         if self.robot in view.members and (rnd is None or rnd.view != view):
             pending = self.consensus.pending(view)
@@ -153,7 +165,7 @@ class Allocation:
         if rnd is not None and rnd.agreed is not None and rnd is not self._taken:
             self._taken = rnd
             self.plan, self.plan_view, fresh = rnd.agreed, rnd.view, rnd.agreed
-            self.rounds.append({"members": list(rnd.view.members), "open_goals": list(rnd.view.open_goals),
+            self.rounds.append({"members": list(rnd.view.members), "open_goals": len(rnd.view.open_goals),
                                 "attempts": rnd.attempt + 1, "agreed_ms": round((rnd.agreed_at - rnd.started) * 1e3, 2),
                                 "started_at": rnd.started, "agreed_at": rnd.agreed_at,
                                 "assignment": {str(r): list(a) for r, a in rnd.agreed.items()}})

@@ -28,7 +28,7 @@ import psutil
 import zenoh
 from tqdm import tqdm
 
-from agents.agent import POLICIES
+from agents.agent import MISSIONS, POLICIES
 from agents.allocation import add_arguments as add_allocation_arguments
 from world.scenario import DOCKS
 from agents.battery import MODELS as BATTERY_MODELS
@@ -37,9 +37,11 @@ from dream.secure import SecureRouter
 from dream.stats import percentiles
 from logs.logger import default_path
 from logs.stream import read_stream
+from mapping.grid import FleetMap, GridSpec, MapError, decode_band
+from mapping.truth import score as score_map
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import BatteryState, ClockTick, ProcessReport, TaskState
+from protocol.messages import BatteryState, ClockTick, LocalMap, MissionSpec, ProcessReport, TaskState
 from protocol.session import ZenohOptions, open_session
 
 log = logging.getLogger(__name__)
@@ -67,6 +69,7 @@ class FleetConfig:
     energy_model: str = "fitted"
     alloc_seed: int = 0
     docks: str = "start"
+    mission: str = "goals"
     #: For fleets spread over network namespaces (fault scenarios): a command prefix per role (such as
     #: `ip netns exec NS`), the endpoint each role connects to instead of `endpoint`, and Zenoh flags
     #: given to every child (such as `--mode client`).
@@ -83,7 +86,7 @@ class FleetConfig:
         dream = [sys.executable, "-m", "dream.cli"]
         common = ["--run", self.run, "--connect", self.endpoint, *self.zenoh_args]
         world = ["--robots", str(self.robots), "--seed", str(self.seed), "--clock", self.clock, "--arena",
-                 str(self.arena), "--docks", self.docks, "--expect-logger"]
+                 str(self.arena), "--docks", self.docks, "--mission", self.mission, "--expect-logger"]
         if self.obstacles is not None:
             world += ["--obstacles", str(self.obstacles)]
         cmds = {"logger": dream + ["logger", "--out", str(self.out)] + common,
@@ -93,7 +96,7 @@ class FleetConfig:
             cmds[f"agent/{k}"] = dream + ["agent", "--id", str(k), "--policy", self.policy, "--battery-model",
                                           self.battery_model, "--soc", f"{soc:g}", "--allocator", self.allocator,
                                           "--energy-model", self.energy_model, "--alloc-seed", str(self.alloc_seed),
-                                          "--expect-logger"] + common
+                                          "--mission", self.mission, "--expect-logger"] + common
         for role, cmd in cmds.items():
             if role in self.role_connect:
                 cmd[cmd.index("--connect") + 1] = self.role_connect[role]
@@ -102,11 +105,14 @@ class FleetConfig:
 
 
 class Monitor:
-    """What `dream run` watches on the bus: the clock, every task state and the final reports."""
+    """What `dream run` watches on the bus: the clock, every task state, the robots' maps and the
+    final reports."""
 
-    def __init__(self, bus: Bus, robots: int, goals: int | None = None) -> None:
+    def __init__(self, bus: Bus, robots: int, arena: float = 10.0, explore: bool = False) -> None:
+        """`explore`: there are no fixed goals (one per robot otherwise)."""
+        self.bus = bus
         self.robots = robots
-        self.goals = robots if goals is None else goals
+        self.goals = None if explore else robots
         self.sim_time = 0.0
         self.tasks: dict[int, TaskState] = {}
         self.arrived: dict[int, TaskState] = {}  # the task state at which each robot got home
@@ -115,9 +121,15 @@ class Monitor:
         self.joined_at: dict[int, float] = {}
         self.live: set[int] = set()
         self.reached: dict[int, set[int]] = {}  # every goal each robot has reported reached
+        self.dropped: dict[int, set[int]] = {}  # ... and given up (exploring)
         self.idle_since: float | None = None   # since when every live robot has been parked
         self.changed = threading.Event()
+        self.map = FleetMap(GridSpec.for_arena(arena))
+        self.mission: MissionSpec | None = None
+        self._map_lock = threading.Lock()
         bus.watch_alive("agent", self.on_agent)
+        bus.subscribe(bus.keys.robots("map"), LocalMap, self.on_map)
+        bus.subscribe(bus.keys.mission, MissionSpec, self.on_mission)
         bus.subscribe(bus.keys.clock, ClockTick, self.on_clock)
         bus.subscribe(bus.keys.robots("task"), TaskState, self.on_task)
         bus.subscribe(bus.keys.reports, ProcessReport, self.on_report)
@@ -135,12 +147,32 @@ class Monitor:
     def on_task(self, msg: TaskState) -> None:
         self.tasks[msg.robot] = msg
         self.reached.setdefault(msg.robot, set()).update(msg.goals_reached)
+        self.dropped.setdefault(msg.robot, set()).update(msg.goals_dropped)
         if msg.phase == "home":
             self.arrived.setdefault(msg.robot, msg)
         self.changed.set()
 
     def on_battery(self, msg: BatteryState) -> None:
         self.battery[msg.robot] = msg
+
+    def on_map(self, msg: LocalMap) -> None:
+        try:
+            band = decode_band(self.map.spec, msg.row0, msg.rows, msg.width, msg.height, msg.cells)
+        except MapError as err:
+            self.bus.reject(self.bus.keys.map(msg.robot), err)
+            return
+        with self._map_lock:
+            self.map.update(msg.robot, msg.row0, band)
+
+    def on_mission(self, msg: MissionSpec) -> None:
+        self.mission = msg
+
+    def map_score(self) -> dict[str, float | None]:
+        """`coverage` and `map_iou` of the fleet's merged map against the world's layout."""
+        with self._map_lock:
+            if self.mission is None:
+                return {"coverage": None, "map_iou": None}
+            return score_map(self.map.logodds, self.mission, self.map.spec)
 
     def on_report(self, msg: ProcessReport) -> None:
         self.reports[f"{msg.role}/{msg.index}" if msg.role == "agent" else msg.role] = msg
@@ -162,14 +194,15 @@ class Monitor:
     @property
     def complete(self) -> bool:
         """Every goal is reached and every live robot is home or stopped for good (an empty battery);
-        or, with goals left, every live robot has stayed parked for `SETTLE_S` (nobody will take them)."""
+        or, with goals left (or none fixed: exploring), every live robot has stayed parked for
+        `SETTLE_S` (nobody will take them)."""
         if len(self.tasks) < self.robots:
             return False
         parked = all(self.tasks[k].phase in ("home", "stopped") for k in self.live if k in self.tasks)
         if not parked or not self.live:
             self.idle_since = None
             return False
-        if len(self.reached_by) >= self.goals:
+        if self.goals is not None and len(self.reached_by) >= self.goals:
             return True
         now = time.monotonic()
         self.idle_since = self.idle_since or now
@@ -248,7 +281,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
     t0 = time.monotonic()
     with open_session(cfg.own_session or ZenohOptions(listen=[cfg.endpoint])) as session:
         bus = Bus(session, keys, "run")
-        monitor = Monitor(bus, cfg.robots)
+        monitor = Monitor(bus, cfg.robots, cfg.arena, explore=cfg.mission == "explore")
         flight = Flight(cfg, monitor, fleet, session, keys)
         logger_up = threading.Event()
         bus.watch_alive("logger", lambda k, alive: logger_up.set() if alive else None)
@@ -285,7 +318,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
                 if inject is not None:
                     inject(flight)
                 bar.n = min(round(monitor.sim_time), bar.total)
-                bar.set_postfix(goals=f"{monitor.goals_reached}/{cfg.robots}",
+                bar.set_postfix(goals=f"{monitor.goals_reached}/{monitor.goals or '-'}",
                                 home=sum(t.phase == "home" for t in monitor.tasks.values()))
         finally:
             bar.close()
@@ -352,8 +385,11 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
                                                         "energy_wh": round(last.energy_wh - arrived.energy_wh, 5)}})
     return {
         "run": cfg.run, "robots": cfg.robots, "seed": cfg.seed, "clock": cfg.clock, "policy": cfg.policy,
-        "goals_total": cfg.robots,
+        "mission": cfg.mission,
+        "goals_total": monitor.goals,   # none fixed when exploring
         "goals_reached": sum(r["goals_reached"] for r in per_robot),
+        "goals_dropped": sum(len(g) for g in monitor.dropped.values()),
+        **monitor.map_score(),
         "reached_by": {str(g): rs for g, rs in sorted(monitor.reached_by.items())},
         "robots_home": sum(r["home"] for r in per_robot),
         "collisions": sum(r["collisions"] for r in per_robot),
@@ -389,9 +425,11 @@ def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> dict:
     last = {json.dumps(rounds[f"agent/{k}"][-1]["assignment"], sort_keys=True) if rounds.get(f"agent/{k}") else None
             for k in (final["members"] if final else [])}
     same = len(last) <= 1 and None not in last
-    return {"method": cfg.allocator, "rounds": max((len(rs) for rs in rounds.values()), default=0),
+    totals = [json.loads(r.extra).get("rounds_total", 0) for k, r in monitor.reports.items()
+              if k.startswith("agent/") and r.extra]
+    return {"method": cfg.allocator, "rounds": max(totals, default=0),
             "first_agreed_ms": percentiles(first),
-            "all_agreed_ms": percentiles([r["agreed_ms"] for rs in rounds.values() for r in rs]),
+            "all_agreed_ms": percentiles([r["agreed_ms"] for rs in rounds.values() for r in rs]),  # as reported
             "same_final_assignment": same,
             # the plan the mission started with: the earliest round of the whole team (a member left
             # out of a round under load would make a partial plan look cheap)
@@ -401,9 +439,13 @@ def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> dict:
 
 
 def print_summary(summary: dict) -> None:
-    print(f"\nmission: {summary['goals_reached']}/{summary['goals_total']} goals, "
+    goals = (f"{summary['goals_reached']}/{summary['goals_total']} goals" if summary["goals_total"] is not None
+             else f"explored {summary['goals_reached']} frontier goals ({summary['goals_dropped']} given up)")
+    print(f"\nmission {summary['mission']}: {goals}, "
           f"{summary['robots_home']}/{summary['robots']} home, {summary['collisions']} collisions, "
           f"{summary['sim_time_s']:.1f} s sim in {summary['wall_time_s']:.1f} s wall")
+    if summary["coverage"] is not None:
+        print(f"shared map: coverage {summary['coverage']:.3f}, map IoU {summary['map_iou']:.3f}")
     print(f"{'robot':>5} {'goals':>5} {'distance m':>10} {'collisions':>10} {'home':>5} {'SoC start':>9} "
           f"{'SoC end':>7} {'energy Wh':>9} {'stranded':>8}")
     for r in summary["per_robot"]:
@@ -453,6 +495,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     add_allocation_arguments(parser)
     parser.add_argument("--docks", choices=DOCKS, default="start",
                         help="home docks at the robots' starts, or placed apart by seed")
+    parser.add_argument("--mission", choices=MISSIONS, default="goals",
+                        help="goals: reach the layout's goals; explore: map the arena, goals from the shared "
+                             "map's frontiers, until none is left or the batteries call the robots home")
     parser.add_argument("--listen", default=None, metavar="ENDPOINT",
                         help="Zenoh endpoint of this process that the children connect to (default: a free loopback port)")
     parser.add_argument("--print-commands", action="store_true",
@@ -468,7 +513,8 @@ def main(args: argparse.Namespace) -> int:
                       max_sim_time=args.max_sim_time, out=args.out or default_path(), obstacles=args.obstacles,
                       arena=args.arena, battery_model=args.battery_model,
                       soc=parse_soc(args.soc, args.robots, args.seed), allocator=args.allocator,
-                      energy_model=args.energy_model, alloc_seed=args.alloc_seed, docks=args.docks)
+                      energy_model=args.energy_model, alloc_seed=args.alloc_seed, docks=args.docks,
+                      mission=args.mission)
     if args.print_commands:
         # By hand the world is the meeting point: it listens, every other process connects to it.
         cfg.endpoint = args.listen or "tcp/127.0.0.1:7447"
@@ -489,5 +535,6 @@ def main(args: argparse.Namespace) -> int:
     if args.summary:
         args.summary.parent.mkdir(parents=True, exist_ok=True)
         args.summary.write_text(json.dumps(summary, indent=2))
-    ok = summary["goals_reached"] == summary["goals_total"] and summary["robots_home"] == summary["robots"]
+    goals_done = summary["goals_total"] is None or summary["goals_reached"] == summary["goals_total"]
+    ok = goals_done and summary["robots_home"] == summary["robots"]
     return 0 if ok else 1

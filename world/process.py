@@ -180,6 +180,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arena", type=float, default=10.0, help="side of the square arena (m)")
     parser.add_argument("--docks", choices=DOCKS, default="start",
                         help="home docks at the robots' starts, or placed apart by seed")
+    parser.add_argument("--mission", choices=("goals", "explore"), default="goals",
+                        help="explore: the layout without goals (the robots find their own)")
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument("--lockstep-timeout", type=float, default=0.5,
                         help="seconds of wall time to wait for an agent's answer before ticking without it")
@@ -193,6 +195,8 @@ def main(args: argparse.Namespace) -> int:
     stop = stop_event()
     level = dataclasses.replace(FLEET, obstacles=args.obstacles)
     spec: MissionSpec = generate(args.robots, args.seed, level, arena=args.arena, docks=args.docks)
+    if args.mission == "explore":
+        spec = dataclasses.replace(spec, goals=(), assignment=())
     keys = Keys(args.run)
     with open_session(options_from_args(args)) as session, World(spec) as world:
         bus = Bus(session, keys, "world", block_all=args.clock == "lockstep")
