@@ -29,6 +29,7 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
         "info": ("logs.info", "channels, schemas, counts and time span of an MCAP file; is it complete?"),
         "recover": ("logs.recover", "rewrite a truncated MCAP file (killed logger) as a complete one"),
         "replay": ("logs.replay", "republish a recorded run's wire messages on Zenoh, at sim-time pace or faster"),
+        "plot-map": ("logs.plot_map", "PNG of a run's final shared map with every robot's path, scored"),
     }),
     "bench": ("benchmarks", {
         "system": ("benchmarks.system", "latency, tick time, lockstep speed, real-time load, memory"),

@@ -3,6 +3,8 @@
 Foxglove decodes protobuf and JSON, not msgpack, so the logger writes, beside the raw wire
 channels, Foxglove's well-known protobuf schemas (LaserScan, FrameTransforms, SceneUpdate, Log)
 and JSON channels with a JSON schema (battery, speeds, tasks) that the Plot and Table panels read.
+The robots' map bands are merged (`mapping.grid.FleetMap`, as every listener does) into one
+`foxglove.Grid`, once a second of sim time.
 
 The functions here are pure: decoded protocol messages in, foxglove messages out. `FoxgloveView`
 holds the little state that spans messages (the mission, each robot's path, the last task and
@@ -24,26 +26,32 @@ import math
 import typing
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
 from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
 from foxglove_schemas_protobuf.LaserScan_pb2 import LaserScan
 from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
 from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
 from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.TextPrimitive_pb2 import TextPrimitive
+from foxglove_schemas_protobuf.Vector2_pb2 import Vector2
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.message import Message as ProtoMessage
 from google.protobuf.timestamp_pb2 import Timestamp
 
-from protocol.messages import (BatteryState, ClockTick, LidarScan, Message, MissionSpec, Obstacle, Odometry,
+from mapping.grid import FleetMap, GridSpec, MapError, decode_band, occupancy_percent
+from protocol.messages import (BatteryState, ClockTick, LidarScan, LocalMap, Message, MissionSpec, Obstacle, Odometry,
                                ProcessReport, RobotStatus, TaskState, VelocityCommand)
 from world.robot import ROBOT_HEIGHT, ROBOT_LENGTH, ROBOT_WIDTH
 
@@ -52,8 +60,10 @@ TF_TOPIC = "/tf"
 SCENE_TOPIC = "/scene"
 LOG_TOPIC = "/log"
 TASKS_TOPIC = "/fleet/tasks"
+MAP_TOPIC = "/map"
 SIM_TIME_METADATA = "dream.sim_time"
 SCENE_PERIOD_S = 0.5   # sim seconds between scene updates: 2 Hz is plenty for walls and paths
+GRID_PERIOD_S = 1.0    # ... and between map grids: the robots send their maps at 1 Hz
 PATH_STEP_M = 0.05     # a new path point once the robot has moved 5 cm ...
 PATH_POINTS = 400      # ... until a path has this many: then every other point goes, and the step doubles.
                        # Every scene holds every path, so this bounds a scene (≈8 kB a robot) and the file.
@@ -69,7 +79,7 @@ STATUS_LEVEL = {"ok": Log.INFO, "watchdog": Log.WARNING, "sensor": Log.WARNING, 
 
 # the last part of every key whose messages are drawn; the rest (allocation rounds: most of an
 # allocating fleet's traffic) is only logged raw, and not even decoded
-SOURCE_TOPICS = frozenset({"scan", "odom", "cmd_vel", "battery", "task", "status", "clock", "mission"})
+SOURCE_TOPICS = frozenset({"scan", "odom", "cmd_vel", "battery", "task", "status", "clock", "mission", "map"})
 
 
 def derives_from(key: str) -> bool:
@@ -134,6 +144,28 @@ def frame_transforms(odom: Odometry, t_ns: int) -> FrameTransforms:
         transform(MAP, f"robot_{k}/map", t_ns),
         transform(f"robot_{k}/map", f"robot_{k}/odom", t_ns),
         transform(f"robot_{k}/odom", base_link(k), t_ns, odom.x, odom.y, odom.yaw)])
+
+
+GRID_FIELDS = [PackedElementField(name="occupancy", offset=0, type=PackedElementField.INT8)] + [
+    PackedElementField(name=c, offset=1 + i, type=PackedElementField.UINT8)
+    for i, c in enumerate(("red", "green", "blue", "alpha"))]
+
+
+def occupancy_grid(fleet_map: FleetMap, t_ns: int) -> Grid:
+    """The merged map, rows along +y. Each cell: `occupancy` int8 (-1 unknown, else p(occupied) in
+    percent, as a ROS map) and its colour (red, green, blue, alpha: the 3D panel draws these without
+    any setting): unknown faint grey, known cells white (free) to black (occupied)."""
+    g = fleet_map.spec
+    occupancy = occupancy_percent(fleet_map.logodds).ravel()
+    cells = np.empty((occupancy.size, 5), dtype=np.uint8)
+    cells[:, 0] = occupancy.view(np.uint8)
+    grey = np.rint(255 * (1 - occupancy.clip(0, 100) / 100)).astype(np.uint8)
+    unknown = occupancy < 0
+    cells[:, 1:4] = np.where(unknown, 128, grey)[:, None]
+    cells[:, 4] = np.where(unknown, 40, 200)
+    return Grid(timestamp=timestamp(t_ns), frame_id=MAP, pose=pose(g.origin_x, g.origin_y), column_count=g.width,
+                cell_size=Vector2(x=g.resolution, y=g.resolution), row_stride=5 * g.width, cell_stride=5,
+                fields=GRID_FIELDS, data=cells.tobytes())
 
 
 def log_message(level: int, text: str, name: str, t_ns: int) -> Log:
@@ -300,6 +332,9 @@ class FoxgloveView:
         self.status: dict[int, RobotStatus] = {}
         self.reported: set[tuple[str, int]] = set()
         self.vanished: dict[tuple[str, int], tuple[int, int]] = {}  # no report yet: (wall ns, log time)
+        self.map: FleetMap | None = None
+        self.next_grid = 0.0
+        self.grid_version = 0
 
     def time_ns(self, stamp: float, log_ns: int) -> int:
         """Log time of sim time `stamp`; the first call fixes the epoch."""
@@ -319,6 +354,11 @@ class FoxgloveView:
             if msg.stamp >= self.next_scene:
                 self.next_scene = msg.stamp + self.scene_period
                 out.append(Out(SCENE_TOPIC, t, self.scene(t)))
+            if self.map is not None and msg.stamp >= self.next_grid and self.map.version != self.grid_version:
+                self.next_grid, self.grid_version = msg.stamp + GRID_PERIOD_S, self.map.version
+                out.append(Out(MAP_TOPIC, t, occupancy_grid(self.map, t)))
+        elif isinstance(msg, LocalMap):
+            out += self.on_map(msg, t)
         elif isinstance(msg, LidarScan):
             out.append(Out(robot_topic(msg.robot, "scan"), t, laser_scan(msg, t)))
         elif isinstance(msg, Odometry):
@@ -340,6 +380,17 @@ class FoxgloveView:
                 out.append(Out(LOG_TOPIC, t, log_message(
                     Log.WARNING, f"{msg.role} {msg.index} rejected {msg.rejected} messages", msg.sender, t)))
         return out
+
+    def on_map(self, msg: LocalMap, t: int) -> list[Out]:
+        """A robot's map band, into the merged map (the first band fixes the grid)."""
+        if self.map is None:
+            self.map = FleetMap(GridSpec(msg.origin_x, msg.origin_y, msg.width, msg.height, msg.resolution))
+        try:
+            band = decode_band(self.map.spec, msg.row0, msg.rows, msg.width, msg.height, msg.cells)
+        except MapError as err:
+            return [Out(LOG_TOPIC, t, log_message(Log.WARNING, f"robot {msg.robot}: bad map band: {err}", "logger", t))]
+        self.map.update(msg.robot, msg.row0, band)
+        return []
 
     def on_status(self, msg: RobotStatus, t: int) -> list[Out]:
         """Agents publish their status only when it changes: each one is worth a log line."""

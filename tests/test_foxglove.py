@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 import jsonschema
+import numpy as np
 import pytest
 from mcap.records import Channel, Message, Schema
 from mcap_protobuf.decoder import DecoderFactory
@@ -22,6 +23,7 @@ from conftest import DREAM, ROOT, dream_run, spawn
 from logs.foxglove import PATH_STEP_M, SIM_TIME_METADATA, sim_ns
 from logs.replay import replay
 from logs.stream import LogInfo, read_stream
+from mapping.grid import FleetMap, GridSpec, decode_band, occupancy_percent
 from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.messages import (BatteryState, ClockTick, LidarScan, MissionSpec, Obstacle, Odometry, Pose2D, RobotStatus,
@@ -111,6 +113,37 @@ def test_laser_scans_equal_the_scans_sent(mission) -> None:
             assert scan.start_angle == raw.angle_min
             assert scan.end_angle == pytest.approx(raw.angle_min + (len(raw.ranges) - 1) * raw.angle_increment)
             assert scan.end_angle - scan.start_angle + raw.angle_increment == pytest.approx(math.pi), "180°"
+
+
+def test_map_grid_is_the_merge_of_the_bands_sent(mission) -> None:
+    """Each foxglove.Grid equals the sum of the robots' map bands written before it (file order: the
+    logger derives as it writes); it is the map that `dream run` scored, and that map is good."""
+    summary, log = mission
+    keys = Keys(summary["run"])
+    assert log.schemas["/map"].name == "foxglove.Grid"
+    assert len(log.messages["/map"]) >= summary["sim_time_s"] // 2, "about once a second of sim time"
+    bands = {keys.map(k) for k in range(ROBOTS)}
+    merged: FleetMap | None = None
+    checked = []
+
+    def on_message(schema: Schema | None, channel: Channel, msg: Message) -> None:
+        nonlocal merged
+        if channel.topic in bands:
+            band = decode(msg.data)
+            merged = merged or FleetMap(GridSpec(band.origin_x, band.origin_y, band.width, band.height))
+            merged.update(band.robot, band.row0,
+                          decode_band(merged.spec, band.row0, band.rows, band.width, band.height, band.cells))
+        elif channel.topic == "/map":
+            grid = DecoderFactory().decoder_for("protobuf", schema)(msg.data)
+            assert grid.frame_id == "map" and grid.cell_size.x == merged.spec.resolution == 0.05
+            assert (grid.pose.position.x, grid.column_count) == (merged.spec.origin_x, merged.spec.width)
+            assert [f.name for f in grid.fields] == ["occupancy", "red", "green", "blue", "alpha"]
+            cells = np.frombuffer(grid.data, dtype=np.uint8).reshape(-1, grid.cell_stride)
+            checked.append(np.array_equal(cells[:, 0].view(np.int8), occupancy_percent(merged.logodds).ravel()))
+
+    read_stream(Path(summary["mcap"]), on_message)
+    assert checked and all(checked)
+    assert summary["coverage"] > 0.5 and summary["map_iou"] > 0.85, (summary["coverage"], summary["map_iou"])
 
 
 def test_transforms_form_one_tree_rooted_at_map(mission) -> None:
@@ -221,6 +254,7 @@ def test_log_info_prints_schema_names(mission) -> None:
     assert rows["/tf"][1:] == ["protobuf", "foxglove.FrameTransforms"]
     assert rows["/scene"][1:] == ["protobuf", "foxglove.SceneUpdate"]
     assert rows["/log"][1:] == ["protobuf", "foxglove.Log"]
+    assert rows["/map"][1:] == ["protobuf", "foxglove.Grid"]
     assert rows["/robot_1/battery"][1:] == ["json", "dream.BatteryState"]
     assert rows[Keys(summary["run"]).scan(0)][1:] == ["msgpack", "-"]
     assert f"{summary['messages_published']} raw in {summary['channels']} wire channels" in out
