@@ -199,7 +199,7 @@ class Agent:
         self.mapped = scan.tick
         if not blind(scan.ranges):
             self.mapper.on_scan(scan, odom)
-        for band in self.mapper.messages(scan.tick, scan.stamp, odom.x, odom.y):
+        for band in self.mapper.messages(scan.tick, scan.stamp):
             self.bus.publish(self.keys.map(self.robot), band)
 
     def allocate(self) -> None:

@@ -44,15 +44,15 @@ class Mapper:
                            scan.range_max, others)
         self.scans += 1
 
-    def messages(self, tick: int, stamp: float, x: float, y: float) -> list[LocalMap]:
+    def messages(self, tick: int, stamp: float) -> list[LocalMap]:
         """The bands to publish now (every `MAP_EVERY` ticks, once the first scan is in)."""
         if tick % MAP_EVERY or not self.scans:
             return []
         g = self.grid
         out = []
         for row0, rows, cells in self.own.bands():
-            self.fleet.update(self.robot, row0, self.own.logodds[row0:row0 + rows], (x, y))
-            out.append(LocalMap(stamp=stamp, robot=self.robot, tick=tick, x=x, y=y, resolution=g.resolution,
+            self.fleet.update(self.robot, row0, self.own.logodds[row0:row0 + rows])
+            out.append(LocalMap(stamp=stamp, robot=self.robot, tick=tick, resolution=g.resolution,
                                 origin_x=g.origin_x, origin_y=g.origin_y, width=g.width, height=g.height,
                                 row0=row0, rows=rows, cells=cells))
         return out
@@ -62,7 +62,7 @@ class Mapper:
         if msg.robot == self.robot:
             return
         band = decode_band(self.grid, msg.row0, msg.rows, msg.width, msg.height, msg.cells)
-        self.fleet.update(msg.robot, msg.row0, band, (msg.x, msg.y))
+        self.fleet.update(msg.robot, msg.row0, band)
 
     def open_goals(self) -> list[int] | None:
         """Lattice points worth exploring in the merged map; None before this robot's own map is in it."""

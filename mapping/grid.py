@@ -143,14 +143,11 @@ class FleetMap:
     def __init__(self, spec: GridSpec) -> None:
         self.spec = spec
         self.maps: dict[int, np.ndarray] = {}
-        self.poses: dict[int, tuple[float, float]] = {}
         self.version = 0   # bumped on every band: a cheap "has it changed" for whoever derives things
 
-    def update(self, robot: int, row0: int, band: np.ndarray, pose: tuple[float, float] | None = None) -> None:
-        own = self.maps.setdefault(robot, np.zeros(self.spec.shape, dtype=np.int8))
-        own[row0:row0 + band.shape[0]] = band
-        if pose is not None:
-            self.poses[robot] = pose
+    def update(self, robot: int, row0: int, band: np.ndarray) -> None:
+        """Robot `robot`'s rows from `row0` on are now `band`."""
+        self.maps.setdefault(robot, np.zeros(self.spec.shape, dtype=np.int8))[row0:row0 + band.shape[0]] = band
         self.version += 1
 
     @property

@@ -133,14 +133,11 @@ class TaskState(Message):
 class LocalMap(Message):
     """A band of rows of one robot's own log-odds occupancy grid (`mapping.grid`), whole, so that a
     lost message costs nothing once the band is sent again. `cells` holds `rows` x `width` int8
-    log-odds, zlib-compressed; (x, y) is the robot's pose when it sent them, so that peers do not map
-    it as an obstacle."""
+    log-odds, zlib-compressed."""
 
     TYPE: ClassVar[str] = "map"
     robot: int = field(default=0, metadata=_lim(0, 10_000))
     tick: int = field(default=0, metadata=_lim(0, 2**53))
-    x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
-    y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
     resolution: float = field(default=0.05, metadata=_lim(1e-3, 10.0))
     origin_x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
     origin_y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))

@@ -34,7 +34,7 @@ SAMPLES = [
     AllocMessage(**HEADER, robot=2, view="3f2a", attempt=1, members=(0, 2, 4), open_goals=(1, 3),
                  parts=(AllocPart(values=(1.5, -2.0, 0.25, 0.75, 2.0)), AllocPart(values=(0.5,) * 128))),
     ProcessReport(**HEADER, role="agent", index=2, published=1234, rejected=5, extra='{"a": 1}'),
-    LocalMap(**HEADER, robot=2, tick=125, x=1.0, y=-2.0, resolution=0.05, origin_x=-5.25, origin_y=-5.25,
+    LocalMap(**HEADER, robot=2, tick=125, resolution=0.05, origin_x=-5.25, origin_y=-5.25,
              width=210, height=210, row0=32, rows=32, cells=bytes(range(256)) * 3),
 ]
 MAP = SAMPLES[-1]
