@@ -36,6 +36,7 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
         "battery": ("benchmarks.battery", "step cost of the DFN, SPMe and SPM battery models"),
         "energy": ("benchmarks.energy_fit", "fit the planning energy model to the batteries' draw, and test it"),
         "gaem": ("benchmarks.gaem", "the paper's table: allocation energy of random vs GNN (and more) in full missions"),
+        "explore": ("benchmarks.explore", "exploration missions per seed: coverage and map IoU of the shared map"),
     }),
     "train": ("train a model", {
         "policy": ("agents.rtd3.train", "train the RTD3 navigation policy"),
