@@ -37,6 +37,7 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
         "energy": ("benchmarks.energy_fit", "fit the planning energy model to the batteries' draw, and test it"),
         "gaem": ("benchmarks.gaem", "the paper's table: allocation energy of random vs GNN (and more) in full missions"),
         "explore": ("benchmarks.explore", "exploration missions per seed: coverage and map IoU of the shared map"),
+        "ablation": ("benchmarks.ablation", "RTD3 categorized vs uniform buffer vs TD3 800/600: learning curves, same budget"),
     }),
     "train": ("train a model", {
         "policy": ("agents.rtd3.train", "train the RTD3 navigation policy"),
