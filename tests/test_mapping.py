@@ -206,3 +206,15 @@ def test_three_robots_explore_the_default_arena(tmp_path: Path) -> None:
 @pytest.mark.parametrize("seed", [1, 2, 3, 4])
 def test_exploration_succeeds_on_more_seeds(tmp_path: Path, seed: int) -> None:
     check_exploration(dream_run(tmp_path, "--mission", "explore", "--robots", "3", "--seed", str(seed), timeout=600))
+
+
+@pytest.mark.slow
+def test_a_low_battery_calls_its_robot_home_early(tmp_path: Path) -> None:
+    """Robot 0 starts with 14 % charge (about 0.5 Wh above cut-off, some 17 m of driving): the
+    allocation stops giving it frontiers while it can still get back, and the others explore on."""
+    summary = dream_run(tmp_path, "--mission", "explore", "--robots", "3", "--seed", "0", "--soc", "0.14,1,1",
+                        timeout=600)
+    check_exploration(summary)
+    low, *others = summary["per_robot"]
+    assert low["home"] and not low["stranded"] and low["goals_reached"] >= 1
+    assert all(low["distance_m"] < 0.5 * r["distance_m"] for r in others), summary["per_robot"]
