@@ -2,11 +2,12 @@
 
 The view comes from what every agent sees on the bus: liveliness tokens (who is alive) and task
 states (who has stopped for good, which goals are reached or given up). The goals are the mission's,
-or, exploring, the lattice points that the shared map's frontiers make worth a visit (`frontier`). A round is started at mission start,
-when the members change (a robot died, stopped, rejoined, or stopped answering), when a goal is
-left without a holder while some robot is free to take it, and when a robot finds that its charge
-no longer covers what is left of its journey (it raises the view's generation; peers follow). The rounds themselves are
-`allocator.consensus`; this class only feeds them and hands the agreed assignment to the agent.
+or, exploring, the lattice points that the shared map's frontiers make worth a visit (`frontier`).
+A round is started at mission start, when the members change (a robot died, stopped, rejoined, or
+stopped answering), when a goal is left without a holder while some robot is free to take it, and
+when a robot finds that its charge no longer covers what is left of its journey (it raises the
+view's generation; peers follow). The rounds themselves are `allocator.consensus`; this class only
+feeds them and hands the agreed assignment to the agent.
 """
 
 from __future__ import annotations

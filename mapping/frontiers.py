@@ -5,8 +5,8 @@ every robot (so that goal ids mean the same everywhere). A lattice point is *ope
 map says a robot can stand there (every cell within `CLEAR_M` known free) and that something is
 left to see near it (at least `MIN_FRONTIER` frontier cells, known free beside unknown, within
 `REACH_M`). The arena's size is known: what lies beyond its walls is not left to see, nor the
-cells at their very face, which grazing rays leave half seen. Open points are a pure function of the merged map, so robots holding the same maps
-agree on them; the allocator then shares them out as goals.
+cells at their very face, which grazing rays leave half seen. Open points are a pure function of
+the merged map, so robots holding the same maps agree on them; the allocator shares them out.
 """
 
 from __future__ import annotations
