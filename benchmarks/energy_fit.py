@@ -18,6 +18,11 @@ previous fit). With `fixed` the planned journey is the flown one by construction
 - the paper's model (E = 10 d/diag + 12.5 theta) is scaled to Wh by one least-squares factor on
   the same fitting missions, which is the most favourable reading of it.
 Both are then scored on missions not used for fitting: R^2 and mean absolute error.
+
+What the straight-leg plan misses is reported beside the score: the test journeys are split by
+whether the robot drove the plan (its odometry turned at most DETOUR_RAD more than planned) or
+detoured round obstacles, and the same linear form is fitted to the odometry's distance and turning.
+Those use what the robot did, so they explain the score; they are not a planning model.
 """
 
 from __future__ import annotations
@@ -40,6 +45,10 @@ from benchmarks.report import DEFAULT, machine, write_section
 from benchmarks.system import fleet
 from protocol.messages import MissionSpec
 from world.scenario import generate
+
+
+#: A journey whose odometry turned more than this beyond the plan detoured (rad).
+DETOUR_RAD = 0.5
 
 
 @dataclass(frozen=True)
@@ -94,6 +103,14 @@ def fit(journeys: list[Journey]) -> EnergyModel:
     return EnergyModel("fitted", float(per_m), float(per_rad), float(per_s))
 
 
+def flown_fit(fit_set: list[Journey], test_set: list[Journey]) -> dict[str, float]:
+    """The same form (Wh per metre and per radian) on the distance and turning the robots really drove."""
+    (per_m, per_rad), _ = nnls(np.array([[j.flown_distance_m, j.flown_turn_rad] for j in fit_set]),
+                               np.array([j.drawn_wh for j in fit_set]))
+    pred = np.array([per_m * j.flown_distance_m + per_rad * j.flown_turn_rad for j in test_set])
+    return {"per_m": float(per_m), "per_rad": float(per_rad), **score(pred, np.array([j.drawn_wh for j in test_set]))}
+
+
 def score(pred: np.ndarray, drawn: np.ndarray) -> dict[str, float]:
     ss_res = float(((drawn - pred) ** 2).sum())
     ss_tot = float(((drawn - drawn.mean()) ** 2).sum())
@@ -125,9 +142,25 @@ def main(args: argparse.Namespace) -> int:
         "fitted": score(np.array([fitted.leg(j.plan) for j in test_set]), drawn),
         "paper": score(scale * np.array([paper.leg(j.plan) for j in test_set]), drawn),
     }
+    pred = np.array([fitted.leg(j.plan) for j in test_set])
+    drove = np.array([j.flown_turn_rad - j.turn_rad <= DETOUR_RAD for j in test_set])
+    split = {name: {"journeys": int(m.sum()), **(score(pred[m], drawn[m]) if m.sum() > 1 else {}),
+                    "extra_m": float(np.mean([j.flown_distance_m - j.distance_m for j, k in zip(test_set, m) if k]))
+                    if m.any() else 0.0,
+                    "extra_rad": float(np.mean([j.flown_turn_rad - j.turn_rad for j, k in zip(test_set, m) if k]))
+                    if m.any() else 0.0}
+             for name, m in (("drove_plan", drove), ("detoured", ~drove))}
+    flown = flown_fit(fit_set, test_set)
+    # the straight-leg fit again, on the fitting journeys that drove their plan only
+    clean = fit([j for j in fit_set if j.flown_turn_rad - j.turn_rad <= DETOUR_RAD])
+    clean_pred = np.array([clean.leg(j.plan) for j in test_set])
+    clean_fit = {"per_m": clean.per_m, "per_rad": clean.per_rad, "all": score(clean_pred, drawn),
+                 "drove_plan": score(clean_pred[drove], drawn[drove]) if drove.sum() > 1 else {}}
     model = {"name": "fitted", "per_m": fitted.per_m, "per_rad": fitted.per_rad, "per_s": fitted.per_s,
              "unit": "Wh", "command": command, "fit_journeys": len(fit_set), "test_journeys": len(test_set),
-             "paper_wh_per_unit": scale, "date": time.strftime("%Y-%m-%d"), "test": results}
+             "paper_wh_per_unit": scale, "date": time.strftime("%Y-%m-%d"), "test": results,
+             "diagnosis": {"detour_rad": DETOUR_RAD, "split": split, "flown_fit": flown,
+                           "fit_on_drove_plan": clean_fit}}
     args.save.write_text(json.dumps(model, indent=2) + "\n")
     if args.data:
         args.data.write_text(json.dumps({"fit": [j.__dict__ for j in fit_set],
@@ -137,15 +170,28 @@ def main(args: argparse.Namespace) -> int:
         f"Command: `{command}`  ", f"Machine: {machine()}  ",
         f"Fitted on {len(fit_set)} journeys ({args.fit_missions} missions of {args.robots} robots, seeds "
         f"1000-{999 + args.fit_missions}); tested on {len(test_set)} journeys of {args.test_missions} other missions "
-        f"(seeds 2000-{1999 + args.test_missions}). A journey is start -> goal -> home, planned as straight "
-        "legs; drawn is the DFN battery's Wh until the robot was home.", "",
+        f"(seeds 2000-{1999 + args.test_missions}). Missions flown with `--allocator fixed`: a journey is start -> "
+        "goal k -> home k, planned as straight legs; drawn is the DFN battery's Wh until the robot was home "
+        "(journeys with a collision, or that never got home, are left out).", "",
         "| model | coefficients | R^2 (test) | MAE Wh (test) |", "|---|---|---|---|",
         f"| fitted (default for planning) | {fitted.per_m:.4f} Wh/m, {fitted.per_rad:.4f} Wh/rad, "
         f"{fitted.per_s * 3600:.1f} W waiting | {results['fitted']['r2']:.3f} | {results['fitted']['mae_wh']:.4f} |",
         f"| paper (10 d/diag + 12.5 theta, x {scale:.4f} Wh/unit) | one radian costs "
         f"{PAPER_TURN / PAPER_STRAIGHT * paper.distance_scale:.1f} m of driving | {results['paper']['r2']:.3f} | "
         f"{results['paper']['mae_wh']:.4f} |", "",
-        f"Mean drawn per journey: {results['fitted']['mean_drawn_wh']:.4f} Wh. Target for the fitted model: R^2 >= 0.9.",
+        f"Mean drawn per journey: {results['fitted']['mean_drawn_wh']:.4f} Wh. Target for the fitted model: R^2 >= 0.9.", "",
+        "What the plan misses (these use what the robots did, so they explain the score; they are not a planning model):", "",
+        "| test journeys | n | odometry beyond plan | fitted R^2 | fitted MAE Wh |", "|---|---|---|---|---|",
+        *(f"| {label} | {split[name]['journeys']} | {split[name]['extra_m']:+.2f} m, {split[name]['extra_rad']:+.2f} rad | "
+          f"{split[name].get('r2', float('nan')):.3f} | {split[name].get('mae_wh', float('nan')):.4f} |"
+          for name, label in (("drove_plan", f"drove the plan (turned <= {DETOUR_RAD} rad more)"),
+                              ("detoured", f"detoured (turned > {DETOUR_RAD} rad more)"))), "",
+        f"Fitted on the fitting journeys that drove their plan only, the straight-leg model ({clean.per_m:.4f} Wh/m, "
+        f"{clean.per_rad:.4f} Wh/rad) scores R^2 {clean_fit['drove_plan'].get('r2', float('nan')):.3f} on the test journeys "
+        f"that drove theirs, but {clean_fit['all']['r2']:.3f} on all of them (it does not pay for detours).  ",
+        f"The same form fitted to the odometry's distance and turning ({flown['per_m']:.4f} Wh/m, "
+        f"{flown['per_rad']:.4f} Wh/rad) scores R^2 {flown['r2']:.3f} on the test journeys: the form holds, "
+        "the straight-leg plan does not foresee the detours.",
     ])
     print(report)
     write_section("energy", report, args.out)

@@ -37,3 +37,32 @@ def test_fit_recovers_a_linear_model_and_prices_waiting():
     assert (m.per_m, m.per_rad, m.per_s) == pytest.approx((0.03, 0.01, 0.00833))
     s = score(np.array([m.leg(j.plan) for j in js]), np.array([j.drawn_wh for j in js]))
     assert s["r2"] == pytest.approx(1.0) and s["mae_wh"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_main_scores_on_the_test_missions_and_splits_the_detours(tmp_path, monkeypatch):
+    import argparse
+    import json
+
+    import benchmarks.energy_fit as ef
+
+    def journeys(seeds, *_):
+        out = []
+        for s in seeds:
+            for k, (d, t, extra) in enumerate(((6.0, 3.0, 0.0), (9.0, 4.0, 0.0), (12.0, 5.0, 4.0))):
+                flown = t + extra + 0.1 * (s % 3)
+                out.append(Journey(s, k, d, t, 0.022 * d + 0.011 * flown, 5.0, 5.0 * 30 / 3600, d, flown, 2 * d))
+        return out
+
+    monkeypatch.setattr(ef, "fly_missions", journeys)
+    (tmp_path / "b.md").write_text("# benchmarks\n")
+    args = argparse.Namespace(fit_missions=4, test_missions=5, robots=3, save=tmp_path / "fit.json",
+                              out=tmp_path / "b.md", data=tmp_path / "j.json", quiet=True)
+    assert ef.main(args) == 0
+    model = json.loads((tmp_path / "fit.json").read_text())
+    assert (model["fit_journeys"], model["test_journeys"]) == (12, 15)
+    assert model["per_s"] == pytest.approx(30 / 3600)
+    split = model["diagnosis"]["split"]
+    assert (split["drove_plan"]["journeys"], split["detoured"]["journeys"]) == (10, 5)
+    assert model["diagnosis"]["flown_fit"]["r2"] == pytest.approx(1.0)
+    assert "drove the plan" in (tmp_path / "b.md").read_text()
+    assert len(json.loads((tmp_path / "j.json").read_text())["test"]) == 15
