@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 DREAM  := $(VENV)/bin/dream
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup run test test-slow bench faults clean
+.PHONY: setup run explore test test-slow bench faults clean
 
 setup: $(STAMP)
 
@@ -20,6 +20,10 @@ $(STAMP): $(VENV)/bin/python pyproject.toml
 
 run: setup
 	$(DREAM) run
+
+# The same three robots mapping the arena: goals from the frontiers of their shared map.
+explore: setup
+	$(DREAM) run --mission explore
 
 test: setup
 	$(PY) -m pytest -q
