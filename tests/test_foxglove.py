@@ -146,6 +146,20 @@ def test_map_grid_is_the_merge_of_the_bands_sent(mission) -> None:
     assert summary["coverage"] > 0.5 and summary["map_iou"] > 0.85, (summary["coverage"], summary["map_iou"])
 
 
+def test_plot_map_draws_and_scores_the_logged_map(mission, tmp_path: Path) -> None:
+    summary, _ = mission
+    png = tmp_path / "map.png"
+    out = json.loads(subprocess.run(DREAM + ["log", "plot-map", summary["mcap"], str(png), "--json"], cwd=ROOT,
+                                    capture_output=True, text=True, check=True).stdout)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert out["robots"] == list(range(ROBOTS)) and out["complete_file"] and out["rejected"] == 0
+    assert out["coverage"] == pytest.approx(summary["coverage"], abs=0.01)
+    assert out["map_iou"] == pytest.approx(summary["map_iou"], abs=0.01)
+    missing = subprocess.run(DREAM + ["log", "plot-map", str(tmp_path / "none.mcap"), str(png)], cwd=ROOT,
+                             capture_output=True, text=True)
+    assert missing.returncode != 0 and "no such file" in missing.stderr
+
+
 def test_transforms_form_one_tree_rooted_at_map(mission) -> None:
     summary, log = mission
     keys = Keys(summary["run"])
