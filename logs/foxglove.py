@@ -221,8 +221,9 @@ def robot_entity(k: int, t_ns: int) -> SceneEntity:
 
 
 def scene_update(mission: MissionSpec | None, robots: list[int], paths: dict[int, list[tuple[float, float]]],
-                 reached: set[int], t_ns: int) -> SceneUpdate:
-    """The whole scene, every time: a seek in Foxglove shows only the last update before it."""
+                 reached: set[int], t_ns: int, targets: dict[int, tuple[float, float]] | None = None) -> SceneUpdate:
+    """The whole scene, every time: a seek in Foxglove shows only the last update before it.
+    `targets`: the goal each robot is heading for (exploring, a frontier point), in its colour."""
     entities = []
     if mission is not None:
         entities += [wall_entity(mission.arena, t_ns), obstacle_entity(mission.obstacles, t_ns)]
@@ -242,6 +243,9 @@ def scene_update(mission: MissionSpec | None, robots: list[int], paths: dict[int
             line = LinePrimitive(type=LinePrimitive.LINE_STRIP, pose=pose(z=0.02), thickness=0.03,
                                  color=color(k, 0.9), points=[Point3(x=x, y=y) for x, y in points])
             entities.append(_entity(f"path_{k}", MAP, t_ns, lines=[line]))
+        if targets and k in targets:
+            tx, ty = targets[k]
+            entities.append(_entity(f"target_{k}", MAP, t_ns, cylinders=[_cylinder(tx, ty, 0.15, 0.15, 0.3, color(k))]))
     return SceneUpdate(entities=entities)
 
 
@@ -442,4 +446,5 @@ class FoxgloveView:
 
     def scene(self, t_ns: int) -> SceneUpdate:
         reached = {j for task in self.tasks.values() for j in task.goals_reached}
-        return scene_update(self.mission, sorted(self.robots), self.paths, reached, t_ns)
+        targets = {k: (t.target_x, t.target_y) for k, t in self.tasks.items() if t.phase == "to_goal"}
+        return scene_update(self.mission, sorted(self.robots), self.paths, reached, t_ns, targets)

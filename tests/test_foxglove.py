@@ -213,6 +213,10 @@ def test_scene_holds_the_mission(mission) -> None:
         odoms = [(o.x, o.y) for o in log.wire(keys, k, "odom")]
         assert len(path) > 10 and path[0] == odoms[0] and set(path) <= set(odoms), "where the robot was"
         assert all(math.dist(a, b) >= PATH_STEP_M for a, b in zip(path, path[1:]))
+        targets = {(t.target_x, t.target_y) for t in log.wire(keys, k, "task") if t.phase == "to_goal"}
+        drawn_targets = {(c.pose.position.x, c.pose.position.y) for d in scenes
+                         for e in d.value.entities if e.id == f"target_{k}" for c in e.cylinders}
+        assert drawn_targets and drawn_targets <= targets, "the goal the robot was heading for"
         assert math.dist(path[-1], odoms[-1]) < PATH_STEP_M + 0.5 * V_MAX, "at most one scene period behind"
 
 
