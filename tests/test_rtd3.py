@@ -210,5 +210,6 @@ def test_shipped_weights_pass_a_short_evaluation(tmp_path) -> None:
     out = tmp_path / "eval.json"
     assert rtd3_eval.main(parser.parse_args(["--episodes", "30", "--seed", "7", "--json", str(out)])) == 0
     result = json.loads(out.read_text())
-    # a regression guard below the measured 90.5 % over 200 episodes (docs/policy.md)
-    assert result["episodes"] == 30 and result["success_rate"] >= 0.8 and result["collision_rate"] <= 0.1
+    # a regression guard: these 30 episodes gave 27 successes and 2 collisions when the weights shipped;
+    # 200 episodes give 92.5 % (seed 1) and 94.5 % (seed 2), docs/policy.md
+    assert result["episodes"] == 30 and result["success_rate"] >= 0.85 and result["collision_rate"] <= 0.1

@@ -41,8 +41,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
                                                                    "continues up to this)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("runs/policy"), help="output directory")
-    parser.add_argument("--buffer", choices=("categorized", "balanced", "uniform"), default="categorized",
-                        help="replay: the paper's proportional split, an equal share per category, or uniform")
+    parser.add_argument("--buffer", choices=("categorized", "balanced", "uniform"), default="uniform",
+                        help="replay: the paper's proportional split, an equal share per category, or uniform "
+                             "(the default: measured best, docs/policy.md 'Ablation')")
     parser.add_argument("--arch", choices=("rtd3", "td3"), default="rtd3", help="td3: the plain 800/600 baseline")
     parser.add_argument("--no-curriculum", dest="curriculum", action="store_false",
                         help="train at the top level from the start")
