@@ -120,7 +120,10 @@ class Agent:
 
     def subscribe(self) -> None:
         self.bus.subscribe(self.keys.scan(self.robot), LidarScan, self.inbox.put)
-        self.bus.subscribe(self.keys.robots("odom"), Odometry, self.inbox.put)   # peers': not mapped as obstacles
+        # exploring, every robot's odometry too, so that peers are not mapped as obstacles; not otherwise:
+        # N robots hearing N odometries a tick slowed 10-robot allocation rounds by about a quarter
+        odom = self.keys.robots("odom") if self.explore else self.keys.odom(self.robot)
+        self.bus.subscribe(odom, Odometry, self.inbox.put)
         if self.explore:
             self.bus.subscribe(self.keys.robots("map"), LocalMap, self.inbox.put)
         if self.allocation is not None:
@@ -281,7 +284,8 @@ class Agent:
         if not (scan and odom and scan.tick == odom.tick and scan.tick > self.answered):
             return
         if scan.tick == 0 and self.allocation is not None and self.allocation.plan is None:
-            self.update_map(scan, odom)   # exploring, the first plan needs the first map
+            if self.explore:   # the first plan needs the first map; otherwise it waits its turn in `step`
+                self.update_map(scan, odom)
             self.first_tick_at = self.first_tick_at or time.monotonic()
             if time.monotonic() - self.first_tick_at < FIRST_PLAN_WAIT_S:
                 return

@@ -4,8 +4,9 @@ Every agent maps on its own: it fuses its own scans into its own log-odds grid a
 grid, in bands of rows, once a second of sim time. Nobody owns the fleet's map: whoever listens
 (the other agents when exploring, the logger, `dream run`) sums the latest grids. There is no
 mapping process to fail or to wait for, each robot's map is its own evidence, and a sum of log-odds
-does not depend on who receives what in which order. Peers are not obstacles: hits within reach of a
-peer's latest odometry clear up to the peer and mark nothing.
+does not depend on who receives what in which order. Exploring, peers are not obstacles: hits within
+reach of a peer's latest odometry clear up to the peer and mark nothing (in a goal mission the agent
+hears only its own odometry, and a peer it sees is mapped until its cells are seen free again).
 """
 
 from __future__ import annotations

@@ -110,10 +110,11 @@ def garbage(record: dict) -> dict:
                    (robot == "*" or f"/robot/{robot}/" in key))
 
     alloc = sum(n for key, n in sent.items() if "/alloc/" in key)
-    # an agent hears its own scans, every robot's odometry (peers are not mapped as obstacles), every
-    # task state and allocation message; map bands only when exploring
-    maps = on("map") if s.get("mission") == "explore" else 0
-    expected = {f"agent/{k}": on("scan", str(k)) + on("odom") + on("task") + alloc + maps for k in range(s["robots"])}
+    # an agent hears its own scans and odometry, every task state and allocation message; exploring,
+    # also every robot's odometry and map bands
+    explore = s.get("mission") == "explore"
+    expected = {f"agent/{k}": on("scan", str(k)) + (on("odom") + on("map") if explore else on("odom", str(k)))
+                + on("task") + alloc for k in range(s["robots"])}
     expected["world"] = on("cmd_vel")
     rejected = log["rejected"]
     v["sent"] = sum(sent.values())
