@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from mapping.frontiers import interior, lattice, open_points
-from mapping.grid import FleetMap, GridSpec, LocalGrid, decode_band
+from mapping.grid import FleetMap, GridSpec, LocalGrid
 from protocol.messages import LidarScan, LocalMap, MissionSpec, Odometry
 
 SCAN_EVERY = 2    # ticks between scans fused: the robot moves at most 10 cm in between
@@ -60,10 +60,8 @@ class Mapper:
 
     def on_map(self, msg: LocalMap) -> None:
         """A peer's band; `mapping.grid.MapError` if it does not fit this mission's grid."""
-        if msg.robot == self.robot:
-            return
-        band = decode_band(self.grid, msg.row0, msg.rows, msg.width, msg.height, msg.cells)
-        self.fleet.update(msg.robot, msg.row0, band)
+        if msg.robot != self.robot:
+            self.fleet.receive(msg)
 
     def open_goals(self) -> list[int] | None:
         """Lattice points worth exploring in the merged map; None before this robot's own map is in it."""

@@ -37,7 +37,7 @@ from dream.secure import SecureRouter
 from dream.stats import percentiles
 from logs.logger import default_path
 from logs.stream import read_stream
-from mapping.grid import FleetMap, GridSpec, MapError, decode_band
+from mapping.grid import FleetMap, GridSpec, MapError
 from mapping.truth import score as score_map
 from protocol.bus import Bus
 from protocol.keys import Keys
@@ -156,13 +156,11 @@ class Monitor:
         self.battery[msg.robot] = msg
 
     def on_map(self, msg: LocalMap) -> None:
-        try:
-            band = decode_band(self.map.spec, msg.row0, msg.rows, msg.width, msg.height, msg.cells)
-        except MapError as err:
-            self.bus.reject(self.bus.keys.map(msg.robot), err)
-            return
         with self._map_lock:
-            self.map.update(msg.robot, msg.row0, band)
+            try:
+                self.map.receive(msg)
+            except MapError as err:
+                self.bus.reject(self.bus.keys.map(msg.robot), err)
 
     def on_mission(self, msg: MissionSpec) -> None:
         self.mission = msg

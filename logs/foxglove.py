@@ -50,7 +50,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.message import Message as ProtoMessage
 from google.protobuf.timestamp_pb2 import Timestamp
 
-from mapping.grid import FleetMap, GridSpec, MapError, decode_band, occupancy_percent
+from mapping.grid import FleetMap, MapError, occupancy_percent
 from protocol.messages import (BatteryState, ClockTick, LidarScan, LocalMap, Message, MissionSpec, Obstacle, Odometry,
                                ProcessReport, RobotStatus, TaskState, VelocityCommand)
 from world.robot import ROBOT_HEIGHT, ROBOT_LENGTH, ROBOT_WIDTH
@@ -387,13 +387,11 @@ class FoxgloveView:
 
     def on_map(self, msg: LocalMap, t: int) -> list[Out]:
         """A robot's map band, into the merged map (the first band fixes the grid)."""
-        if self.map is None:
-            self.map = FleetMap(GridSpec(msg.origin_x, msg.origin_y, msg.width, msg.height, msg.resolution))
+        self.map = self.map or FleetMap.like(msg)
         try:
-            band = decode_band(self.map.spec, msg.row0, msg.rows, msg.width, msg.height, msg.cells)
+            self.map.receive(msg)
         except MapError as err:
             return [Out(LOG_TOPIC, t, log_message(Log.WARNING, f"robot {msg.robot}: bad map band: {err}", "logger", t))]
-        self.map.update(msg.robot, msg.row0, band)
         return []
 
     def on_status(self, msg: RobotStatus, t: int) -> list[Out]:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from logs.stream import WIRE_ENCODING, read_stream
-from mapping.grid import FleetMap, GridSpec, MapError, decode_band, known_free, known_occupied
+from mapping.grid import FleetMap, MapError, known_free, known_occupied
 from mapping.truth import score
 from protocol.messages import DecodeError, LocalMap, MissionSpec, Odometry, decode
 
@@ -37,10 +37,8 @@ class Replayed:
         try:
             msg = decode(record.data)
             if isinstance(msg, LocalMap):
-                if self.map is None:
-                    self.map = FleetMap(GridSpec(msg.origin_x, msg.origin_y, msg.width, msg.height, msg.resolution))
-                band = decode_band(self.map.spec, msg.row0, msg.rows, msg.width, msg.height, msg.cells)
-                self.map.update(msg.robot, msg.row0, band)
+                self.map = self.map or FleetMap.like(msg)
+                self.map.receive(msg)
             elif isinstance(msg, Odometry):
                 self.paths.setdefault(msg.robot, []).append((msg.x, msg.y))
             elif isinstance(msg, MissionSpec):

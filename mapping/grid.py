@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.messages import LocalMap
+
 CELL = 0.05           # m per cell (issue: 0.05 m)
 HIT = 9               # log-odds of one hit: p(occupied) = 0.71
 MISS = -4             # log-odds of one pass-through: p(occupied) = 0.40
@@ -144,6 +146,16 @@ class FleetMap:
         self.spec = spec
         self.maps: dict[int, np.ndarray] = {}
         self.version = 0   # bumped on every band: a cheap "has it changed" for whoever derives things
+
+    @classmethod
+    def like(cls, band: LocalMap) -> FleetMap:
+        """An empty map on the grid that `band` says it belongs to (for a listener without the mission)."""
+        return cls(GridSpec(band.origin_x, band.origin_y, band.width, band.height, band.resolution))
+
+    def receive(self, band: LocalMap) -> None:
+        """A robot's band off the wire, merged; `MapError` if it does not fit this grid."""
+        self.update(band.robot, band.row0,
+                    decode_band(self.spec, band.row0, band.rows, band.width, band.height, band.cells))
 
     def update(self, robot: int, row0: int, band: np.ndarray) -> None:
         """Robot `robot`'s rows from `row0` on are now `band`."""
