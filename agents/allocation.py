@@ -64,6 +64,7 @@ class Allocation:
         self.frontier = frontier
         mission = Mission(self.goals, np.array([[h.x, h.y] for h in spec.homes]).reshape(-1, 2), model, spec.arena)
         self.consensus = Consensus(robot, make_method(method), mission, timeout, seed=spec.seed ^ (seed << 20))
+        self.consensus.rehearse({k: (p.x, p.y, p.yaw, 1.0) for k, p in enumerate(spec.starts)})
         self.n_goals = len(self.goals)
         self.live: set[int] = set()
         self.retired: set[int] = set()

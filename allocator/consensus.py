@@ -283,6 +283,28 @@ class Consensus:
         self._lagging = False    # a peer of this round is behind: send again soon
         self._early: dict[tuple[str, int], dict[int, AllocMessage]] = {}  # messages of a round not begun here yet
 
+    def rehearse(self, states: dict[int, Sequence[float]]) -> None:
+        """Play a round alone before the mission, every member's part computed here and nothing sent,
+        so that the first real round finds the method warm. Cold, a process's first GNN round spends
+        about 25 ms more in torch's first calls and lazy imports: ten agents doing that at once on 2
+        cores made a 10-robot round about a fifth slower. The goals are the mission's first, one per member."""
+        members = tuple(sorted(states))
+        view = View(members, tuple(range(min(len(members), len(self.mission.goals)))))
+        parts = {r: [f32(states[r])] for r in members}
+        problem = Problem.build(view, {r: p[0] for r, p in parts.items()}, self.mission)
+        try:
+            for stage in range(1, MAX_STAGES + 1):
+                outs = []
+                for r in members:
+                    out = self.method.step(stage, r, problem, parts, self.mission, self.seed)
+                    if isinstance(out, dict):   # one member's decision is enough: every code path has run
+                        return
+                    outs.append(out)
+                for r, out in zip(members, outs):
+                    parts[r].append(out)
+        except RuntimeError as err:   # a rehearsal that does not settle is no reason to stop the agent
+            log.warning("robot %d: the allocation rehearsal failed (%s)", self.me, err)
+
     # ------------------------------------------------------------ inputs
     def start(self, view: View, state: Sequence[float], now: float, attempt: int = 0) -> None:
         """Begin the round for `view`, contributing this robot's (x, y, yaw, soc)."""

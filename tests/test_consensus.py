@@ -71,6 +71,32 @@ def test_every_member_agrees_on_the_plan_the_method_makes(method: str) -> None:
             assert agreed[0] == problem.assignment(make_allocator(method).allocate(problem.instance, mission.model))
 
 
+@pytest.mark.parametrize("method", ["gnn", "auction", "optimal"])
+def test_a_rehearsal_runs_the_method_to_a_decision_and_leaves_nothing_behind(method: str) -> None:
+    """The warm-up before the mission: every stage of the method runs (for each member, until one
+    decides); no round is left open, nothing is sent, and the real round agrees as without it."""
+    mission, states = mission_of(5, 1)
+    real = make_method(method)
+    stages: list[int] = []
+
+    class Counted:
+        def step(self, stage, *args):
+            out = real.step(stage, *args)
+            stages.append(-stage if isinstance(out, dict) else stage)
+            return out
+
+    rehearsed = Consensus(0, Counted(), mission)
+    rehearsed.rehearse(states)
+    assert stages and stages[-1] < 0 and set(range(1, -stages[-1])) <= set(stages)
+    assert rehearsed.round is None and rehearsed.poll(0.0) is None and rehearsed.agreed is None
+    view = View(tuple(range(5)), tuple(range(5)))
+    plain = {k: Consensus(k, make_method(method), mission) for k in range(5)}
+    settle(plain, view, states)
+    peers = {0: rehearsed, **{k: Consensus(k, make_method(method), mission) for k in range(1, 5)}}
+    settle(peers, view, states)
+    assert all(c.agreed == plain[0].agreed for c in peers.values())
+
+
 def test_a_robot_that_cannot_afford_any_goal_is_parked_at_the_nearest_dock() -> None:
     mission, states = mission_of(3, 0)
     states[1] = f32([*states[1][:3], 0.1])        # below what any journey needs with the margin
