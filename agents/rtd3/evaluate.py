@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from agents.observation import Observation
-from agents.rtd3.env import EVAL_SEED_BASE, NavEnv, resolve_level
+from agents.rtd3.env import EVAL_SEED_BASE, VALIDATION_SEED_BASE, NavEnv, resolve_level
 from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
 from world.robot import OMEGA_MAX, V_MAX
@@ -100,15 +100,21 @@ def evaluate(env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int]) -> dict
             "mean_path_ratio": float(np.mean(ratios)) if ratios else float("nan")}
 
 
-def eval_seeds(seed: int, episodes: int) -> list[int]:
-    """The layout seeds of `dream eval policy --seed seed`: disjoint from training's and per seed."""
-    return [EVAL_SEED_BASE + seed * 1_000_000 + i for i in range(episodes)]
+def eval_seeds(seed: int, episodes: int, split: str = "eval") -> list[int]:
+    """The layout seeds of `dream eval policy --seed seed`: disjoint from training's and per seed.
+    `validation`: the layouts training checks its progress on (seed 0 starts with the very ones), for
+    choosing between checkpoints without looking at the evaluation arenas."""
+    base = EVAL_SEED_BASE if split == "eval" else VALIDATION_SEED_BASE
+    return [base + seed * 1_000_000 + i for i in range(episodes)]
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", type=Path, default=None, help="actor file (default: the shipped RTD3 weights)")
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0, help="picks the set of unseen arenas")
+    parser.add_argument("--split", choices=("eval", "validation"), default="eval",
+                        help="eval: arenas training never saw; validation: training's progress-check arenas "
+                             "(to choose a checkpoint without touching the eval arenas)")
     parser.add_argument("--level", default=None, help="curriculum level index (default: the top level)")
     parser.add_argument("--setting", choices=("top", "clutter"), default="top",
                         help="top: the curriculum's last level; clutter: 30 obstacles")
@@ -139,8 +145,8 @@ def main(args: argparse.Namespace) -> int:
         counts = {"actor_params": 0, "critic_params": 0}
     env = NavEnv(level, collision=args.collision) if args.robots == 1 else MultiNavEnv(args.robots, level)
     try:
-        rates = evaluate(env, make, eval_seeds(args.seed, args.episodes))
-        result = {"policy": args.policy, "seed": args.seed, "robots": args.robots, "arenas": args.episodes,
+        rates = evaluate(env, make, eval_seeds(args.seed, args.episodes, args.split))
+        result = {"policy": args.policy, "seed": args.seed, "split": args.split, "robots": args.robots, "arenas": args.episodes,
                   "level": vars(level), **rates, **counts}
     finally:
         env.close()
