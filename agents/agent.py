@@ -44,6 +44,7 @@ log = logging.getLogger(__name__)
 #: act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd), SI units, as in agents.policy_api
 Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
 POLICIES = ("reactive", "rtd3")
+DEFAULT_POLICY = "reactive"
 MISSIONS = ("goals", "explore")
 REPORT_ROUNDS = 50  # allocation rounds kept in the final report
 GIVE_UP_S = 20.0  # exploring: sim seconds without getting closer before a goal is dropped
@@ -348,7 +349,7 @@ def wait_alive(bus: Bus, role: str, stop: threading.Event, timeout: float) -> bo
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--id", type=int, required=True, help="robot index K")
     parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
-    parser.add_argument("--policy", choices=POLICIES, default="reactive", help="navigation policy")
+    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy")
     parser.add_argument("--weights", default=None, help="actor weights for --policy rtd3 (default: the shipped ones)")
     parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
     parser.add_argument("--battery-model", choices=BATTERY_MODELS, default="dfn", help="PyBaMM battery model")

@@ -40,6 +40,7 @@ import numpy as np
 from scipy.optimize import nnls
 from tqdm import tqdm
 
+from agents.agent import DEFAULT_POLICY, POLICIES
 from allocator.energy import FITTED_PATH, PAPER_STRAIGHT, PAPER_TURN, EnergyModel, Leg, legs, paper_model
 from benchmarks.report import DEFAULT, machine, write_section
 from benchmarks.system import fleet
@@ -69,11 +70,11 @@ class Journey:
         return Leg(self.distance_m, self.turn_rad)
 
 
-def fly_missions(seeds: range, robots: int, tmp: Path, progress: bool) -> list[Journey]:
+def fly_missions(seeds: range, robots: int, policy: str, tmp: Path, progress: bool) -> list[Journey]:
     out = []
     for seed in tqdm(seeds, desc="missions", disable=not progress, file=sys.stderr):
         # fixed: robot k visits the goals the mission assigns it (goal k) and docks at homes[k]
-        summary = fleet(tmp, "--robots", str(robots), "--seed", str(seed), "--allocator", "fixed")
+        summary = fleet(tmp, "--robots", str(robots), "--seed", str(seed), "--allocator", "fixed", "--policy", policy)
         spec = generate(robots, seed)
         for r in summary["per_robot"]:
             if not r["journey"] or r["collisions"]:
@@ -122,6 +123,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fit-missions", type=int, default=10, help="missions to fit on (seeds 1000...)")
     parser.add_argument("--test-missions", type=int, default=30, help="missions to test on (seeds 2000...)")
     parser.add_argument("--robots", type=int, default=3)
+    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy the robots fly")
     parser.add_argument("--save", type=Path, default=FITTED_PATH, help="where to write the fitted model")
     parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'energy' section gets the report")
     parser.add_argument("--data", type=Path, default=None, help="also write every journey as JSON here")
@@ -131,8 +133,15 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     command = "dream bench energy " + shlex.join(sys.argv[3:])
     tmp = Path(tempfile.mkdtemp(prefix="dream-energy-"))
-    fit_set = fly_missions(range(1000, 1000 + args.fit_missions), args.robots, tmp, not args.quiet)
-    test_set = fly_missions(range(2000, 2000 + args.test_missions), args.robots, tmp, not args.quiet)
+    fit_set = fly_missions(range(1000, 1000 + args.fit_missions), args.robots, args.policy, tmp, not args.quiet)
+    test_set = fly_missions(range(2000, 2000 + args.test_missions), args.robots, args.policy, tmp, not args.quiet)
+    analyse(fit_set, test_set, args, command)
+    return 0
+
+
+def analyse(fit_set: list[Journey], test_set: list[Journey], args: argparse.Namespace, command: str) -> None:
+    """Fit on `fit_set`, score on `test_set`, write the model (`--save`), the journeys (`--data`) and
+    the report (`--out`)."""
     fitted = fit(fit_set)
     paper = paper_model()
     unit = np.array([paper.leg(j.plan) for j in fit_set])
@@ -170,7 +179,7 @@ def main(args: argparse.Namespace) -> int:
         f"Command: `{command}`  ", f"Machine: {machine()}  ",
         f"Fitted on {len(fit_set)} journeys ({args.fit_missions} missions of {args.robots} robots, seeds "
         f"1000-{999 + args.fit_missions}); tested on {len(test_set)} journeys of {args.test_missions} other missions "
-        f"(seeds 2000-{1999 + args.test_missions}). Missions flown with `--allocator fixed`: a journey is start -> "
+        f"(seeds 2000-{1999 + args.test_missions}), flown by the {args.policy} policy with `--allocator fixed`: a journey is start -> "
         "goal k -> home k, planned as straight legs; drawn is the DFN battery's Wh until the robot was home "
         "(journeys with a collision, or that never got home, are left out).", "",
         "| model | coefficients | R^2 (test) | MAE Wh (test) |", "|---|---|---|---|",
@@ -195,5 +204,4 @@ def main(args: argparse.Namespace) -> int:
     ])
     print(report)
     write_section("energy", report, args.out)
-    return 0
 

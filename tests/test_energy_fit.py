@@ -39,13 +39,14 @@ def test_fit_recovers_a_linear_model_and_prices_waiting():
     assert s["r2"] == pytest.approx(1.0) and s["mae_wh"] == pytest.approx(0.0, abs=1e-9)
 
 
-def test_main_scores_on_the_test_missions_and_splits_the_detours(tmp_path, monkeypatch):
+def test_analysis_scores_on_the_test_missions_and_splits_the_detours(tmp_path):
     import argparse
     import json
 
     import benchmarks.energy_fit as ef
 
-    def journeys(seeds, *_):
+    def journeys(seeds):
+        """Synthetic journeys whose draw follows the odometry; the third robot of each detours."""
         out = []
         for s in seeds:
             for k, (d, t, extra) in enumerate(((6.0, 3.0, 0.0), (9.0, 4.0, 0.0), (12.0, 5.0, 4.0))):
@@ -53,11 +54,10 @@ def test_main_scores_on_the_test_missions_and_splits_the_detours(tmp_path, monke
                 out.append(Journey(s, k, d, t, 0.022 * d + 0.011 * flown, 5.0, 5.0 * 30 / 3600, d, flown, 2 * d))
         return out
 
-    monkeypatch.setattr(ef, "fly_missions", journeys)
     (tmp_path / "b.md").write_text("# benchmarks\n")
-    args = argparse.Namespace(fit_missions=4, test_missions=5, robots=3, save=tmp_path / "fit.json",
+    args = argparse.Namespace(fit_missions=4, test_missions=5, robots=3, policy="reactive", save=tmp_path / "fit.json",
                               out=tmp_path / "b.md", data=tmp_path / "j.json", quiet=True)
-    assert ef.main(args) == 0
+    ef.analyse(journeys(range(1000, 1004)), journeys(range(2000, 2005)), args, "dream bench energy")
     model = json.loads((tmp_path / "fit.json").read_text())
     assert (model["fit_journeys"], model["test_journeys"]) == (12, 15)
     assert model["per_s"] == pytest.approx(30 / 3600)
