@@ -23,6 +23,7 @@ Step limit: 250 ticks, raised for far goals to twice the straight-line driving t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -107,15 +108,23 @@ class NavEnv(gym.Env):
     `reset(options={"layout_seed": s})` fixes the arena (validation and evaluation do this with
     their own seed ranges); otherwise the layout seed is drawn from the env's RNG, below them.
     `options={"level": L}` or `set_level(L)` changes the curriculum level.
+
+    `peers` other robots share the arena, each with its own goal, driven by `peer_policy` (a batch
+    of observation vectors -> a batch of actions; training passes the learner's own actor). To the
+    learning robot they are moving obstacles, as its team mates are in a fleet. A peer that reaches
+    its goal or collides stands still for the rest of the episode.
     """
 
     metadata = {"render_modes": []}
 
     def __init__(self, level: int | str | Level = 0, *, collision: str = "contact",
                  collision_distance: float = 0.35, max_steps: int = MAX_STEPS, scale_steps: bool = True,
-                 arena: float = 10.0, shaping: float = 0.0) -> None:
+                 arena: float = 10.0, shaping: float = 0.0, peers: int = 0,
+                 peer_policy: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         if collision not in ("contact", "lidar"):
             raise ValueError(f"collision must be 'contact' or 'lidar', not {collision!r}")
+        if peers and peer_policy is None:
+            raise ValueError("peers need a peer_policy")
         self.level = resolve_level(level)
         self.collision = collision
         self.collision_distance = collision_distance
@@ -123,6 +132,8 @@ class NavEnv(gym.Env):
         self.scale_steps = scale_steps
         self.arena = arena
         self.shaping = shaping
+        self.peers, self.peer_policy = peers, peer_policy
+        self._moving: list[int] = []     # the peers still driving
         self.observation_space = observation_space()
         self.action_space = action_space()
         self._cache = WorldCache()
@@ -131,7 +142,7 @@ class NavEnv(gym.Env):
         self.limit = max_steps
         self.start_distance = 0.0
         self._goal_distance = 0.0
-        self._ranges = np.zeros(0)
+        self._ranges = np.zeros((1, 0))
 
     def set_level(self, level: int | str | Level) -> None:
         self.level = resolve_level(level)
@@ -141,12 +152,13 @@ class NavEnv(gym.Env):
         assert self._cache.world is not None, "call reset() first"
         return self._cache.world
 
-    def raw_observation(self) -> Observation:
-        """The observation in SI units (what a non-learned controller such as the reactive one takes)."""
-        r = self.world.robots[0]
-        g = self.mission.goals[0]
+    def raw_observation(self, k: int = 0) -> Observation:
+        """Robot k's observation in SI units (what a non-learned controller such as the reactive one
+        takes); robot 0 is the one that learns."""
+        r = self.world.robots[k]
+        g = self.mission.goals[k]
         d, a = goal_polar(r.x, r.y, r.yaw, g.x, g.y)
-        return Observation.from_raw(self._ranges, d, a, r.v, r.omega)
+        return Observation.from_raw(self._ranges[k], d, a, r.v, r.omega)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -157,24 +169,31 @@ class NavEnv(gym.Env):
         layout_seed = options.get("layout_seed")
         if layout_seed is None:
             layout_seed = int(self.np_random.integers(0, VALIDATION_SEED_BASE))
-        spec = generate(1, int(layout_seed), self.level, arena=self.arena)
+        spec = generate(1 + self.peers, int(layout_seed), self.level, arena=self.arena)
         self.mission = spec
         world = self._cache.get(spec)
         self.steps = 0
         s, g = spec.starts[0], spec.goals[0]
         self.start_distance = math.hypot(g.x - s.x, g.y - s.y)
         self.limit = step_limit(self.start_distance, self.max_steps) if self.scale_steps else self.max_steps
-        self._ranges = world.scans([0])[0]
+        self._moving = list(range(1, 1 + self.peers))
+        self._ranges = world.scans()
         self._goal_distance = self.start_distance
         return self.raw_observation().vector(), {"layout_seed": int(layout_seed), "level": self.level}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        v, omega = to_command(action)
-        hit = bool(self.world.step({0: (v, omega)}))
+        commands = {0: to_command(action)}
+        if self._moving:
+            peer_obs = np.stack([self.raw_observation(k).vector() for k in self._moving])
+            commands.update(zip(self._moving, map(to_command, self.peer_policy(peer_obs))))
+        hits = set(self.world.step(commands))
+        hit = 0 in hits
         self.steps += 1
-        self._ranges = self.world.scans([0])[0]
+        self._ranges = self.world.scans()
+        self._moving = [k for k in self._moving if k not in hits
+                        and self.raw_observation(k).goal_distance > self.mission.goal_radius]
         obs = self.raw_observation()
-        if self.collision == "lidar" and float(self._ranges.min()) < self.collision_distance:
+        if self.collision == "lidar" and float(self._ranges[0].min()) < self.collision_distance:
             hit = True
         if obs.goal_distance <= self.mission.goal_radius:
             reward, outcome = GOAL_REWARD, "goal"

@@ -67,6 +67,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--collision", choices=("contact", "lidar"), default="contact")
     parser.add_argument("--shaping", type=float, default=0.0,
                         help="reward per metre of progress toward the goal (0: the paper's reward alone)")
+    parser.add_argument("--peers", type=int, default=0,
+                        help="other robots in each training arena, driven by the learner's own actor: moving "
+                             "obstacles, as team mates are in a fleet (validation stays one robot alone)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
 
 
@@ -82,19 +85,24 @@ class Run:
         self.rng = np.random.default_rng(args.seed)
         self.top = len(CURRICULUM) - 1
         self.level = 0 if args.curriculum else self.top
-        self.env = NavEnv(self.level, collision=args.collision, shaping=args.shaping)
+        self.env = NavEnv(self.level, collision=args.collision, shaping=args.shaping, peers=args.peers,
+                          peer_policy=self.peer_actions)
         self.env.reset(seed=args.seed)
         self.step = self.episode = 0
         self.window: deque[bool] = deque(maxlen=args.window)
         self.best = (-1.0, 0.0)          # (validation success, -collision rate) of actor.pt
         self.wall = 0.0                  # training seconds before this process (resumed runs)
 
+    def peer_actions(self, obs: np.ndarray) -> np.ndarray:
+        """The peers drive with the learner's current actor, without exploration noise."""
+        return self.agent.act(torch.from_numpy(obs.astype(np.float32))).numpy()
+
     def state_dict(self) -> dict:
         return {"agent": self.agent.state_dict(), "buffer": self.buffer.state_dict(), "step": self.step,
                 "episode": self.episode, "level": self.level, "window": list(self.window),
                 "best": list(self.best), "wall": self.wall, "rng": self.rng.bit_generator.state,
                 "env_rng": self.env.np_random.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                "arch": self.args.arch, "buffer_kind": self.args.buffer}
+                "arch": self.args.arch, "buffer_kind": self.args.buffer, "eval_episodes": self.args.eval_episodes}
 
     def load_state_dict(self, state: dict) -> None:
         if (state["arch"], state["buffer_kind"]) != (self.args.arch, self.args.buffer):
@@ -104,6 +112,10 @@ class Run:
         self.step, self.episode, self.level = int(state["step"]), int(state["episode"]), int(state["level"])
         self.window.extend(bool(s) for s in state["window"])
         self.best, self.wall = (float(state["best"][0]), float(state["best"][1])), float(state["wall"])
+        if state.get("eval_episodes", 30) != self.args.eval_episodes:
+            # a best measured on other validation layouts is no yardstick: the next validation sets it
+            log.info("--eval-episodes changed: actor.pt is replaced by the next validation's actor")
+            self.best = (-1.0, 0.0)
         self.rng.bit_generator.state = state["rng"]
         self.env.np_random.bit_generator.state = state["env_rng"]
         torch.set_rng_state(state["torch_rng"])
