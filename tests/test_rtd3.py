@@ -63,6 +63,28 @@ def test_lone_robot_reaches_goal_and_wall_is_a_collision() -> None:
     env.close()
 
 
+def test_peers_drive_with_their_policy_and_stop_when_done() -> None:
+    """Training with peers: they get the policy's actions for their own observations, stand still
+    once at their goal or in contact; the learner is left to its own actions."""
+    def toward_goal(obs: np.ndarray) -> np.ndarray:   # obs[:, 31] is the goal angle over pi
+        return np.stack([np.ones(len(obs)), np.clip(4 * obs[:, 31], -1, 1)], axis=1)
+
+    env = NavEnv(Level(obstacles=0, goal_distance=(2.0, 4.0)), peers=3, peer_policy=toward_goal)
+    check_env(env, skip_render_check=True)
+    env.reset(seed=2)
+    starts = [(r.x, r.y) for r in env.world.robots]
+    for _ in range(300):   # the learner stands still; the peers drive to their goals and stop
+        env.step(np.array([-1.0, 0.0]))
+        if not env._moving:
+            break
+    assert not env._moving
+    assert all(math.hypot(r.x - x, r.y - y) > 1.0 for r, (x, y) in zip(env.world.robots[1:], starts[1:]))
+    assert env.world.robots[0].distance == 0.0
+    with pytest.raises(ValueError):
+        NavEnv(peers=1)
+    env.close()
+
+
 def test_shaping_pays_progress_and_is_off_by_default() -> None:
     rewards = {}
     for k in (0.0, 10.0):
@@ -201,6 +223,8 @@ def test_eval_seeds_are_disjoint_from_training_and_validation() -> None:
     from agents.rtd3.env import EVAL_SEED_BASE, VALIDATION_SEED_BASE
     assert min(rtd3_eval.eval_seeds(0, 10)) >= EVAL_SEED_BASE > VALIDATION_SEED_BASE
     assert set(rtd3_eval.eval_seeds(0, 200)).isdisjoint(rtd3_eval.eval_seeds(1, 200))
+    validation = rtd3_eval.eval_seeds(0, 300, "validation")
+    assert min(validation) == VALIDATION_SEED_BASE and max(rtd3_eval.eval_seeds(999, 300, "validation")) < EVAL_SEED_BASE
 
 
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="no shipped weights yet")
@@ -210,6 +234,6 @@ def test_shipped_weights_pass_a_short_evaluation(tmp_path) -> None:
     out = tmp_path / "eval.json"
     assert rtd3_eval.main(parser.parse_args(["--episodes", "30", "--seed", "7", "--json", str(out)])) == 0
     result = json.loads(out.read_text())
-    # a regression guard: these 30 episodes gave 27 successes and 2 collisions when the weights shipped;
-    # 200 episodes give 92.5 % (seed 1) and 94.5 % (seed 2), docs/policy.md
-    assert result["episodes"] == 30 and result["success_rate"] >= 0.85 and result["collision_rate"] <= 0.1
+    # these 30 episodes gave 29 successes and 1 collision when the weights shipped; 200 episodes give
+    # 100 % (seed 1), 97.5 % (seeds 2 and 3), docs/policy.md
+    assert result["episodes"] == 30 and result["success_rate"] >= 0.9 and result["collision_rate"] <= 0.1
