@@ -71,6 +71,22 @@ def test_collision_is_counted_once_and_the_robot_stays_outside() -> None:
         assert r.collisions == 2
 
 
+def test_a_blocked_robot_still_turns_in_place_and_can_drive_off() -> None:
+    """Into a wall at an angle, then a command that drives on and turns away: the drive is blocked,
+    the turn is not, so the robot comes round and leaves (with the whole move undone, the same
+    command was blocked for good)."""
+    wall = Obstacle(shape="box", x=1.0, y=0.0, size_x=0.2, size_y=4.0)   # face at x = 0.9
+    with World(spec([wall], starts=(Pose2D(x=0.0, y=0.0, yaw=0.6),))) as w:
+        r = w.robots[0]
+        while not w.step({0: (0.5, 0.0)}):
+            pass
+        x_blocked, y_blocked, driven = r.x, r.y, r.distance
+        for _ in range(20):
+            w.step({0: (0.3, 1.0)})
+        assert not r.in_contact and r.distance - driven > 0.3
+        assert math.hypot(r.x - x_blocked, r.y - y_blocked) > 0.3
+
+
 @pytest.mark.parametrize("robots", [1, 3, 8])
 def test_layouts_are_reproducible_and_keep_clearance(robots: int) -> None:
     for seed in range(20):

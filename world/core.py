@@ -103,7 +103,10 @@ class World:
     def step(self, commands: dict[int, tuple[float, float]]) -> list[int]:
         """Advance one tick; `commands` maps robot -> (v, omega), clipped to the P3-DX limits.
 
-        Robots without a command stand still. Returns the robots that collided in this tick.
+        Robots without a command stand still. Returns the robots that collided in this tick. A robot
+        that would touch something does not move forward; it still turns in place when the turn alone
+        is free, as a differential drive can (without that, a policy that keeps asking for the same
+        blocked move while its lidar shows the same scene is stuck for good).
         """
         old = [(r.x, r.y, r.yaw) for r in self.robots]
         for k, r in enumerate(self.robots):
@@ -115,21 +118,30 @@ class World:
             r.y += r.v * math.sin(mid) * self.dt
             r.yaw = wrap_angle(r.yaw + r.omega * self.dt)
             self._sync(k)
-        pb.performCollisionDetection(physicsClientId=self.client)
-        hit = [k for k, body in enumerate(self.robot_ids)
-               if pb.getContactPoints(bodyA=body, physicsClientId=self.client)]
+        hit = self._in_contact()
+        for k in hit:   # blocked: the drive into the obstacle is undone, the turn kept where it is free
+            r = self.robots[k]
+            r.x, r.y = old[k][:2]
+            r.v = 0.0
+            self._sync(k)
+        free = set(hit) - set(self._in_contact()) if hit else set()
         for k, r in enumerate(self.robots):
             if k in hit:
                 if not r.in_contact:
                     r.collisions += 1
-                r.x, r.y, r.yaw = old[k]
-                r.v = r.omega = 0.0
-                self._sync(k)
+                if k not in free:
+                    r.yaw = old[k][2]
+                    r.omega = 0.0
+                    self._sync(k)
             else:
                 r.distance += math.hypot(r.x - old[k][0], r.y - old[k][1])
             r.in_contact = k in hit
         self.tick += 1
         return hit
+
+    def _in_contact(self) -> list[int]:
+        pb.performCollisionDetection(physicsClientId=self.client)
+        return [k for k, body in enumerate(self.robot_ids) if pb.getContactPoints(bodyA=body, physicsClientId=self.client)]
 
     @property
     def sim_time(self) -> float:
