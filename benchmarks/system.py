@@ -27,6 +27,7 @@ import numpy as np
 import zenoh
 
 from benchmarks.report import DEFAULT, machine, spread, write_section
+from benchmarks.rounds_alone import one_round
 from dream.runtime import free_port
 from protocol.session import ZenohOptions, open_session
 
@@ -94,17 +95,21 @@ def allocation_rounds(tmp: Path, runs: int, methods: list[str]) -> dict:
     out: dict = {}
     for robots, arena in ((5, 10), (10, 12)):
         for method in methods:
-            per_run = []
+            per_run, alone = [], []
             for seed in range(runs):
                 print(f"allocation: {robots} robots, {method}, seed {seed} ...", file=sys.stderr)
                 r = fleet(tmp, "--robots", str(robots), "--arena", str(arena), "--seed", str(seed),
                           "--allocator", method, "--max-sim-time", "3", "--battery-model", "spm")
                 per_run.append(r["allocation"])
+                alone.append(one_round(robots, arena, seed, method, f"tcp/127.0.0.1:{free_port()}"))
             out[f"{robots} ({method})"] = {
                 "p50_ms": [a["first_agreed_ms"]["p50"] for a in per_run],
                 "slowest_ms": [a["first_agreed_ms"]["p99"] for a in per_run],
                 "agents": [a["first_agreed_ms"]["n"] for a in per_run],
                 "agreed": [a["same_final_assignment"] for a in per_run],
+                "alone_p50_ms": [a["p50"] for a in alone],
+                "alone_slowest_ms": [a["p99"] for a in alone],
+                "alone_agreed": [a["agreed"] for a in alone],
             }
     return out
 
@@ -158,10 +163,17 @@ def allocation_markdown(r: dict) -> str:
              "agreed assignment; median [min-max] over runs. Each agent holds back its answer to the world's "
              "tick 0 until then (at most 0.4 s), so the round has the machine to itself; every agent of the "
              "run is one process on the same cores, and each of a round's stages waits for the last of them.",
-             "", "| robots (allocator) | median agent ms | slowest agent ms | agents agreeing |", "|---|---|---|---|"]
+             "*Alone*: the same round on the same layout with only the members running (one process each, "
+             "a real Zenoh peer, the agent's `Allocation`; no world, logger or batteries: "
+             "`benchmarks/rounds_alone.py`), run after each fleet run.",
+             "", "| robots (allocator) | median agent ms | slowest agent ms | agents agreeing "
+             "| alone: median agent ms | alone: slowest agent ms | alone: runs agreeing |",
+             "|---|---|---|---|---|---|---|"]
     for name, v in r["allocation"].items():
         lines.append(f"| {name} | {spread(v['p50_ms'])} | {spread(v['slowest_ms'])} | "
-                     f"{sum(v['agreed'])}/{len(v['agreed'])} runs, {min(v['agents'])}-{max(v['agents'])} agents |")
+                     f"{sum(v['agreed'])}/{len(v['agreed'])} runs, {min(v['agents'])}-{max(v['agents'])} agents | "
+                     f"{spread(v['alone_p50_ms'])} | {spread(v['alone_slowest_ms'])} | "
+                     f"{sum(v['alone_agreed'])}/{len(v['alone_agreed'])} |")
     lines += ["", "Target: under 100 ms for 10 robots (the slowest agent).", ""]
     return "\n".join(lines)
 
