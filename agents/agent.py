@@ -44,11 +44,10 @@ log = logging.getLogger(__name__)
 #: act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd), SI units, as in agents.policy_api
 Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
 POLICIES = ("reactive", "rtd3")
-#: The policy a mission runs unless told otherwise. Exploring, the goals are frontier points near walls
-#: and obstacles, where the RTD3 policy (trained on goals in the open) collided: 2 of 5 exploration
-#: seeds passed with it against 5 of 5 with the reactive controller (docs/policy.md).
-DEFAULT_POLICY = {"goals": "rtd3", "explore": "reactive"}
-POLICY_HELP = "navigation policy (default: rtd3 for goal missions, reactive exploring)"
+#: The reactive controller, until RTD3 robots stop meeting each other and obstacles in whole fleets:
+#: with RTD3, 10 of 40 fixed-assignment missions had a collision, 3 of 5 explorations failed, and one of
+#: ten 3-robot gnn missions left a goal unreached (docs/policy.md, "Whole fleets").
+DEFAULT_POLICY = "reactive"
 MISSIONS = ("goals", "explore")
 REPORT_ROUNDS = 50  # allocation rounds kept in the final report
 GIVE_UP_S = 20.0  # exploring: sim seconds without getting closer before a goal is dropped
@@ -353,7 +352,7 @@ def wait_alive(bus: Bus, role: str, stop: threading.Event, timeout: float) -> bo
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--id", type=int, required=True, help="robot index K")
     parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
-    parser.add_argument("--policy", choices=POLICIES, default=None, help=POLICY_HELP)
+    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy")
     parser.add_argument("--weights", default=None, help="actor weights for --policy rtd3 (default: the shipped ones)")
     parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
     parser.add_argument("--battery-model", choices=BATTERY_MODELS, default="dfn", help="PyBaMM battery model")
@@ -370,7 +369,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     stop = stop_event()
-    policy = make_policy(args.policy or DEFAULT_POLICY[args.mission], args.weights)
+    policy = make_policy(args.policy, args.weights)
     with open_session(options_from_args(args)) as session:
         bus = Bus(session, Keys(args.run), f"agent/{args.id}")
         spec = fetch_mission(bus, stop, args.startup_timeout)

@@ -123,7 +123,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fit-missions", type=int, default=10, help="missions to fit on (seeds 1000...)")
     parser.add_argument("--test-missions", type=int, default=30, help="missions to test on (seeds 2000...)")
     parser.add_argument("--robots", type=int, default=3)
-    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY["goals"], help="navigation policy the robots fly")
+    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy the robots fly")
     parser.add_argument("--save", type=Path, default=FITTED_PATH, help="where to write the fitted model")
     parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'energy' section gets the report")
     parser.add_argument("--data", type=Path, default=None, help="also write every journey as JSON here")

@@ -34,7 +34,7 @@ def passed(s: dict) -> bool:
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", default="0,1,2,3,4", help="layout seeds, comma-separated")
     parser.add_argument("--robots", type=int, default=3)
-    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY["explore"], help="navigation policy of every agent")
+    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy of every agent")
     parser.add_argument("--allocator", default="gnn")
     parser.add_argument("--plot", type=Path, default=Path("docs/explore-map.png"), help="map of the first seed")
     parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'explore' section gets the table")

@@ -28,7 +28,7 @@ import psutil
 import zenoh
 from tqdm import tqdm
 
-from agents.agent import DEFAULT_POLICY, MISSIONS, POLICIES, POLICY_HELP
+from agents.agent import DEFAULT_POLICY, MISSIONS, POLICIES
 from agents.allocation import add_arguments as add_allocation_arguments
 from world.scenario import DOCKS
 from agents.battery import MODELS as BATTERY_MODELS
@@ -56,7 +56,7 @@ class FleetConfig:
     robots: int = 3
     seed: int = 0
     clock: str = "lockstep"
-    policy: str | None = None    # None: the mission's default (`agents.agent.DEFAULT_POLICY`)
+    policy: str = DEFAULT_POLICY
     max_sim_time: float = 600.0
     out: Path = field(default_factory=default_path)
     run: str = field(default_factory=lambda: f"r{os.getpid()}x{time.time_ns() % 10**6}")
@@ -80,10 +80,6 @@ class FleetConfig:
     role_args: dict[str, list[str]] = field(default_factory=dict)
     #: The `dream run` process's own session (default: a peer listening on `endpoint`).
     own_session: ZenohOptions | None = None
-
-    def __post_init__(self) -> None:
-        if self.policy is None:
-            self.policy = DEFAULT_POLICY[self.mission]
 
     def commands(self) -> dict[str, list[str]]:
         """Role name -> the command line of each process of the fleet."""
@@ -488,7 +484,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-sim-time", type=float, default=600.0, help="end the mission after this much sim time (s)")
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep: as fast as the agents answer, reproducible; realtime: 10 Hz wall clock")
-    parser.add_argument("--policy", choices=POLICIES, default=None, help=POLICY_HELP + ", for every agent")
+    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy of every agent")
     parser.add_argument("--battery-model", choices=sorted(BATTERY_MODELS), default="dfn",
                         help="PyBaMM model of every agent's battery")
     parser.add_argument("--soc", default=None, metavar="S1,S2,...|random",
