@@ -185,3 +185,11 @@ def test_five_agent_processes_settle_an_assignment_over_zenoh(tmp_path, hub, end
     plan = json.loads(plans.pop())
     assert sorted(g for g, _ in plan.values()) == list(range(5)) and sorted(d for _, d in plan.values()) == list(range(5))
     assert all(rs[0]["members"] == [0, 1, 2, 3, 4] for rs in rounds.values())
+
+
+def test_the_benchmark_round_alone_agrees_across_real_processes(endpoint) -> None:
+    """`dream bench system`'s round without a fleet: three member processes, real Zenoh peers, agree."""
+    from benchmarks.rounds_alone import one_round
+
+    result = one_round(3, 10.0, 0, "greedy", endpoint)
+    assert result["agreed"] and result["n"] == 3 and 0 < result["p50"] <= result["p99"]
