@@ -160,6 +160,10 @@ class NavEnv(gym.Env):
         d, a = goal_polar(r.x, r.y, r.yaw, g.x, g.y)
         return Observation.from_raw(self._ranges[k], d, a, r.v, r.omega)
 
+    def _at_goal(self, k: int) -> bool:
+        r, g = self.world.robots[k], self.mission.goals[k]
+        return math.hypot(g.x - r.x, g.y - r.y) <= self.mission.goal_radius
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
@@ -190,8 +194,7 @@ class NavEnv(gym.Env):
         hit = 0 in hits
         self.steps += 1
         self._ranges = self.world.scans()
-        self._moving = [k for k in self._moving if k not in hits
-                        and self.raw_observation(k).goal_distance > self.mission.goal_radius]
+        self._moving = [k for k in self._moving if k not in hits and not self._at_goal(k)]
         obs = self.raw_observation()
         if self.collision == "lidar" and float(self._ranges[0].min()) < self.collision_distance:
             hit = True
