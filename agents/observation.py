@@ -55,11 +55,13 @@ class Observation:
     goal_angle: float            # radians, relative to the heading, positive to the left
     v: float                     # m/s
     omega: float                 # rad/s
+    ranges: np.ndarray | None = None   # the raw ranges it was reduced from (the safety shield's input)
 
     @classmethod
     def from_raw(cls, ranges: np.ndarray, goal_distance: float, goal_angle: float,
                  v: float, omega: float) -> Observation:
-        return cls(sector_minima(ranges), float(goal_distance), float(goal_angle), float(v), float(omega))
+        raw = np.asarray(ranges, dtype=np.float64)
+        return cls(sector_minima(raw), float(goal_distance), float(goal_angle), float(v), float(omega), raw)
 
     def vector(self) -> np.ndarray:
         return np.concatenate([

@@ -7,6 +7,8 @@
 Needs only torch and NumPy: no Zenoh, no PyBullet. The raw ranges go through
 `agents.observation` -- the very reduction (30 sector minima) and normalisation that the agents
 and the training environment use -- so the policy sees here exactly what it saw in training.
+The actor's command then passes the safety shield (`agents.shield`), as in the agents;
+`load_policy(shield=False)` gives the bare actor.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import torch
 
 from agents.observation import Observation
 from agents.rtd3.networks import build, to_command
+from agents.shield import SafetyShield
 
 #: The shipped actor, trained by `dream train policy` (command and seed in docs/policy.md).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "rtd3" / "weights" / "rtd3_actor.pt"
@@ -37,7 +40,21 @@ def load_actor(weights_path: str | Path | None = None) -> torch.nn.Module:
     return actor.eval()
 
 
-def load_policy(weights_path: str | Path | None = None) -> Act:
+def observation_policy(actor: torch.nn.Module, shield: bool = True) -> Callable[[Observation], tuple[float, float]]:
+    """The actor as `command(obs) -> (v_cmd, omega_cmd)` on an SI `Observation`, its commands through
+    the safety shield unless `shield` is False: the one path from an observation to a command."""
+    actor.eval()
+    guard = SafetyShield() if shield else None
+
+    def command(obs: Observation) -> tuple[float, float]:
+        with torch.no_grad():
+            a = actor(torch.from_numpy(obs.vector()).unsqueeze(0))[0].numpy()
+        return to_command(a) if guard is None else guard.filter(obs, *to_command(a))
+
+    return command
+
+
+def load_policy(weights_path: str | Path | None = None, shield: bool = True) -> Act:
     """Load an actor (default: the shipped RTD3 weights) and return `act`.
 
     `act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd)`, all SI units:
@@ -45,14 +62,13 @@ def load_policy(weights_path: str | Path | None = None) -> Act:
     left (+90°), non-finite readings treated as 0 m; `goal_distance` in metres; `goal_angle` in
     radians relative to the heading, positive to the left; `v` (m/s) and `omega` (rad/s) the
     current velocities. Returns v_cmd in [0, 0.5] m/s and omega_cmd in [-1, 1] rad/s.
+    With `shield` (the default) a command that would drive into a return the lidar sees is replaced
+    by the nearest clear one.
     """
-    actor = load_actor(weights_path)
+    command = observation_policy(load_actor(weights_path), shield)
 
     def act(ranges: np.ndarray, goal_distance: float, goal_angle: float, v: float, omega: float
             ) -> tuple[float, float]:
-        x = Observation.from_raw(ranges, goal_distance, goal_angle, v, omega).vector()
-        with torch.no_grad():
-            a = actor(torch.from_numpy(x).unsqueeze(0))[0].numpy()
-        return to_command(a)
+        return command(Observation.from_raw(ranges, goal_distance, goal_angle, v, omega))
 
     return act

@@ -17,6 +17,7 @@ from pettingzoo.test import parallel_api_test
 
 from agents.observation import Observation
 from agents.policy_api import DEFAULT_WEIGHTS, load_actor, load_policy
+from agents.shield import SafetyShield
 from agents.rtd3 import evaluate as rtd3_eval
 from agents.rtd3 import train
 from agents.rtd3.buffers import CategorizedReplayBuffer, ReplayBuffer, balanced_split, proportional_split
@@ -200,16 +201,17 @@ def test_policy_api_agrees_with_the_observation_code_path(tmp_path) -> None:
     torch.manual_seed(1)
     actor, _ = build("rtd3")
     torch.save({"arch": "rtd3", "state_dict": actor.state_dict()}, tmp_path / "a.pt")
-    act = load_policy(tmp_path / "a.pt")
+    bare, shielded = load_policy(tmp_path / "a.pt", shield=False), load_policy(tmp_path / "a.pt")
     actor.eval()
     rng = np.random.default_rng(0)
     for _ in range(5):
         ranges = rng.uniform(0.1, 6.0, 180)
         d, a, v, w = rng.uniform(0, 12), rng.uniform(-math.pi, math.pi), rng.uniform(0, 0.5), rng.uniform(-1, 1)
-        x = Observation.from_raw(ranges, d, a, v, w).vector()
-        expected = to_command(actor(torch.from_numpy(x)[None])[0].detach().numpy())
-        assert np.allclose(act(ranges, d, a, v, w), expected, atol=1e-6)
-        v_cmd, w_cmd = act(ranges, d, a, v, w)
+        obs = Observation.from_raw(ranges, d, a, v, w)
+        expected = to_command(actor(torch.from_numpy(obs.vector())[None])[0].detach().numpy())
+        assert np.allclose(bare(ranges, d, a, v, w), expected, atol=1e-6)
+        assert np.allclose(shielded(ranges, d, a, v, w), SafetyShield().filter(obs, *expected), atol=1e-6)
+        v_cmd, w_cmd = shielded(ranges, d, a, v, w)
         assert 0.0 <= v_cmd <= 0.5 and -1.0 <= w_cmd <= 1.0
 
 

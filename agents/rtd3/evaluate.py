@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from agents.observation import Observation
+from agents.policy_api import load_actor, observation_policy
 from agents.rtd3.env import EVAL_SEED_BASE, VALIDATION_SEED_BASE, NavEnv, resolve_level
 from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
@@ -30,15 +31,12 @@ Controller = Callable[[np.ndarray], np.ndarray]
 Factory = Callable[[Callable[[], Observation]], Controller]
 
 
-def actor_controller(actor: torch.nn.Module) -> Factory:
-    """A deterministic controller from an actor network (in eval mode: no dropout)."""
-    actor.eval()
-
+def actor_controller(actor: torch.nn.Module, shield: bool = False) -> Factory:
+    """A deterministic controller from an actor network (in eval mode: no dropout); with `shield`, its
+    commands pass the safety shield as they do in the agents."""
     def make(raw: Callable[[], Observation]) -> Controller:
-        def control(obs: np.ndarray) -> np.ndarray:
-            with torch.no_grad():
-                return actor(torch.from_numpy(obs).unsqueeze(0))[0].numpy()
-        return control
+        command = observation_policy(actor, shield)
+        return lambda obs: from_command(*command(raw()))
     return make
 
 
@@ -120,6 +118,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
                         help="top: the curriculum's last level; clutter: 30 obstacles")
     parser.add_argument("--obstacles", type=int, default=None, help="override the number of obstacles")
     parser.add_argument("--policy", choices=("rtd3", "reactive"), default="rtd3")
+    parser.add_argument("--shield", action=argparse.BooleanOptionalAction, default=True,
+                        help="rtd3: pass the actor's commands through the safety shield (agents.shield), as "
+                             "the agents do; --no-shield evaluates the bare actor")
     parser.add_argument("--robots", type=int, default=1,
                         help="robots per arena; more than 1 runs the policy on each in the ParallelEnv, "
                              "where the others are moving obstacles (rates are per robot-episode)")
@@ -136,9 +137,8 @@ def main(args: argparse.Namespace) -> int:
     if args.episodes < 1 or args.seed < 0 or args.robots < 1:
         raise SystemExit("--episodes and --robots must be >= 1 and --seed >= 0")
     if args.policy == "rtd3":
-        from agents.policy_api import load_actor
         actor = load_actor(args.weights)
-        make = actor_controller(actor)
+        make = actor_controller(actor, args.shield)
         counts = parameter_counts("rtd3" if isinstance(actor, Actor) else "td3")
     else:
         make = reactive_controller()
@@ -146,7 +146,7 @@ def main(args: argparse.Namespace) -> int:
     env = NavEnv(level, collision=args.collision) if args.robots == 1 else MultiNavEnv(args.robots, level)
     try:
         rates = evaluate(env, make, eval_seeds(args.seed, args.episodes, args.split))
-        result = {"policy": args.policy, "seed": args.seed, "split": args.split, "robots": args.robots, "arenas": args.episodes,
+        result = {"policy": args.policy, "shield": args.policy == "rtd3" and args.shield, "seed": args.seed, "split": args.split, "robots": args.robots, "arenas": args.episodes,
                   "level": vars(level), **rates, **counts}
     finally:
         env.close()

@@ -1,0 +1,106 @@
+"""The safety shield: invariants with a scripted reckless driver in real PyBullet arenas, and its rules."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agents.observation import Observation
+from agents.rtd3.env import NavEnv, resolve_level
+from agents.rtd3.evaluate import from_command
+from agents.shield import TURN_SLACK, SafetyShield, clearance_to_turn
+from world.robot import (LIDAR_RANGE, LIDAR_RAYS, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX,
+                         LidarGeometry)
+
+
+def reckless_collisions(shield: bool, arenas: int = 8, ticks: int = 200) -> int:
+    """Episodes that end in contact when a driver goes full speed with a random turn held for 1 s."""
+    env = NavEnv(resolve_level("clutter"), max_steps=ticks, scale_steps=False)
+    rng = np.random.default_rng(0)
+    collisions = 0
+    try:
+        for arena in range(arenas):
+            env.reset(options={"layout_seed": 10_000 + arena})
+            guard = SafetyShield()
+            for tick in range(ticks):
+                if tick % 10 == 0:
+                    omega = rng.uniform(-OMEGA_MAX, OMEGA_MAX)
+                v, w = guard.filter(env.raw_observation(), V_MAX, omega) if shield else (V_MAX, omega)
+                *_, terminated, truncated, info = env.step(from_command(v, w))
+                if terminated or truncated:
+                    collisions += info["outcome"] == "collision"
+                    break
+    finally:
+        env.close()
+    return collisions
+
+
+def test_a_reckless_driver_behind_the_shield_never_touches_anything() -> None:
+    assert reckless_collisions(shield=False) >= 4   # the same driver without it: the test can fail
+    assert reckless_collisions(shield=True) == 0
+
+
+ANGLES = LidarGeometry().angles()
+
+
+def _obs(ranges: np.ndarray, v: float = 0.0, omega: float = 0.0) -> Observation:
+    return Observation.from_raw(ranges, 5.0, 0.0, v, omega)
+
+
+def _points(*points: tuple[float, float]) -> np.ndarray:
+    """A scan that sees only these points (x ahead, y left), each on its nearest ray."""
+    ranges = np.full(LIDAR_RAYS, LIDAR_RANGE)
+    for x, y in points:
+        ranges[int(np.argmin(np.abs(ANGLES - math.atan2(y, x))))] = math.hypot(x, y)
+    return ranges
+
+
+def test_a_clear_command_passes_unchanged() -> None:
+    assert SafetyShield().filter(_obs(np.full(LIDAR_RAYS, LIDAR_RANGE)), 0.5, 0.3) == (0.5, 0.3)
+    assert SafetyShield().filter(_obs(np.full(LIDAR_RAYS, 2.0)), 0.5, -0.4) == (0.5, -0.4)
+
+
+def test_a_wall_ahead_turns_the_robot_instead_of_driving_it_into_the_wall() -> None:
+    wall = np.minimum((ROBOT_LENGTH / 2 + 0.1) / np.cos(ANGLES), LIDAR_RANGE)   # 10 cm ahead of the bumper
+    shield = SafetyShield()
+    v, w = shield.filter(_obs(wall), V_MAX, 0.0)
+    assert v == 0.0 and w != 0.0 and shield.vetoes == 1
+    assert shield.clearance(*shield.returns(_obs(wall)), v, w) >= shield.margin / 2
+
+
+def test_a_robot_already_too_close_may_still_turn_away() -> None:
+    ranges = np.full(LIDAR_RAYS, LIDAR_RANGE)
+    ranges[:10] = 0.22   # something at its right side, closer than the margin
+    shield = SafetyShield()
+    v, w = shield.filter(_obs(ranges), 0.2, 0.8)   # drive on, turning left: away from it
+    assert (v, w) != (0.0, 0.0)
+    px, py = shield.returns(_obs(ranges))
+    assert shield.clearance(px, py, v, w) >= shield.clearance(px, py, 0.0, 0.0) - 1e-9
+
+
+def test_what_is_ahead_keeps_out_of_the_turning_circle_and_what_is_beside_need_not() -> None:
+    ahead = clearance_to_turn(np.array([ROBOT_LENGTH / 2 + 0.03]), np.array([0.0]))[0]
+    beside = clearance_to_turn(np.array([0.0]), np.array([ROBOT_WIDTH / 2 + 0.03]))[0]
+    assert ahead == pytest.approx(ROBOT_LENGTH / 2 + 0.03 - ROBOT_RADIUS + TURN_SLACK)
+    assert ahead < 0.01 < beside == pytest.approx(0.03)
+
+
+def test_turning_in_place_sweeps_the_corners() -> None:
+    shield = SafetyShield()
+    px, py = shield.returns(_obs(_points((0.262, 0.1835))))   # just off the front-left corner
+    still = shield.clearance(px, py, 0.0, 0.0)
+    assert shield.clearance(px, py, 0.0, -OMEGA_MAX) < still - 0.005   # turning right swings the corner at it
+    assert shield.clearance(px, py, 0.0, OMEGA_MAX) >= still             # turning left swings it away
+
+
+def test_what_went_out_of_view_is_remembered() -> None:
+    beside = _points((0.01, 0.215))         # 2.5 cm off its left side, and behind it after a tick of driving on
+    empty = np.full(LIDAR_RAYS, LIDAR_RANGE)
+    shield = SafetyShield()
+    assert shield.filter(_obs(beside), V_MAX, 0.0) == (V_MAX, 0.0)
+    turn_right = (0.0, -OMEGA_MAX)          # would swing its rear-left corner into what it passed
+    later = _obs(empty, v=V_MAX)
+    assert SafetyShield().filter(later, *turn_right) == turn_right   # a shield that never saw it
+    assert shield.filter(later, *turn_right) != turn_right
