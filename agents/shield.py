@@ -9,7 +9,7 @@ close can drive along the wall it is near, or turn away). Otherwise it takes the
 nearest to the policy's, where losing speed weighs more than changing the turn (a robot that
 swerves round an obstacle keeps going), and when that would mean standing still it turns in place,
 so that the next tick shows the policy another scene instead of the one it keeps answering the
-same way. The policy stays in charge wherever it is clear.
+same way; it keeps turning that way for a while, and then until the policy's own command is clear. The policy stays in charge wherever it is clear.
 
 Two traps of a forward-only box are kept out of: something ahead inside the circle that its
 corners sweep turning in place (it could then neither drive nor turn: `clearance_to_turn`), and
@@ -38,6 +38,9 @@ SPEED_WEIGHT = 3.0
 #: What ahead of the robot may come this much closer than the margin to its turning circle: with the
 #: 6 cm margin, 2 cm outside the circle, so that a gap 0.5 m wide is still taken head-on.
 TURN_SLACK = 0.04
+#: A turn in place, once begun, lasts this many ticks (1.6 rad at full rate) unless it gets blocked:
+#: a robot with a wall behind it that wants to turn round the blocked way then comes round the other.
+ESCAPE_TICKS = 16
 MEMORY_RANGE = 1.0    # m: returns further from the robot than this are forgotten
 
 
@@ -75,6 +78,7 @@ class SafetyShield:
         self.times = np.linspace(horizon / substeps, horizon, substeps)
         self.speeds = speeds        # fractions of the commanded speed tried, in order
         self._memory = np.empty((2, 0))   # x, y of remembered returns, in this tick's frame
+        self._escape: tuple[float, int] | None = None   # the turn in place under way, and its ticks left
         self.vetoes = 0             # commands changed so far (for reports)
 
     @staticmethod
@@ -126,6 +130,13 @@ class SafetyShield:
             return v, omega
         clear = clearance_to_turn(px, py)
         need = min(self.margin, float(clear.min())) - 1e-9
+        if self._escape is not None:
+            w, left = self._escape
+            if self.clearance(px, py, 0.0, w) >= need / 2 and (left > 0 or self.clearance(px, py, v, omega) < need):
+                self._escape = (w, left - 1)
+                self.vetoes += 1
+                return 0.0, w
+            self._escape = None
         if self.clearance(px, py, v, omega) >= need:
             return v, omega
         self.vetoes += 1
@@ -139,9 +150,12 @@ class SafetyShield:
             # Stopped while the policy wants to move: it would ask again for the same blocked move.
             # Turn in place instead, away from the nearest return first, so that the next tick shows
             # it another scene. A turn may eat into the margin, never into the last half of it: it
-            # is checked again every tick, and over the horizon it is three ticks' worth.
+            # is checked again every tick, and over the horizon it is three ticks' worth. It goes on
+            # for ESCAPE_TICKS, then while the policy's command stays blocked: a policy that wants
+            # the blocked way round would otherwise win back what the turn gained, for good.
             away = OMEGA_MAX if py[int(np.argmin(clear))] < 0.0 else -OMEGA_MAX
             for w in (away, -away):
                 if self.clearance(px, py, 0.0, w) >= need / 2:
+                    self._escape = (w, ESCAPE_TICKS - 1)
                     return 0.0, w
         return best
