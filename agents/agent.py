@@ -44,10 +44,9 @@ log = logging.getLogger(__name__)
 #: act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd), SI units, as in agents.policy_api
 Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
 POLICIES = ("reactive", "rtd3")
-#: The reactive controller, until RTD3 robots stop meeting each other and obstacles in whole fleets:
-#: with RTD3, 10 of 40 fixed-assignment missions had a collision, 3 of 5 explorations failed, and one of
-#: ten 3-robot gnn missions left a goal unreached (docs/policy.md, "Whole fleets").
-DEFAULT_POLICY = "reactive"
+#: The shipped RTD3 actor behind the safety shield (agents.shield). Without the shield, RTD3 robots
+#: collided in 10 of 40 fixed-assignment missions; with it, none (docs/policy.md, "Whole fleets").
+DEFAULT_POLICY = "rtd3"
 MISSIONS = ("goals", "explore")
 REPORT_ROUNDS = 50  # allocation rounds kept in the final report
 GIVE_UP_S = 20.0  # exploring: sim seconds without getting closer before a goal is dropped
@@ -59,9 +58,10 @@ FIRST_PLAN_WAIT_S = 0.4
 
 def make_policy(name: str, weights: str | None = None) -> Policy:
     """The named policy behind the one interface that also serves users outside the fleet."""
-    if name == "rtd3":
+    if name == "rtd3":   # behind its safety shield, and with the reactive controller as its recovery
         from agents.policy_api import load_policy
-        return load_policy(weights)
+        from agents.recovery import Recovering
+        return Recovering(load_policy(weights), make_policy("reactive"))
     if name == "reactive":
         from agents.reactive import ReactivePolicy
         reactive = ReactivePolicy()

@@ -1,0 +1,48 @@
+"""A recovery behaviour: when the learned policy stops getting closer to its target, the classical
+controller drives for a while.
+
+A learned policy can settle into a limit cycle: the shipped RTD3 actor, 2.7 m from a goal in one
+fleet mission (3 robots, seed 7), turned left and right in place for 590 s. The reactive controller
+follows boundaries out of such places. So the agent drives with the primary policy (RTD3 behind its
+shield) and, after `stall_ticks` without `progress` metres of gain on the best distance to the
+target so far, hands the wheel to the fallback for `handover_ticks`. The primary is still asked
+every tick, and its answer dropped while the fallback drives, so that state it keeps (the shield's
+memory of returns, moved by each tick's motion) stays true. A target further away than the best
+distance by more than `new_target` metres is a new one and starts the count again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
+
+
+class Recovering:
+    """`act(ranges, goal_distance, goal_angle, v, omega)` as `primary`, with `fallback` after a stall."""
+
+    def __init__(self, primary: Policy, fallback: Policy, stall_ticks: int = 100, handover_ticks: int = 100,
+                 progress: float = 0.2, new_target: float = 0.5) -> None:
+        self.primary, self.fallback = primary, fallback
+        self.stall_ticks, self.handover_ticks = stall_ticks, handover_ticks
+        self.progress, self.new_target = progress, new_target
+        self._best = math.inf     # least distance to the target so far
+        self._stalled = 0         # ticks since the best improved by `progress`
+        self._left = 0            # ticks the fallback still drives
+        self.handovers = 0        # times the fallback took over (for reports)
+
+    def __call__(self, ranges: Sequence[float], goal_distance: float, goal_angle: float, v: float,
+                 omega: float) -> tuple[float, float]:
+        command = self.primary(ranges, goal_distance, goal_angle, v, omega)
+        if goal_distance > self._best + self.new_target or goal_distance < self._best - self.progress:
+            self._best, self._stalled = goal_distance, 0
+        else:
+            self._stalled += 1
+        if self._left == 0 and self._stalled >= self.stall_ticks:
+            self._left, self._stalled = self.handover_ticks, 0
+            self.handovers += 1
+        if self._left > 0:
+            self._left -= 1
+            return self.fallback(ranges, goal_distance, goal_angle, v, omega)
+        return command
