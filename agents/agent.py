@@ -44,8 +44,9 @@ log = logging.getLogger(__name__)
 #: act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd), SI units, as in agents.policy_api
 Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
 POLICIES = ("reactive", "rtd3")
-#: The shipped RTD3 actor behind the safety shield (agents.shield). Without the shield, RTD3 robots
-#: collided in 10 of 40 fixed-assignment missions; with it, none (docs/policy.md, "Whole fleets").
+#: The shipped RTD3 actor behind the safety shield (agents.shield), with the reactive controller as its
+#: recovery (agents.recovery). Without the shield, RTD3 robots collided in 10 of 40 fixed-assignment
+#: missions (docs/policy.md, "Whole fleets").
 DEFAULT_POLICY = "rtd3"
 MISSIONS = ("goals", "explore")
 REPORT_ROUNDS = 50  # allocation rounds kept in the final report
