@@ -30,7 +30,7 @@ class Recovering:
         self._best = math.inf     # least distance to the target so far
         self._stalled = 0         # ticks since the best improved by `progress`
         self._left = 0            # ticks the fallback still drives
-        self.handovers = 0        # times the fallback took over (for reports)
+        self.handovers = 0        # times the fallback took over
 
     def __call__(self, ranges: Sequence[float], goal_distance: float, goal_angle: float, v: float,
                  omega: float) -> tuple[float, float]:

@@ -9,7 +9,8 @@ close can drive along the wall it is near, or turn away). Otherwise it takes the
 nearest to the policy's, where losing speed weighs more than changing the turn (a robot that
 swerves round an obstacle keeps going), and when that would mean standing still it turns in place,
 so that the next tick shows the policy another scene instead of the one it keeps answering the
-same way; it keeps turning that way for a while, and then until the policy's own command is clear. The policy stays in charge wherever it is clear.
+same way; it keeps turning that way for a while, and then until the policy's own command is clear.
+The policy stays in charge wherever it is clear.
 
 Two traps of a forward-only box are kept out of: something ahead inside the circle that its
 corners sweep turning in place (it could then neither drive nor turn: `clearance_to_turn`), and
@@ -25,6 +26,7 @@ mostly broken, `agents.observation.blind`). One shield per robot, called once pe
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import numpy as np
 
@@ -42,6 +44,11 @@ TURN_SLACK = 0.04
 #: a robot with a wall behind it that wants to turn round the blocked way then comes round the other.
 ESCAPE_TICKS = 16
 MEMORY_RANGE = 1.0    # m: returns further from the robot than this are forgotten
+
+
+@cache
+def _ray_angles(rays: int) -> np.ndarray:
+    return LidarGeometry(rays=rays).angles()
 
 
 def box_clearance(px: np.ndarray, py: np.ndarray) -> np.ndarray:
@@ -79,7 +86,7 @@ class SafetyShield:
         self.speeds = speeds        # fractions of the commanded speed tried, in order
         self._memory = np.empty((2, 0))   # x, y of remembered returns, in this tick's frame
         self._escape: tuple[float, int] | None = None   # the turn in place under way, and its ticks left
-        self.vetoes = 0             # commands changed so far (for reports)
+        self.vetoes = 0             # commands changed so far
 
     @staticmethod
     def returns(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
@@ -87,7 +94,7 @@ class SafetyShield:
         if obs.ranges is None:
             raise ValueError("the safety shield needs the raw ranges: build the observation with Observation.from_raw")
         r = obs.ranges
-        angles = LidarGeometry(rays=r.size).angles()
+        angles = _ray_angles(r.size)
         seen = np.isfinite(r) & (r >= BLIND_RANGE) & (r < LIDAR_RANGE - 1e-6)
         return r[seen] * np.cos(angles[seen]), r[seen] * np.sin(angles[seen])
 

@@ -146,8 +146,9 @@ def main(args: argparse.Namespace) -> int:
     env = NavEnv(level, collision=args.collision) if args.robots == 1 else MultiNavEnv(args.robots, level)
     try:
         rates = evaluate(env, make, eval_seeds(args.seed, args.episodes, args.split))
-        result = {"policy": args.policy, "shield": args.policy == "rtd3" and args.shield, "seed": args.seed, "split": args.split, "robots": args.robots, "arenas": args.episodes,
-                  "level": vars(level), **rates, **counts}
+        result = {"policy": args.policy, "shield": args.policy == "rtd3" and args.shield, "seed": args.seed,
+                  "split": args.split, "robots": args.robots, "arenas": args.episodes, "level": vars(level),
+                  **rates, **counts}
     finally:
         env.close()
     for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "mean_steps", "mean_path_ratio",
