@@ -132,8 +132,8 @@ class Allocation:
         self.suspects = {r: t for r, t in self.suspects.items() if t > now}
         members = (self.live | {self.robot}) - self.retired - set(self.suspects)
         candidates = range(self.n_goals) if frontier is None else frontier
-        return View(tuple(sorted(members)), tuple(g for g in candidates if g not in self.reached | self.dropped),
-                    self.generation)
+        done = self.reached | self.dropped
+        return View(tuple(sorted(members)), tuple(g for g in candidates if g not in done), self.generation)
 
     def needs_round(self, view: View) -> bool:
         if self.plan is None or self.plan_view is None:

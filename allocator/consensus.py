@@ -7,7 +7,8 @@ contribution to it has arrived:
 
 0. state: each robot's pose and state of charge; from these every member builds the same `Problem`;
 1. ... the method's own exchanges (`Method.step`):
-   - gnn: the layer-1 features of the robot's graph node, then the robot's row of pair scores;
+   - gnn: the layer-1 features of the robot's graph node (from everyone's, each member computes the
+     second layer and the pair scores of the whole team, and decodes them);
    - auction: the robot's claim after each bidding round, until no claim changes;
    - random, greedy, optimal: none (every member computes the plan from the states);
 last. the assignment each member decoded. Equal everywhere: agreed. Otherwise the round is retried
@@ -27,6 +28,7 @@ import hashlib
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Protocol
 
 import numpy as np
@@ -61,7 +63,7 @@ class View:
     open_goals: tuple[int, ...]
     generation: int = 0
 
-    @property
+    @cached_property   # asked for on every message received
     def digest(self) -> str:
         return hashlib.sha256(repr((self.members, self.open_goals, self.generation)).encode()).hexdigest()[:16]
 
@@ -158,7 +160,11 @@ class Central:
 
 
 class GNNMethod:
-    """The graph network, one node per agent: layer-1 features, then score rows, are exchanged."""
+    """The graph network, one node per agent: the layer-1 features are exchanged.
+
+    Each robot's row of scores could be computed by the robot alone and exchanged as a further
+    stage, but its inputs (every robot's layer-1 features) are what every member holds by then, so
+    every member computes all rows: one exchange fewer, about a quarter off a 10-robot round."""
 
     def __init__(self, net: object | None = None) -> None:
         import torch  # only where the GNN is asked for
@@ -183,20 +189,11 @@ class GNNMethod:
         if problem.instance is None:
             return problem.assignment(None)
         graph, costs = self._graph(problem, mission)
-        if me not in problem.robots and stage < 3:
-            return ()   # a parked robot has no node, but keeps the stages in step
-        i = problem.robots.index(me) if me in problem.robots else -1
-        if stage == 1:
-            return f32(graph.robot_layer1(i))
-        if stage == 2:
-            h1 = np.array([parts[r][1] for r in problem.robots])
-            s_rg, s_gd = graph.robot_scores(i, h1)
-            return f32(np.r_[s_rg, s_gd.ravel()])
+        if stage == 1:   # a parked robot has no node, but keeps the stages in step
+            return f32(graph.robot_layer1(problem.robots.index(me))) if me in problem.robots else ()
         from allocator.gnn import decide
-        m, d = graph.m, graph.d
-        rows = np.array([parts[r][2] for r in problem.robots])
-        plan = decide(costs, problem.instance.n_goals, rows[:, :m], rows[:, m:].reshape(-1, m, d))
-        return problem.assignment(plan)
+        s_rg, s_gd = graph.scores(np.array([parts[r][1] for r in problem.robots]))
+        return problem.assignment(decide(costs, problem.instance.n_goals, s_rg, s_gd))
 
 
 class AuctionMethod:

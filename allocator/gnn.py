@@ -25,7 +25,8 @@ Decentralized execution: `node_layer` computes one node's next-layer features fr
 current ones (with their edge weights and degrees); `embed` is the same computation for every node
 at once, and the tests check that the two agree. Goal and dock nodes have only robots, goals and
 docks as neighbours, so an agent that has every robot's features of a layer can compute all goal and
-dock nodes of the next one itself; each robot then scores its own row with `pair_scores`.
+dock nodes of the next one itself. The robots' layer-1 features are exchanged; from them every
+agent computes the second layer and the pair scores of the whole team (`LocalGraph.scores`).
 """
 
 from __future__ import annotations
@@ -214,8 +215,8 @@ class AllocatorGNN(nn.Module):
 class LocalGraph:
     """One instance's graph as every agent of a round holds it after the state exchange, for the
     per-node computations of decentralized execution: each robot computes its own node's layer-1
-    features, everyone computes the goal and dock nodes (their neighbours' features are known
-    once the robots' have been exchanged), and each robot scores its own row."""
+    features; once the robots' have been exchanged, everyone computes the goal and dock nodes, the
+    second layer and the scores."""
 
     def __init__(self, net: AllocatorGNN, encoded: Encoded) -> None:
         self.net, self.enc = net, encoded
@@ -240,17 +241,16 @@ class LocalGraph:
         return self._layer(0, self.x0, [i])[0].numpy()
 
     @torch.no_grad()
-    def robot_scores(self, i: int, robots_h1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Robot i's robot-goal (M,) and goal-dock (M, D) scores, from every robot's exchanged
-        layer-1 features (N, 128): its contribution to the second exchange."""
-        n = self.n
+    def scores(self, robots_h1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every robot's robot-goal (N, M) and goal-dock (N, M, D) scores from every robot's exchanged
+        layer-1 features (N, 128): the second graph layer and the heads, for the whole team."""
+        n, m = self.n, self.m
         h1 = torch.cat([torch.as_tensor(robots_h1, dtype=torch.float32), self._layer(0, self.x0, slice(n, None))])
-        others = self._layer(1, h1, slice(n, None))
-        mine = self._layer(1, h1, [i])
-        rg = torch.as_tensor(self.enc.rg[i][None, None], dtype=torch.float32)
-        gd = torch.as_tensor(self.enc.gd[i][None, None], dtype=torch.float32)
-        s_rg, s_gd = self.net.pair_scores(mine[None], others[None, :self.m], others[None, self.m:], rg, gd)
-        return s_rg[0, 0].numpy(), s_gd[0, 0].numpy()
+        h2 = self._layer(1, h1, slice(None))[None]
+        rg = torch.as_tensor(self.enc.rg[None], dtype=torch.float32)
+        gd = torch.as_tensor(self.enc.gd[None], dtype=torch.float32)
+        s_rg, s_gd = self.net.pair_scores(h2[:, :n], h2[:, n:n + m], h2[:, n + m:], rg, gd)
+        return s_rg[0].numpy(), s_gd[0].numpy()
 
 
 def decide(costs: Costs, n_goals: int, s_rg: np.ndarray, s_gd: np.ndarray) -> Plan:

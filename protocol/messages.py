@@ -16,6 +16,7 @@ import math
 import struct
 from dataclasses import dataclass, field
 from functools import cache
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar, get_type_hints
 
 import msgpack
@@ -281,17 +282,18 @@ def encode(msg: Message) -> bytes:
 
 # ---------------------------------------------------------------- decoding
 
-def _check_number(name: str, value: Any, kind: type, meta: dict[str, Any]) -> Any:
+#: A compiled check of one field: (name for the error, value off the wire) -> the value to keep.
+Check = Callable[[str, Any], Any]
+
+
+def _check_number(name: str, value: Any, kind: type, lo: float | None, hi: float | None) -> Any:
+    if isinstance(value, bool) or not isinstance(value, (int, float) if kind is float else int):
+        raise DecodeError(f"{name}: expected {'a number' if kind is float else 'an integer'}, "
+                          f"got {type(value).__name__}")
     if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise DecodeError(f"{name}: expected a number, got {type(value).__name__}")
         value = float(value)
         if not math.isfinite(value):
             raise DecodeError(f"{name}: not finite ({value})")
-    elif kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise DecodeError(f"{name}: expected an integer, got {type(value).__name__}")
-    lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None and value < lo or hi is not None and value > hi:
         raise DecodeError(f"{name}: {value} outside [{lo}, {hi}]")
     return value
@@ -302,60 +304,90 @@ def _check_len(name: str, n: int, meta: dict[str, Any]) -> None:
         raise DecodeError(f"{name}: length {n} outside [{meta.get('min_len', 0)}, {meta.get('max_len', MAX_ARRAY)}]")
 
 
-def _check_value(name: str, value: Any, hint: Any, meta: dict[str, Any]) -> Any:
-    if hint in (int, float):
-        return _check_number(name, value, hint, meta)
+def _of_type(kind: type, what: str) -> Check:
+    def check(name: str, value: Any) -> Any:
+        if not isinstance(value, kind):
+            raise DecodeError(f"{name}: expected {what}, got {type(value).__name__}")
+        return value
+    return check
+
+
+def _checker(hint: Any, meta: dict[str, Any]) -> Check:
+    """The check of a field of type `hint` with limits `meta`, built once per message class: decoding
+    runs on every message a process receives, so nothing of the schema is looked up per value."""
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if hint is int or hint is float:
+        return lambda name, value: _check_number(name, value, hint, lo, hi)
     if hint is bool:
-        if not isinstance(value, bool):
-            raise DecodeError(f"{name}: expected a bool, got {type(value).__name__}")
-        return value
+        return _of_type(bool, "a bool")
     if hint is bytes:
-        if not isinstance(value, bytes):
-            raise DecodeError(f"{name}: expected bytes, got {type(value).__name__}")
-        _check_len(name, len(value), meta)
-        return value
+        is_bytes = _of_type(bytes, "bytes")
+
+        def check_bytes(name: str, value: Any) -> bytes:
+            _check_len(name, len(is_bytes(name, value)), meta)
+            return value
+        return check_bytes
     if hint is str:
-        if not isinstance(value, str):
-            raise DecodeError(f"{name}: expected a string, got {type(value).__name__}")
-        if len(value) > meta.get("max_len", MAX_STR):
-            raise DecodeError(f"{name}: string of {len(value)} characters is too long")
-        if "choices" in meta and value not in meta["choices"]:
-            raise DecodeError(f"{name}: {value!r} is not one of {meta['choices']}")
-        return value
+        is_str = _of_type(str, "a string")
+
+        def check_str(name: str, value: Any) -> str:
+            if len(is_str(name, value)) > meta.get("max_len", MAX_STR):
+                raise DecodeError(f"{name}: string of {len(value)} characters is too long")
+            if "choices" in meta and value not in meta["choices"]:
+                raise DecodeError(f"{name}: {value!r} is not one of {meta['choices']}")
+            return value
+        return check_str
     if getattr(hint, "__origin__", None) is tuple:
-        item = hint.__args__[0]
-        if item is float:
+        return _tuple_checker(hint.__args__[0], meta)
+    if dataclasses.is_dataclass(hint):
+        return lambda name, value: _build(name, hint, value)
+    raise TypeError(f"unsupported field type {hint!r}")  # a schema bug, not bad input
+
+
+def _tuple_checker(item: Any, meta: dict[str, Any]) -> Check:
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if item is float:
+        def check_floats(name: str, value: Any) -> tuple[float, ...]:
             if not isinstance(value, bytes) or len(value) % 4:
                 raise DecodeError(f"{name}: expected packed float32 bytes")
             _check_len(name, len(value) // 4, meta)
             arr = np.frombuffer(value, dtype="<f4")
             if not np.isfinite(arr).all():
                 raise DecodeError(f"{name}: holds values that are not finite")
-            lo, hi = meta.get("lo"), meta.get("hi")
             if arr.size and (lo is not None and arr.min() < lo or hi is not None and arr.max() > hi):
                 raise DecodeError(f"{name}: values outside [{lo}, {hi}]")
             return tuple(arr.tolist())
+        return check_floats
+    each = _checker(item, meta)
+
+    def check_items(name: str, value: Any) -> tuple[Any, ...]:
         if not isinstance(value, list):
             raise DecodeError(f"{name}: expected a list, got {type(value).__name__}")
         _check_len(name, len(value), meta)
-        return tuple(_check_value(f"{name}[{i}]", v, item, meta) for i, v in enumerate(value))
-    if dataclasses.is_dataclass(hint):
-        return _build(name, hint, value)
-    raise TypeError(f"unsupported field type {hint!r}")  # a schema bug, not bad input
+        if item is int and all(type(v) is int for v in value) and (   # the common case, in one pass
+                not value or (lo is None or min(value) >= lo) and (hi is None or max(value) <= hi)):
+            return tuple(value)
+        return tuple(each(f"{name}[{i}]", v) for i, v in enumerate(value))
+    return check_items
+
+
+@cache
+def _schema(cls: type) -> tuple[frozenset[str], tuple[tuple[str, Check], ...]]:
+    """`cls`'s field names, and each field's compiled check."""
+    hints = _hints(cls)
+    fields = dataclasses.fields(cls)
+    return frozenset(f.name for f in fields), tuple((f.name, _checker(hints[f.name], f.metadata)) for f in fields)
 
 
 def _build(name: str, cls: type, body: Any, skip: tuple[str, ...] = ()) -> Any:
     if not isinstance(body, dict):
         raise DecodeError(f"{name}: expected a map, got {type(body).__name__}")
-    fields = dataclasses.fields(cls)
-    expected = {f.name for f in fields}
-    got = set(body) - set(skip)
+    expected, checks = _schema(cls)
+    got = body.keys() - set(skip)
     if got != expected:
         missing, unknown = sorted(expected - got), sorted(map(str, got - expected))
         raise DecodeError(f"{name}: missing fields {missing}, unknown fields {unknown}")
-    hints = _hints(cls)
-    return cls(**{f.name: _check_value(f"{name}.{f.name}", body[f.name], hints[f.name], f.metadata)
-                  for f in fields})
+    return cls(**{field_name: check(f"{name}.{field_name}", body[field_name]) for field_name, check in checks})
 
 
 def decode(data: bytes, expected: type[M] | None = None) -> M:

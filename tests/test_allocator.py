@@ -13,7 +13,7 @@ from allocator.auction import AuctionAllocator, Claim, bid_step, run_auction, va
 from allocator.baselines import OptimalAllocator, brute_force, milp_optimum, options
 from allocator.budget import CUTOFF_SOC, PACK_WH, budget_wh, usable_wh
 from allocator.energy import energy_model
-from allocator.gnn import AllocatorGNN, GNNAllocator, batch, degree, encode, with_virtual_goals
+from allocator.gnn import AllocatorGNN, GNNAllocator, LocalGraph, batch, degree, encode, with_virtual_goals
 from allocator.methods import METHODS, make_allocator
 from allocator.problem import Costs, Instance, Plan, random_instance
 from dream.cli import main as dream
@@ -143,6 +143,19 @@ def test_node_layer_reproduces_the_full_forward_pass() -> None:
                                              graph.gd[:, i:i + 1])
             assert torch.allclose(row_rg[0, 0], s_rg[0, i], atol=1e-5)
             assert torch.allclose(row_gd[0, 0], s_gd[0, i], atol=1e-5)
+
+
+def test_what_each_agent_computes_from_the_exchanged_features_is_the_full_forward_pass() -> None:
+    """The robots' layer-1 features (each robot's own, exchanged) -> every score of the team, as in a round."""
+    net = GNNAllocator().net
+    inst = with_virtual_goals(random_instance(5, 5, 3))   # fewer goals than robots: virtual ones too
+    encoded = encode(inst, FITTED, Costs.of(inst, FITTED))
+    local = LocalGraph(net, encoded)
+    s_rg, s_gd = local.scores(np.array([local.robot_layer1(i) for i in range(inst.n_robots)]))
+    with torch.no_grad():
+        full_rg, full_gd = net(batch([encoded]))
+    assert s_rg.shape == full_rg.shape[1:] and s_gd.shape == full_gd.shape[1:]
+    assert np.allclose(s_rg, full_rg[0].numpy(), atol=1e-4) and np.allclose(s_gd, full_gd[0].numpy(), atol=1e-4)
 
 
 def test_shipped_gnn_is_close_to_the_optimum() -> None:
