@@ -284,11 +284,14 @@ class Agent:
         """Step on a tick whose scan and odometry are both in, unless this is the mission's first
         tick and the first plan is still being agreed: a lockstep world then waits (at most its
         lockstep timeout), so the first round has the machine to itself instead of sharing it with
-        every agent's control loop and battery."""
+        every agent's control loop and battery. Agreed is not enough: until every robot of the plan
+        follows it, a peer may still be settling, and this agent's first step would take the cores
+        from it (10 robots: the slowest agent's round took 30-60 ms longer). The world cannot go
+        on before that peer's answer anyway."""
         scan, odom = self.scan, self.odom
         if not (scan and odom and scan.tick == odom.tick and scan.tick > self.answered):
             return
-        if scan.tick == 0 and self.allocation is not None and self.allocation.plan is None:
+        if scan.tick == 0 and self.allocation is not None and not self.allocation.team_follows:
             if self.explore:   # the first plan needs the first map; otherwise it waits its turn in `step`
                 self.update_map(scan, odom)
             self.first_tick_at = self.first_tick_at or time.monotonic()

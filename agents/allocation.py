@@ -70,6 +70,7 @@ class Allocation:
         self.retired: set[int] = set()
         self.reached: set[int] = set()
         self.dropped: set[int] = set()
+        self.following: set[int] = set()       # robots whose task state shows they follow a plan
         self.suspects: dict[int, float] = {}   # robot -> until when it is left out
         self.suspect_for = 4 * timeout
         self.plan: Assignment | None = None
@@ -94,6 +95,8 @@ class Allocation:
     def on_task(self, msg: TaskState) -> None:
         self.reached.update(msg.goals_reached)
         self.dropped.update(msg.goals_dropped)
+        if msg.phase != "waiting":
+            self.following.add(msg.robot)
         if msg.phase == "stopped":
             self.retired.add(msg.robot)
 
@@ -172,6 +175,12 @@ class Allocation:
                                 "started_at": rnd.started, "agreed_at": rnd.agreed_at,
                                 "assignment": {str(r): list(a) for r, a in rnd.agreed.items()}})
         return msg, fresh
+
+    @property
+    def team_follows(self) -> bool:
+        """Every robot of the agreed plan follows it (its task state has said so): the round is over
+        for all of them, not only for this agent."""
+        return self.plan is not None and set(self.plan) <= self.following | {self.robot}
 
     @property
     def busy(self) -> bool:

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from agents.allocation import Allocation
 from allocator.consensus import MAX_ATTEMPTS, Consensus, Mission, Problem, View, f32, make_method
 from allocator.energy import fitted_model, paper_model
 from allocator.methods import make_allocator
@@ -17,7 +18,7 @@ from allocator.problem import Costs
 from conftest import spawn
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import ProcessReport, encode
+from protocol.messages import ProcessReport, TaskState, encode
 from protocol.session import open_session
 from world.scenario import generate
 
@@ -138,6 +139,30 @@ def test_a_silent_member_is_reported_missing_after_the_timeout() -> None:
                 peers[1 - k].receive(msg, now)
         assert not c.missing(now)
     assert peers[0].missing(0.6) == {2} and peers[0].agreed is None
+
+
+def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None:
+    """An agent that has agreed holds its first tick until its peers' task states show that they
+    follow the plan too: until then a peer may still be settling the round."""
+    spec = generate(3, 2)
+    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
+    for a in allocations.values():
+        a.live = {0, 1, 2}
+    for _ in range(100):
+        for k, a in allocations.items():
+            start = spec.starts[k]
+            msg, _ = a.poll((start.x, start.y, start.yaw, 1.0))
+            for other in (allocations[j] for j in allocations if j != k and msg is not None):
+                other.on_message(msg)
+        if all(a.plan is not None for a in allocations.values()):
+            break
+    first = allocations[0]
+    assert first.plan is not None and not first.team_follows
+    first.on_task(TaskState(robot=1, phase="to_goal"))
+    first.on_task(TaskState(robot=2, phase="waiting"))   # robot 2 has not agreed yet
+    assert not first.team_follows
+    first.on_task(TaskState(robot=2, phase="to_home"))
+    assert first.team_follows
 
 
 def test_five_agent_processes_settle_an_assignment_over_zenoh(tmp_path, hub, endpoint) -> None:
