@@ -60,6 +60,22 @@ def check_log(path: Path, keys: Keys, robots: int, expected: int) -> None:
         decode(message.data)  # the exact wire bytes: they decode
 
 
+def check_first_tick_waits_for_the_plan(path: Path, keys: Keys, robots: int) -> None:
+    """The world publishes tick 0 only once every robot follows the first plan (publish times: one clock)."""
+    following: dict[int, int] = {}
+    with path.open("rb") as f:
+        topics = [keys.clock] + [keys.robot(k, "task") for k in range(robots)]
+        for _, channel, message in make_reader(f).iter_messages(topics=topics):
+            if channel.topic == keys.clock:
+                assert len(following) == robots, f"tick 0 before robots {set(range(robots)) - set(following)} had a plan"
+                assert max(following.values()) < message.publish_time
+                return
+            msg = decode(message.data)
+            if msg.phase != "waiting":
+                following.setdefault(msg.robot, message.publish_time)
+    raise AssertionError("no clock tick in the log")
+
+
 @pytest.mark.parametrize("seed", [0, 17])
 def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int) -> None:
     summary = dream_run(tmp_path, "--robots", "3", "--seed", str(seed))
@@ -67,6 +83,7 @@ def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int) -> None:
     assert summary["clock"] == "lockstep"
     assert summary["world"]["lockstep_timeouts"] <= 2  # agents answered (a loaded CI machine may miss one)
     check_log(Path(summary["mcap"]), Keys(summary["run"]), 3, summary["messages_published"])
+    check_first_tick_waits_for_the_plan(Path(summary["mcap"]), Keys(summary["run"]), 3)
 
 
 def test_printed_commands_start_a_working_fleet(tmp_path: Path, endpoint: str) -> None:

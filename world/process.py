@@ -5,6 +5,11 @@ latest command. In `lockstep` it waits for every live agent's answer to the tick
 that a dead or slow agent cannot stall the others); in `realtime` it ticks on the wall clock at 10 Hz
 and counts the ticks it could not finish in time.
 
+Tick 0 waits for the fleet to be up and, in a goals mission, for the agents' first allocation round:
+until every agent's task state has left "waiting" (at most `PLAN_WAIT_S`). The round then has the
+cores to itself; with the first tick's lidar, logging and every agent's first step beside it, the
+slowest of ten agents took about 30 ms longer. (Exploring, the first plan needs the first scans.)
+
 As a simulator it can also break a sensor on request (`ctl/world`, for fault-injection tests): a
 robot's lidar then reads NaN, infinity or zero everywhere for a number of ticks.
 """
@@ -24,7 +29,7 @@ from dream.runtime import stop_event
 from dream.stats import percentiles
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import ClockTick, LidarScan, MissionSpec, Odometry, VelocityCommand, encode
+from protocol.messages import ClockTick, LidarScan, MissionSpec, Odometry, TaskState, VelocityCommand, encode
 from protocol.session import add_arguments, open_session, options_from_args
 from world.core import World
 from world.scenario import DOCKS, FLEET, generate
@@ -32,6 +37,7 @@ from world.scenario import DOCKS, FLEET, generate
 log = logging.getLogger(__name__)
 STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
 LIDAR_FAULTS = {"nan": float("nan"), "inf": float("inf"), "zeros": 0.0}
+PLAN_WAIT_S = 1.0      # at most this long (wall time) for the first plan before tick 0
 
 
 class WorldNode:
@@ -45,6 +51,7 @@ class WorldNode:
         self._received_at: dict[int, float] = {}
         self.live: set[int] = set()
         self.logger_live = False
+        self.phases: dict[int, str] = {}      # each agent's latest task phase
         self.late_ticks = 0
         self.timeouts = 0
         self.tick_ms: list[float] = []
@@ -68,6 +75,11 @@ class WorldNode:
             (self.live.add if alive else self.live.discard)(k)
             self._cond.notify_all()
         log.info("agent %d %s", k, "joined" if alive else "is gone")
+
+    def on_task(self, msg: TaskState) -> None:
+        with self._cond:
+            self.phases[msg.robot] = msg.phase
+            self._cond.notify_all()
 
     def on_logger(self, k: int, alive: bool) -> None:
         with self._cond:
@@ -104,6 +116,17 @@ class WorldNode:
                 self._cond.wait(0.1)
         log.warning("starting with agents %s of %d%s", sorted(self.live), self.n,
                     "" if self.logger_live or not expect_logger else ", without the logger")
+
+    def wait_for_plans(self, stop: threading.Event, timeout: float = PLAN_WAIT_S) -> None:
+        """Hold tick 0 until no live agent is still waiting for its first plan (see the module's docstring)."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while not stop.is_set() and time.monotonic() < deadline:
+                if all(self.phases.get(k, "waiting") != "waiting" for k in self.live):
+                    return
+                self._cond.wait(0.05)
+        log.warning("starting while agents %s still wait for a plan",
+                    sorted(k for k in self.live if self.phases.get(k, "waiting") == "waiting"))
 
     def publish_tick(self) -> None:
         w, t, stamp = self.world, self.world.tick, self.world.sim_time
@@ -204,6 +227,7 @@ def main(args: argparse.Namespace) -> int:
         queryable = session.declare_queryable(keys.mission, node.on_query)
         ctl = session.declare_queryable(keys.ctl("world"), node.on_ctl)
         bus.subscribe(keys.robots("cmd_vel"), VelocityCommand, node.on_command)
+        bus.subscribe(keys.robots("task"), TaskState, node.on_task)
         bus.watch_alive("agent", node.on_agent)
         bus.watch_alive("logger", node.on_logger)
         for key in [keys.clock, keys.mission, *(keys.odom(k) for k in range(args.robots)),
@@ -211,6 +235,8 @@ def main(args: argparse.Namespace) -> int:
             bus.declare(key, reliable=key == keys.mission)
         bus.declare_alive("world")
         node.wait_for_fleet(args.expect_logger, args.startup_timeout, stop)
+        if args.mission != "explore":
+            node.wait_for_plans(stop)
         bus.publish(keys.mission, spec)
         log.info("mission seed %d: %d robots, %d obstacles, clock %s", spec.seed, len(spec.starts),
                  len(spec.obstacles), args.clock)
