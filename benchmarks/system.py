@@ -160,8 +160,8 @@ def allocation_markdown(r: dict) -> str:
     lines = ["## Decentralized allocation: time to an agreed assignment", "",
              f"Command: `{r['command']}`  ", f"Machine: {r['machine']}  ",
              "Each agent's wall time from starting the first round (when the whole team is up) to the "
-             "agreed assignment; median [min-max] over runs. Each agent holds back its answer to the world's "
-             "tick 0 until then (at most 0.4 s), so the round has the machine to itself; every agent of the "
+             "agreed assignment; median [min-max] over runs. The world holds tick 0 until every agent follows the "
+             "first plan (at most 1 s), so the round has the machine to itself; every agent of the "
              "run is one process on the same cores, and each of a round's stages waits for the last of them.",
              "*Alone*: the same round on the same layout with only the members running (one process each, "
              "a real Zenoh peer, the agent's `Allocation`; no world, logger or batteries: "
