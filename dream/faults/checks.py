@@ -115,7 +115,7 @@ def garbage(record: dict) -> dict:
     explore = s.get("mission") == "explore"
     expected = {f"agent/{k}": on("scan", str(k)) + (on("odom") + on("map") if explore else on("odom", str(k)))
                 + on("task") + alloc for k in range(s["robots"])}
-    expected["world"] = on("cmd_vel")
+    expected["world"] = on("cmd_vel") + on("task")   # the task states: tick 0 waits for the first plan
     rejected = log["rejected"]
     v["sent"] = sum(sent.values())
     v["rejected"] = {p: {"expected": n, "counted": rejected.get(p)} for p, n in expected.items()}
