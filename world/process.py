@@ -7,8 +7,9 @@ and counts the ticks it could not finish in time.
 
 Tick 0 waits for the fleet to be up and, in a goals mission, for the agents' first allocation round:
 until every agent's task state has left "waiting" (at most `PLAN_WAIT_S`). The round then has the
-cores to itself; with the first tick's lidar, logging and every agent's first step beside it, the
-slowest of ten agents took about 30 ms longer. (Exploring, the first plan needs the first scans.)
+cores to itself; with the first tick's lidar, its logging and every agent's reading of it beside it,
+the slowest of ten agents took about 10 ms longer (back-to-back runs). (Exploring, the first plan
+needs the first scans.)
 
 As a simulator it can also break a sensor on request (`ctl/world`, for fault-injection tests): a
 robot's lidar then reads NaN, infinity or zero everywhere for a number of ticks.
