@@ -287,8 +287,7 @@ class Agent:
         every agent's control loop and battery. Agreed is not enough: until every robot of the plan
         follows it, a peer may still be settling, and this agent's first step would take the cores
         from it (10 robots: the slowest agent's round took about 30 ms longer, median of 5 back-to-back
-        runs). The world cannot go
-        on before that peer's answer anyway."""
+        runs). The world cannot go on before that peer's answer anyway."""
         scan, odom = self.scan, self.odom
         if not (scan and odom and scan.tick == odom.tick and scan.tick > self.answered):
             return
