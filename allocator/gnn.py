@@ -221,7 +221,7 @@ class LocalGraph:
     def __init__(self, net: AllocatorGNN, encoded: Encoded) -> None:
         self.net, self.enc = net, encoded
         n, m, d = encoded.journey.shape
-        self.n, self.m, self.d = n, m, d
+        self.n, self.m = n, m
         src, dst = template_edges(n, m, d)
         w = np.zeros((n + m + d,) * 2)
         w[src, dst] = w[dst, src] = encoded.weights

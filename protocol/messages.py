@@ -14,9 +14,9 @@ from __future__ import annotations
 import dataclasses
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cache
-from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar, get_type_hints
 
 import msgpack

@@ -52,7 +52,7 @@ class WorldNode:
         self._received_at: dict[int, float] = {}
         self.live: set[int] = set()
         self.logger_live = False
-        self.phases: dict[int, str] = {}      # each agent's latest task phase
+        self.following: set[int] = set()      # agents whose task state has left "waiting": they have a plan
         self.late_ticks = 0
         self.timeouts = 0
         self.tick_ms: list[float] = []
@@ -78,9 +78,10 @@ class WorldNode:
         log.info("agent %d %s", k, "joined" if alive else "is gone")
 
     def on_task(self, msg: TaskState) -> None:
-        with self._cond:
-            self.phases[msg.robot] = msg.phase
-            self._cond.notify_all()
+        if msg.phase != "waiting":
+            with self._cond:
+                self.following.add(msg.robot)
+                self._cond.notify_all()
 
     def on_logger(self, k: int, alive: bool) -> None:
         with self._cond:
@@ -123,11 +124,10 @@ class WorldNode:
         deadline = time.monotonic() + timeout
         with self._cond:
             while not stop.is_set() and time.monotonic() < deadline:
-                if all(self.phases.get(k, "waiting") != "waiting" for k in self.live):
+                if self.live <= self.following:
                     return
                 self._cond.wait(0.05)
-        log.warning("starting while agents %s still wait for a plan",
-                    sorted(k for k in self.live if self.phases.get(k, "waiting") == "waiting"))
+        log.warning("starting while agents %s still wait for a plan", sorted(self.live - self.following))
 
     def publish_tick(self) -> None:
         w, t, stamp = self.world, self.world.tick, self.world.sim_time
