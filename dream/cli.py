@@ -35,6 +35,7 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
         "system": ("benchmarks.system", "latency, tick time, lockstep speed, real-time load, memory"),
         "battery": ("benchmarks.battery", "step cost of the DFN, SPMe and SPM battery models"),
         "energy": ("benchmarks.energy_fit", "fit the planning energy model to the batteries' draw, and test it"),
+        "energy-ceiling": ("benchmarks.energy_ceiling", "how well any plan made before driving predicts the drawn Wh"),
         "gaem": ("benchmarks.gaem", "the paper's table: allocation energy of random vs GNN (and more) in full missions"),
         "explore": ("benchmarks.explore", "exploration missions per seed: coverage and map IoU of the shared map"),
         "ablation": ("benchmarks.ablation", "RTD3 categorized vs uniform buffer vs TD3 800/600: learning curves, same budget"),

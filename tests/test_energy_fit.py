@@ -66,3 +66,46 @@ def test_analysis_scores_on_the_test_missions_and_splits_the_detours(tmp_path):
     assert model["diagnosis"]["flown_fit"]["r2"] == pytest.approx(1.0)
     assert "drove the plan" in (tmp_path / "b.md").read_text()
     assert len(json.loads((tmp_path / "j.json").read_text())["test"]) == 15
+
+
+def test_a_path_round_an_obstacle_is_the_shortest_way_round_and_a_clear_one_is_straight():
+    from dataclasses import replace
+
+    from benchmarks.energy_ceiling import RoundObstacles
+    from protocol.messages import Obstacle
+
+    spec = replace(generate(3, 1000), obstacles=(Obstacle(shape="cylinder", x=0.0, y=0.0, size_x=1.0, size_y=1.0),))
+    paths = RoundObstacles(spec, grow=0.3)
+    assert paths.length((-3.0, 2.0), (3.0, 2.0)) == pytest.approx(6.0)
+    # round a circle of radius 0.5 + 0.3 from 3 m either side: two tangents and the arc between them
+    r, d = 0.8, 3.0
+    exact = 2 * math.sqrt(d * d - r * r) + r * (math.pi - 2 * math.acos(r / d))
+    assert exact - 0.05 < paths.length((-d, 0.0), (d, 0.0)) < exact + 0.15
+
+
+def test_the_robust_fit_shrugs_off_one_long_detour_that_least_squares_follows():
+    from benchmarks.energy_ceiling import fit_huber, fit_l2
+
+    d = np.linspace(5, 15, 30)
+    w = 0.025 * d * (1 + 0.01 * np.sin(d))
+    w[-1] *= 1.6   # one journey that detoured
+    a = d[:, None]
+    assert fit_huber(a, w)[0] == pytest.approx(0.025, rel=0.01)
+    assert fit_l2(a, w)[0] > 0.026
+
+
+def test_cross_validation_holds_out_whole_missions_once_each():
+    from benchmarks.energy_ceiling import FOLDS, cross_validate, fit_l2
+
+    js = [Journey(s, k, 5.0 + k, 0.0, 0.02 * (5.0 + k), 0.0, 0.0) for s in range(10) for k in range(3)]
+    trained_on = []
+
+    def fitter(a: np.ndarray, w: np.ndarray) -> np.ndarray:
+        seeds, counts = np.unique(a[:, 1], return_counts=True)
+        assert (counts == 3).all()   # a mission is in a fold whole, never split
+        trained_on.append(set(seeds))
+        return fit_l2(a, w)
+
+    assert cross_validate(js, lambda j: [j.distance_m, j.seed], fitter)["r2"] == pytest.approx(1.0)
+    assert len(trained_on) == FOLDS
+    assert all(sum(s not in seen for seen in trained_on) == 1 for s in range(10))  # each held out once
