@@ -18,6 +18,7 @@ from pettingzoo.test import parallel_api_test
 from agents.observation import Observation
 from agents.policy_api import DEFAULT_WEIGHTS, load_actor, load_policy
 from agents.shield import SafetyShield
+from agents.turn_first import TurnFirst
 from agents.rtd3 import evaluate as rtd3_eval
 from agents.rtd3 import train
 from agents.rtd3.buffers import CategorizedReplayBuffer, ReplayBuffer, balanced_split, proportional_split
@@ -201,7 +202,9 @@ def test_policy_api_agrees_with_the_observation_code_path(tmp_path) -> None:
     torch.manual_seed(1)
     actor, _ = build("rtd3")
     torch.save({"arch": "rtd3", "state_dict": actor.state_dict()}, tmp_path / "a.pt")
-    bare, shielded = load_policy(tmp_path / "a.pt", shield=False), load_policy(tmp_path / "a.pt")
+    bare = load_policy(tmp_path / "a.pt", shield=False, turn_first=False)
+    shielded = load_policy(tmp_path / "a.pt", turn_first=False)
+    driven, align = load_policy(tmp_path / "a.pt"), TurnFirst()   # as the agents drive: turn first, shield
     actor.eval()
     rng = np.random.default_rng(0)
     for _ in range(5):
@@ -211,6 +214,7 @@ def test_policy_api_agrees_with_the_observation_code_path(tmp_path) -> None:
         expected = to_command(actor(torch.from_numpy(obs.vector())[None])[0].detach().numpy())
         assert np.allclose(bare(ranges, d, a, v, w), expected, atol=1e-6)
         assert np.allclose(shielded(ranges, d, a, v, w), SafetyShield().filter(obs, *expected), atol=1e-6)
+        assert np.allclose(driven(ranges, d, a, v, w), SafetyShield().filter(obs, *align(obs, expected)), atol=1e-6)
         v_cmd, w_cmd = shielded(ranges, d, a, v, w)
         assert 0.0 <= v_cmd <= 0.5 and -1.0 <= w_cmd <= 1.0
 

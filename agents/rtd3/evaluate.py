@@ -31,11 +31,12 @@ Controller = Callable[[np.ndarray], np.ndarray]
 Factory = Callable[[Callable[[], Observation]], Controller]
 
 
-def actor_controller(actor: torch.nn.Module, shield: bool = False) -> Factory:
-    """A deterministic controller from an actor network (in eval mode: no dropout); with `shield`, its
-    commands pass the safety shield as they do in the agents."""
+def actor_controller(actor: torch.nn.Module, shield: bool = False, turn_first: bool = False) -> Factory:
+    """A deterministic controller from an actor network (in eval mode: no dropout); with `turn_first`
+    and `shield`, it turns to a target well off its heading first and its commands pass the safety
+    shield, as in the agents."""
     def make(raw: Callable[[], Observation]) -> Controller:
-        command = observation_policy(actor, shield)
+        command = observation_policy(actor, shield, turn_first)
         return lambda obs: from_command(*command(raw()))
     return make
 
@@ -121,6 +122,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shield", action=argparse.BooleanOptionalAction, default=True,
                         help="rtd3: pass the actor's commands through the safety shield (agents.shield), as "
                              "the agents do; --no-shield evaluates the bare actor")
+    parser.add_argument("--turn-first", action=argparse.BooleanOptionalAction, default=True,
+                        help="rtd3: turn on the spot to a goal more than 1 rad off the heading before the "
+                             "actor drives (agents.turn_first), as the agents do")
     parser.add_argument("--robots", type=int, default=1,
                         help="robots per arena; more than 1 runs the policy on each in the ParallelEnv, "
                              "where the others are moving obstacles (rates are per robot-episode)")
@@ -138,7 +142,7 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit("--episodes and --robots must be >= 1 and --seed >= 0")
     if args.policy == "rtd3":
         actor = load_actor(args.weights)
-        make = actor_controller(actor, args.shield)
+        make = actor_controller(actor, args.shield, args.turn_first)
         counts = parameter_counts("rtd3" if isinstance(actor, Actor) else "td3")
     else:
         make = reactive_controller()
@@ -146,7 +150,8 @@ def main(args: argparse.Namespace) -> int:
     env = NavEnv(level, collision=args.collision) if args.robots == 1 else MultiNavEnv(args.robots, level)
     try:
         rates = evaluate(env, make, eval_seeds(args.seed, args.episodes, args.split))
-        result = {"policy": args.policy, "shield": args.policy == "rtd3" and args.shield, "seed": args.seed,
+        result = {"policy": args.policy, "shield": args.policy == "rtd3" and args.shield,
+                  "turn_first": args.policy == "rtd3" and args.turn_first, "seed": args.seed,
                   "split": args.split, "robots": args.robots, "arenas": args.episodes, "level": vars(level),
                   **rates, **counts}
     finally:

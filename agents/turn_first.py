@@ -1,0 +1,62 @@
+"""Turn on the spot toward a target well off the heading, then let the policy drive.
+
+The RTD3 actor never turns in place. With its next target behind it (at the start of a journey, or
+after a goal, where the next one often lies the other way) it drives an arc at full speed, and in a
+fleet arena the arc can swing it round the far side of an obstacle: 16.2 m driven for a 13.7 m
+journey in one layout (`tests/test_turn_first.py`). After swerving round a teammate it often keeps
+going the way it was pushed. Nobody planned those metres: the planner prices a journey as
+turn-then-drive legs (`allocator.energy`), and the drawn Wh followed the policy's arcs rather than
+the plan (docs/battery.md). A differential-drive robot can turn where it stands. So a target more
+than `start` radians off the heading is turned to at full rate, until it lies within `stop`:
+
+- at the start of each leg (a new target), and within `near` metres of the target (layouts keep
+  0.75 m free round every goal and home; an exploration target may lie nearer an obstacle);
+- mid-leg once per leg, and only after the policy has driven `rest` ticks on its own. Going round
+  an obstacle can take the policy well off the bearing, and turning it back there fights its
+  detour: turned back whenever 1 rad off, robots timed out 5 of 200 evaluation arenas instead of 1;
+  with a rest of 3 s but no limit per leg, 3 and 19 of 400 robot-episodes among four robots
+  instead of 1 and 7 (docs/policy.md, "Turning first").
+
+The command still passes the safety shield after this, which vetoes a turn that would sweep a
+corner into something.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from agents.observation import Observation
+from world.robot import OMEGA_MAX
+
+
+@dataclass
+class TurnFirst:
+    """`command(obs, policy_command) -> command`, one per robot (it keeps state)."""
+
+    start: float = 1.0        # rad: a target further off the heading is turned to first (57°)
+    stop: float = 0.3         # rad: ...until it lies within this; the gap keeps it from chattering
+    near: float = 0.75        # m: this close to the target, turn to it whenever it is off by `start`
+    rest: int = 30            # ticks the policy drives undisturbed after each turn, mid-leg
+    mid_leg: int = 1          # turns mid-leg (beyond `near`) at most, per leg
+    new_target: float = 0.5   # m: a target further than the last one by this much is a new leg
+    turning: bool = False
+    leg_start: bool = True    # no metre of this leg driven yet
+    since_turn: int = 0       # ticks since the last turn ended
+    mid_leg_left: int = 1     # mid-leg turns this leg may still make
+    _last: float = math.inf
+
+    def __call__(self, obs: Observation, command: tuple[float, float]) -> tuple[float, float]:
+        if obs.goal_distance > self._last + self.new_target:
+            self.leg_start, self.mid_leg_left = True, self.mid_leg
+        self._last = obs.goal_distance
+        if not self.turning and abs(obs.goal_angle) > self.start:
+            if self.leg_start or obs.goal_distance < self.near:
+                self.turning = True
+            elif self.since_turn >= self.rest and self.mid_leg_left > 0:
+                self.turning, self.mid_leg_left = True, self.mid_leg_left - 1
+        elif abs(obs.goal_angle) < self.stop:
+            self.turning = False
+        self.leg_start = self.leg_start and self.turning
+        self.since_turn = 0 if self.turning else self.since_turn + 1
+        return (0.0, math.copysign(OMEGA_MAX, obs.goal_angle)) if self.turning else command

@@ -1,0 +1,81 @@
+"""Turning to a target well off the heading before the policy drives: its rule, and what it saves in a
+real PyBullet arena with the shipped actor."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from agents.observation import Observation
+from agents.policy_api import load_policy
+from agents.turn_first import TurnFirst
+from protocol.messages import Pose2D
+from world.core import World
+from world.robot import LIDAR_RAYS, OMEGA_MAX, wrap_angle
+from world.scenario import generate
+
+POLICY = (0.4, 0.2)   # what a policy asked for
+
+
+def seen(goal_distance: float, goal_angle: float) -> Observation:
+    return Observation.from_raw(np.full(LIDAR_RAYS, 2.0), goal_distance, goal_angle, 0.3, 0.0)
+
+
+def test_a_new_target_behind_is_turned_to_in_place_then_the_policy_drives() -> None:
+    align = TurnFirst()
+    assert align(seen(5.0, 2.5), POLICY) == (0.0, OMEGA_MAX)     # a target behind, to the left: turn left
+    assert align(seen(5.0, 0.5), POLICY) == (0.0, OMEGA_MAX)     # still turning until within 0.3 rad
+    assert align(seen(5.0, 0.2), POLICY) == POLICY               # then the policy drives
+    assert align(seen(6.0, -1.5), POLICY) == (0.0, -OMEGA_MAX)   # a new target, to the right: turn right
+
+
+def test_mid_leg_the_target_is_turned_to_once_per_leg_after_the_policy_drove_a_while() -> None:
+    align = TurnFirst()
+    assert align(seen(5.0, 0.2), POLICY) == POLICY
+    for _ in range(align.rest - 1):
+        assert align(seen(4.5, 1.5), POLICY) == POLICY           # off the bearing: its detour, for now
+    assert align(seen(4.5, 1.5), POLICY) == (0.0, OMEGA_MAX)     # then it is turned to the target
+    assert align(seen(4.5, 0.2), POLICY) == POLICY
+    for _ in range(3 * align.rest):
+        assert align(seen(4.4, 1.5), POLICY) == POLICY           # once per leg: then the policy's detour
+    assert align(seen(0.6, 1.5), POLICY) == (0.0, OMEGA_MAX)     # near the target: turn to it at once
+    assert align(seen(0.6, 0.2), POLICY) == POLICY
+    assert align(seen(6.0, 0.2), POLICY) == POLICY               # a new leg: one mid-leg turn again
+    for _ in range(align.rest):
+        align(seen(5.5, 0.2), POLICY)
+    assert align(seen(5.5, 1.5), POLICY) == (0.0, OMEGA_MAX)
+
+
+def journey(seed: int, k: int, turn_first: bool, ticks: int = 900) -> tuple[float, int]:
+    """Metres driven and ticks taken by the shipped actor (behind its shield), alone in fleet layout
+    `seed`, on robot k's journey start -> goal k -> home k."""
+    layout = generate(3, seed)
+    spec = replace(layout, starts=(layout.starts[k],))
+    stops = [(layout.goals[k].x, layout.goals[k].y), (layout.homes[k].x, layout.homes[k].y)]
+    act = load_policy(turn_first=turn_first)
+    with World(spec) as world:
+        for tick in range(ticks):
+            r = world.robots[0]
+            if math.hypot(stops[0][0] - r.x, stops[0][1] - r.y) < spec.goal_radius:
+                stops.pop(0)
+                if not stops:
+                    assert r.collisions == 0
+                    return r.distance, tick
+            x, y = stops[0]
+            angle = wrap_angle(math.atan2(y - r.y, x - r.x) - r.yaw)
+            world.step({0: act(world.scans([0])[0], math.hypot(x - r.x, y - r.y), angle, r.v, r.omega)})
+    raise AssertionError(f"robot {k} of layout {seed} did not get home in {ticks} ticks")
+
+
+def test_turning_first_drives_the_planned_legs_where_the_actor_alone_arcs_round() -> None:
+    # layout 2008, robot 0: its goal lies 1.9 rad off its heading; the actor alone swings out north
+    # round a box (16.2 m), turning first it drives the legs (13.7 m planned, to 0.3 m of each stop)
+    layout = generate(3, 2008)
+    s, g, h = layout.starts[0], layout.goals[0], layout.homes[0]
+    planned = math.hypot(g.x - s.x, g.y - s.y) + math.hypot(h.x - g.x, h.y - g.y)
+    first, first_ticks = journey(2008, 0, turn_first=True)
+    arc, arc_ticks = journey(2008, 0, turn_first=False)
+    assert first < planned
+    assert arc > first + 1.5 and arc_ticks > first_ticks   # the test can fail
