@@ -39,7 +39,7 @@ from mapping.truth import truth
 from protocol.messages import MissionSpec
 from world.scenario import generate, obstacle_radius
 
-DATA = Path("benchmarks/results/energy-journeys-rtd3-shield.json")
+DATA = Path("benchmarks/results/energy-journeys-rtd3-turn-first.json")
 PLAN_CELL = 0.1          # m; the planning grid (the map's 0.05 m cells buy nothing here)
 GROWS = (0.2, 0.3, 0.4)  # m the obstacles are grown by before planning round them
 FOLDS = 5

@@ -183,12 +183,13 @@ def test_the_allocation_keeps_a_low_robot_home_and_its_goal_is_taken(tmp_path: P
 
 @pytest.mark.parametrize("allocator", ["gnn", "random"])
 def test_gnn_spares_the_low_robot_that_random_strands(tmp_path: Path, allocator: str) -> None:
-    """Seed 6, robot 1 at 12.1 %: it can afford the goal and dock nearest to it and not much more.
-    The GNN gives it those (0.11 Wh by the planning model); the paper's random allocation sends it
-    five times as far (0.53 Wh), and it is stranded."""
-    summary = dream_run(tmp_path, "--robots", "3", "--seed", "6", "--soc", "1,0.121,1", "--allocator", allocator)
+    """Seed 6, robot 1 at 12.3 %: it can afford the goal and dock nearest to it and not much more.
+    The GNN gives it those (0.12 Wh by the planning model, within its 0.13 Wh budget); the paper's
+    random allocation sends it four times as far (0.49 Wh), and it is stranded. (At 12.1 % it can
+    afford no goal at all by this model, and every allocator keeps it home.)"""
+    summary = dream_run(tmp_path, "--robots", "3", "--seed", "6", "--soc", "1,0.123,1", "--allocator", allocator)
     low = summary["per_robot"][1]
-    assert low["soc_start"] == 0.121
+    assert low["soc_start"] == 0.123
     if allocator == "gnn":
         assert summary["stranded"] == 0 and summary["robots_home"] == 3 and summary["goals_reached"] == 3
     else:
