@@ -14,8 +14,8 @@ than `start` radians off the heading is turned to at full rate, until it lies wi
 - mid-leg once per leg, and only after the policy has driven `rest` ticks on its own. Going round
   an obstacle can take the policy well off the bearing, and turning it back there fights its
   detour: turned back whenever 1 rad off, robots timed out 5 of 200 evaluation arenas instead of 1;
-  with a rest of 3 s but no limit per leg, 3 and 19 of 400 robot-episodes among four robots
-  instead of 1 and 7 (docs/policy.md, "Turning first").
+  with the rest but no limit per leg, among four robots 11 of 400 validation robot-episodes timed
+  out and 6 touched, against 10 and 4 without turning first (docs/policy.md, "Turning first").
 
 The command still passes the safety shield after this, which vetoes a turn that would sweep a
 corner into something.
@@ -24,7 +24,7 @@ corner into something.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from agents.observation import Observation
 from world.robot import OMEGA_MAX
@@ -40,11 +40,14 @@ class TurnFirst:
     rest: int = 30            # ticks the policy drives undisturbed after each turn, mid-leg
     mid_leg: int = 1          # turns mid-leg (beyond `near`) at most, per leg
     new_target: float = 0.5   # m: a target further than the last one by this much is a new leg
-    turning: bool = False
-    leg_start: bool = True    # no metre of this leg driven yet
-    since_turn: int = 0       # ticks since the last turn ended
-    mid_leg_left: int = 1     # mid-leg turns this leg may still make
-    _last: float = math.inf
+    turning: bool = field(default=False, init=False)
+    leg_start: bool = field(default=True, init=False)    # no metre of this leg driven yet
+    since_turn: int = field(default=0, init=False)       # ticks since the last turn ended
+    mid_leg_left: int = field(default=0, init=False)     # mid-leg turns this leg may still make
+    _last: float = field(default=math.inf, init=False)   # the target's distance a tick ago
+
+    def __post_init__(self) -> None:
+        self.mid_leg_left = self.mid_leg
 
     def __call__(self, obs: Observation, command: tuple[float, float]) -> tuple[float, float]:
         if obs.goal_distance > self._last + self.new_target:
