@@ -32,7 +32,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from allocator.energy import fitted_model
-from benchmarks.energy_fit import Journey, score
+from benchmarks.energy_fit import Journey, score, stops
 from benchmarks.report import DEFAULT, machine, write_section
 from mapping.grid import GridSpec
 from mapping.truth import truth
@@ -64,16 +64,15 @@ def fit_huber(a: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 def cross_validate(journeys: list[Journey], features: Callable[[Journey], list[float]], fitter: Fitter) -> dict:
     """Each fold's missions scored by a fit on the other folds' missions (folds by seed, round robin)."""
-    seeds = sorted({j.seed for j in journeys})
-    pred, drawn = [], []
+    a = np.array([features(j) for j in journeys])   # once: a feature may plan paths
+    w = np.array([j.drawn_wh for j in journeys])
+    seed = np.array([j.seed for j in journeys])
+    seeds = sorted(set(seed))
+    pred = np.empty_like(w)
     for k in range(FOLDS):
-        held = set(seeds[k::FOLDS])
-        train = [j for j in journeys if j.seed not in held]
-        test = [j for j in journeys if j.seed in held]
-        c = fitter(np.array([features(j) for j in train]), np.array([j.drawn_wh for j in train]))
-        pred += list(np.array([features(j) for j in test]) @ c)
-        drawn += [j.drawn_wh for j in test]
-    return score(np.array(pred), np.array(drawn))
+        held = np.isin(seed, seeds[k::FOLDS])
+        pred[held] = a[held] @ fitter(a[~held], w[~held])
+    return score(pred, w)
 
 
 def in_sample(journeys: list[Journey], features: Callable[[Journey], list[float]]) -> dict:
@@ -146,12 +145,6 @@ def mission(seed: int, robots: int) -> MissionSpec:
 @cache
 def planner(seed: int, robots: int, grow: float) -> RoundObstacles:
     return RoundObstacles(mission(seed, robots), grow)
-
-
-def stops(spec: MissionSpec, k: int) -> list[Point]:
-    """Robot k's start, its goals under the fixed assignment, and its home (as `dream bench energy` plans)."""
-    goals = [(spec.goals[g].x, spec.goals[g].y) for g, robot in enumerate(spec.assignment) if robot == k]
-    return [(spec.starts[k].x, spec.starts[k].y), *goals, (spec.homes[k].x, spec.homes[k].y)]
 
 
 def round_distance(j: Journey, robots: int, grow: float) -> float:

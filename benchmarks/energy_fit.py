@@ -84,12 +84,16 @@ def fly_missions(seeds: range, robots: int, policy: str, tmp: Path, progress: bo
     return out
 
 
+def stops(spec: MissionSpec, k: int) -> list[tuple[float, float]]:
+    """Robot k's start, the goals the fixed assignment gives it, and its home."""
+    goals = [(spec.goals[g].x, spec.goals[g].y) for g, robot in enumerate(spec.assignment) if robot == k]
+    return [(spec.starts[k].x, spec.starts[k].y), *goals, (spec.homes[k].x, spec.homes[k].y)]
+
+
 def journey(spec: MissionSpec, k: int, r: dict) -> Journey:
     """Robot k's planned journey under the fixed assignment, and what its battery drew (`r` is its
     entry in the summary's per_robot)."""
-    start, home = spec.starts[k], spec.homes[k]
-    goals = [(spec.goals[g].x, spec.goals[g].y) for g, robot in enumerate(spec.assignment) if robot == k]
-    plan = legs(start.x, start.y, start.yaw, [*goals, (home.x, home.y)])
+    plan = legs(spec.starts[k].x, spec.starts[k].y, spec.starts[k].yaw, stops(spec, k)[1:])
     j, idle = r["journey"], r["idle"]
     return Journey(spec.seed, k, sum(leg.distance_m for leg in plan),
                    sum(leg.turn_rad for leg in plan), j["energy_wh"], idle["time_s"], idle["energy_wh"],
