@@ -65,7 +65,9 @@ def check_first_tick_waits_for_the_plan(path: Path, keys: Keys, robots: int) -> 
     following: dict[int, int] = {}
     with path.open("rb") as f:
         topics = [keys.clock] + [keys.robot(k, "task") for k in range(robots)]
-        for _, channel, message in make_reader(f).iter_messages(topics=topics):
+        # in publish order: the logger receives the world's and the agents' messages by different paths
+        records = sorted(make_reader(f).iter_messages(topics=topics), key=lambda r: r[2].publish_time)
+        for _, channel, message in records:
             if channel.topic == keys.clock:
                 assert len(following) == robots, f"tick 0 before robots {set(range(robots)) - set(following)} had a plan"
                 assert max(following.values()) < message.publish_time
