@@ -44,8 +44,8 @@ log = logging.getLogger(__name__)
 #: act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd), SI units, as in agents.policy_api
 Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
 POLICIES = ("reactive", "rtd3")
-#: The shipped RTD3 actor behind the safety shield (agents.shield), with the reactive controller as its
-#: recovery (agents.recovery). Without the shield, RTD3 robots collided in 10 of 40 fixed-assignment
+#: The shipped RTD3 actor turning first (agents.turn_first), with the reactive controller as its
+#: recovery (agents.recovery), both behind the safety shield (agents.shield). Without the shield, RTD3 robots collided in 10 of 40 fixed-assignment
 #: missions (docs/policy.md, "Whole fleets").
 DEFAULT_POLICY = "rtd3"
 MISSIONS = ("goals", "explore")
@@ -59,10 +59,11 @@ FIRST_PLAN_WAIT_S = 0.4
 
 def make_policy(name: str, weights: str | None = None) -> Policy:
     """The named policy behind the one interface that also serves users outside the fleet."""
-    if name == "rtd3":   # behind its safety shield, and with the reactive controller as its recovery
+    if name == "rtd3":   # with the reactive controller as its recovery, both behind the safety shield
         from agents.policy_api import load_policy
         from agents.recovery import Recovering
-        return Recovering(load_policy(weights), make_policy("reactive"))
+        from agents.shield import shielded
+        return shielded(Recovering(load_policy(weights, shield=False), make_policy("reactive")))
     if name == "reactive":
         from agents.reactive import ReactivePolicy
         reactive = ReactivePolicy()

@@ -3,11 +3,12 @@ controller drives for a while.
 
 A learned policy can settle into a limit cycle: the shipped RTD3 actor, 2.7 m from a goal in one
 fleet mission (3 robots, seed 7), turned left and right in place for 590 s. The reactive controller
-follows boundaries out of such places. So the agent drives with the primary policy (RTD3 behind its
-shield) and, after `stall_ticks` without `progress` metres of gain on the best distance to the
+follows boundaries out of such places. So the agent drives with the primary policy (RTD3, turning
+first) and, after `stall_ticks` without `progress` metres of gain on the best distance to the
 target so far, hands the wheel to the fallback for `handover_ticks`. The primary is still asked
-every tick, and its answer dropped while the fallback drives, so that state it keeps (the shield's
-memory of returns, moved by each tick's motion) stays true. A target further away than the best
+every tick, and its answer dropped while the fallback drives, so that state it keeps (how far into
+its leg it is) stays true. The agents put the safety shield round both (`agents.shield.shielded`):
+the fallback's commands are checked too. A target further away than the best
 distance by more than `new_target` metres is a new one and starts the count again.
 """
 

@@ -26,6 +26,7 @@ mostly broken, `agents.observation.blind`). One shield per robot, called once pe
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from functools import cache
 
 import numpy as np
@@ -44,6 +45,10 @@ TURN_SLACK = 0.04
 #: a robot with a wall behind it that wants to turn round the blocked way then comes round the other.
 ESCAPE_TICKS = 16
 MEMORY_RANGE = 1.0    # m: returns further from the robot than this are forgotten
+#: A robot that can turn neither way within half its margin may turn in place down to this clearance
+#: (m) rather than stand for good: two robots met in a passage 1.2 m wide (exploring, 3 robots,
+#: seed 0) each had the other's corner a centimetre outside the circle its own corners sweep.
+TURN_FLOOR = 0.005
 
 
 @cache
@@ -139,7 +144,7 @@ class SafetyShield:
         need = min(self.margin, float(clear.min())) - 1e-9
         if self._escape is not None:
             w, left = self._escape
-            if self.clearance(px, py, 0.0, w) >= need / 2 and (left > 0 or self.clearance(px, py, v, omega) < need):
+            if self.clearance(px, py, 0.0, w) >= TURN_FLOOR and (left > 0 or self.clearance(px, py, v, omega) < need):
                 self._escape = (w, left - 1)
                 self.vetoes += 1
                 return 0.0, w
@@ -156,13 +161,30 @@ class SafetyShield:
         if best[0] == 0.0 and (v > 0.0 or best[1] == 0.0):
             # Stopped while the policy wants to move: it would ask again for the same blocked move.
             # Turn in place instead, away from the nearest return first, so that the next tick shows
-            # it another scene. A turn may eat into the margin, never into the last half of it: it
-            # is checked again every tick, and over the horizon it is three ticks' worth. It goes on
+            # it another scene. A turn may eat into the margin, never into the last half of it (a
+            # robot wedged so that neither way keeps that: down to TURN_FLOOR): it is checked
+            # again every tick, and over the horizon it is three ticks' worth. It goes on
             # for ESCAPE_TICKS, then while the policy's command stays blocked: a policy that wants
             # the blocked way round would otherwise win back what the turn gained, for good.
             away = OMEGA_MAX if py[int(np.argmin(clear))] < 0.0 else -OMEGA_MAX
-            for w in (away, -away):
-                if self.clearance(px, py, 0.0, w) >= need / 2:
-                    self._escape = (w, ESCAPE_TICKS - 1)
-                    return 0.0, w
+            for least in (need / 2, TURN_FLOOR):
+                for w in (away, -away):
+                    if self.clearance(px, py, 0.0, w) >= least:
+                        self._escape = (w, ESCAPE_TICKS - 1)
+                        return 0.0, w
         return best
+
+
+def shielded(act: Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
+             ) -> Callable[[Sequence[float], float, float, float, float], tuple[float, float]]:
+    """`act(ranges, goal_distance, goal_angle, v, omega)` behind a shield of its own, whatever inside
+    it drives: in the agents a policy and its recovery both (`agents.recovery`), since the reactive
+    controller alone turned corners into obstacles it had passed and no longer saw."""
+    guard = SafetyShield()
+
+    def guarded(ranges: Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float
+                ) -> tuple[float, float]:
+        obs = Observation.from_raw(ranges, goal_distance, goal_angle, v, omega)
+        return guard.filter(obs, *act(ranges, goal_distance, goal_angle, v, omega))
+
+    return guarded

@@ -18,7 +18,10 @@ than `start` radians off the heading is turned to at full rate, until it lies wi
   out and 6 touched, against 10 and 4 without turning first (docs/policy.md, "Turning first").
 
 The command still passes the safety shield after this, which vetoes a turn that would sweep a
-corner into something.
+corner into something. A turn that `max_turn` ticks have not finished is being vetoed so, and is
+given up: the policy then drives `rest` ticks before any turn. Without that a robot beside an
+obstacle that lay between it and its target asked for the same blocked turn for good (exploring,
+3 robots, seed 0: 3 of 10 missions had a robot stuck so, and 570 s on the spot in one).
 """
 
 from __future__ import annotations
@@ -40,10 +43,13 @@ class TurnFirst:
     rest: int = 30            # ticks the policy drives undisturbed after each turn, mid-leg
     mid_leg: int = 1          # turns mid-leg (beyond `near`) at most, per leg
     new_target: float = 0.5   # m: a target further than the last one by this much is a new leg
+    max_turn: int = 40        # ticks: a turn not done by then is given up (the largest takes 29)
     turning: bool = field(default=False, init=False)
     leg_start: bool = field(default=True, init=False)    # no metre of this leg driven yet
     since_turn: int = field(default=0, init=False)       # ticks since the last turn ended
     mid_leg_left: int = field(default=0, init=False)     # mid-leg turns this leg may still make
+    turn_ticks: int = field(default=0, init=False)       # ticks the turn under way has lasted
+    hold: int = field(default=0, init=False)             # ticks the policy still drives after a turn given up
     _last: float = field(default=math.inf, init=False)   # the target's distance a tick ago
 
     def __post_init__(self) -> None:
@@ -53,13 +59,20 @@ class TurnFirst:
         if obs.goal_distance > self._last + self.new_target:
             self.leg_start, self.mid_leg_left = True, self.mid_leg
         self._last = obs.goal_distance
-        if not self.turning and abs(obs.goal_angle) > self.start:
+        if self.turning:
+            self.turn_ticks += 1
+            if abs(obs.goal_angle) < self.stop:
+                self.turning = False
+            elif self.turn_ticks > self.max_turn:   # vetoed all along: let the policy find a way
+                self.turning, self.hold = False, self.rest
+        elif self.hold > 0:
+            self.hold -= 1
+        elif abs(obs.goal_angle) > self.start:
             if self.leg_start or obs.goal_distance < self.near:
                 self.turning = True
             elif self.since_turn >= self.rest and self.mid_leg_left > 0:
                 self.turning, self.mid_leg_left = True, self.mid_leg_left - 1
-        elif abs(obs.goal_angle) < self.stop:
-            self.turning = False
+            self.turn_ticks = 0
         self.leg_start = self.leg_start and self.turning
         self.since_turn = 0 if self.turning else self.since_turn + 1
         return (0.0, math.copysign(OMEGA_MAX, obs.goal_angle)) if self.turning else command

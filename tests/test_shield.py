@@ -3,16 +3,21 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from agents.agent import make_policy
 from agents.observation import Observation
 from agents.rtd3.env import NavEnv, resolve_level
 from agents.rtd3.evaluate import from_command
 from agents.shield import TURN_SLACK, SafetyShield, clearance_to_turn
+from protocol.messages import Pose2D
+from world.core import World
 from world.robot import (LIDAR_RANGE, LIDAR_RAYS, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX,
-                         LidarGeometry)
+                         LidarGeometry, wrap_angle)
+from world.scenario import generate
 
 
 def reckless_collisions(shield: bool, arenas: int = 8, ticks: int = 200) -> int:
@@ -40,6 +45,31 @@ def reckless_collisions(shield: bool, arenas: int = 8, ticks: int = 200) -> int:
 def test_a_reckless_driver_behind_the_shield_never_touches_anything() -> None:
     assert reckless_collisions(shield=False) >= 4   # the same driver without it: the test can fail
     assert reckless_collisions(shield=True) == 0
+
+
+def test_two_robots_met_in_a_narrow_passage_both_get_out_untouched() -> None:
+    # exploring, 3 robots, seed 0, tick 1470: robot 1 came south between the cylinder at (3.5, 3.9)
+    # and the east wall onto robot 0, which had to turn round; each had the other's corner about
+    # 1 cm outside the circle its own corners sweep, and both stood for 450 s (and do so here with
+    # the half-margin rule alone: the test can fail)
+    spec = replace(generate(3, 0), goals=(), assignment=(),
+                   starts=(Pose2D(x=4.176627449322804, y=3.075646128240054, yaw=1.6920692359202167),   # as logged
+                           Pose2D(x=4.0883696576703, y=3.774498069657339, yaw=-2.0337180356054834)))
+    homes = [(1.178, -1.980), (0.917, 1.974)]
+    drivers = [make_policy("rtd3") for _ in homes]   # as the agents drive
+    with World(spec) as world:
+        for _ in range(400):
+            commands = {}
+            for k, (r, (x, y)) in enumerate(zip(world.robots, homes)):
+                d = math.hypot(x - r.x, y - r.y)
+                if d > spec.goal_radius:
+                    angle = wrap_angle(math.atan2(y - r.y, x - r.x) - r.yaw)
+                    commands[k] = drivers[k](world.scans([k])[0], d, angle, r.v, r.omega)
+            if not commands:
+                break
+            world.step(commands)
+        assert not commands, [(round(r.x, 2), round(r.y, 2)) for r in world.robots]
+        assert [r.collisions for r in world.robots] == [0, 0]
 
 
 ANGLES = LidarGeometry().angles()

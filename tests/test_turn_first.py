@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from agents.agent import make_policy
 from agents.observation import Observation
 from agents.policy_api import load_policy
 from agents.turn_first import TurnFirst
@@ -48,6 +49,15 @@ def test_mid_leg_the_target_is_turned_to_once_per_leg_after_the_policy_drove_a_w
     assert align(seen(5.5, 1.5), POLICY) == (0.0, OMEGA_MAX)
 
 
+def test_a_turn_that_gets_nowhere_is_given_up_and_the_policy_drives_a_while() -> None:
+    align = TurnFirst()
+    for _ in range(align.max_turn + 1):
+        assert align(seen(0.6, -1.4), POLICY) == (0.0, -OMEGA_MAX)   # vetoed: the angle never closes
+    for _ in range(1 + align.rest):
+        assert align(seen(0.6, -1.4), POLICY) == POLICY              # given up: the policy finds a way
+    assert align(seen(0.6, -1.4), POLICY) == (0.0, -OMEGA_MAX)       # then it may try again
+
+
 def journey(seed: int, k: int, turn_first: bool, ticks: int = 900) -> tuple[float, int]:
     """Metres driven and ticks taken by the shipped actor (behind its shield), alone in fleet layout
     `seed`, on robot k's journey start -> goal k -> home k."""
@@ -79,3 +89,23 @@ def test_turning_first_drives_the_planned_legs_where_the_actor_alone_arcs_round(
     arc, arc_ticks = journey(2008, 0, turn_first=False)
     assert first < planned
     assert arc > first + 1.5 and arc_ticks > first_ticks   # the test can fail
+
+
+def test_a_robot_beside_an_obstacle_that_hides_its_target_gets_there_untouched() -> None:
+    # exploring, 3 robots, seed 0: robot 2 came round the north of the cylinder at (3.5, 3.9) with its
+    # target beyond it; the turn to the target was vetoed for good (its corner would sweep into the
+    # cylinder) and the reactive recovery, unshielded then, turned into it: 570 s on the spot, 9 touches
+    layout = generate(3, 0)
+    spec = replace(layout, goals=(), assignment=(), starts=(Pose2D(x=2.366, y=4.01, yaw=-0.135),))
+    gx, gy = 4.3, 3.344
+    act = make_policy("rtd3")   # as the agents drive
+    with World(spec) as world:
+        r = world.robots[0]
+        for _ in range(300):
+            if math.hypot(gx - r.x, gy - r.y) < spec.goal_radius:
+                break
+            angle = wrap_angle(math.atan2(gy - r.y, gx - r.x) - r.yaw)
+            world.step({0: act(world.scans([0])[0], math.hypot(gx - r.x, gy - r.y), angle, r.v, r.omega)})
+        assert math.hypot(gx - r.x, gy - r.y) < spec.goal_radius, (r.x, r.y)
+        assert r.collisions == 0
+
