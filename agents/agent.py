@@ -55,6 +55,7 @@ TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 #: How long an agent may hold back its answer to tick 0 while the first plan is agreed: below the
 #: watchdog (0.5 s) and the world's lockstep timeout (0.5 s), so that neither trips over it.
 FIRST_PLAN_WAIT_S = 0.4
+ROUND_GRACE_S = 1.0  # how long a stopping agent lets a round under way end (as --alloc-timeout by default)
 
 
 def make_policy(name: str, weights: str | None = None) -> Policy:
@@ -211,8 +212,9 @@ class Agent:
         for band in self.mapper.messages(scan.tick, scan.stamp):
             self.bus.publish(self.keys.map(self.robot), band)
 
-    def allocate(self) -> None:
-        """Take part in the allocation rounds and follow what is agreed. In a mission that has not
+    def allocate(self, start: bool = True) -> None:
+        """Take part in the allocation rounds (without `start`, only in the one under way) and follow
+        what is agreed. In a mission that has not
         begun (the world sent the mission at tick 0, and no robot moves before this agent answers
         tick 0) the first round starts from the start pose as soon as the whole team is up; an agent
         that joins later (a restart) waits for the world's odometry: its robot is where it stopped."""
@@ -228,7 +230,7 @@ class Agent:
         soc = self.battery.reading.soc
         if self.tasks.phase in ("to_goal", "to_home"):
             self.allocation.check_plan(*pose, soc, self.tasks.target[0] if self.tasks.phase == "to_goal" else None)
-        out, agreed = self.allocation.poll((*pose, soc))
+        out, agreed = self.allocation.poll((*pose, soc), start)
         if out is not None:
             self.bus.publish(self.keys.alloc(str(self.robot)), out)
         if agreed is not None and self.robot in agreed:
@@ -326,7 +328,23 @@ class Agent:
                 stamp = self.scan.stamp if self.scan else 0.0
                 self.command(self.answered, stamp, 0.0, 0.0)
                 self.set_state("watchdog", stamp, f"no scan for {self.watchdog.timeout} s: stopping")
+        self.finish_round()
         self.publish_task(self.scan.stamp if self.scan else 0.0)
+
+    def finish_round(self) -> None:
+        """On the way out, let an allocation round under way end (at most ROUND_GRACE_S), so that the
+        report says how it ended. A mission can end while its last round runs (a robot stranded as
+        the others reached home starts one), and a report taken mid-round showed agents as ending
+        with different plans when only the report was early (1 of 8 runs of seed 6 at 12.3 %)."""
+        deadline = time.monotonic() + ROUND_GRACE_S
+        while self.allocation is not None and self.allocation.busy and time.monotonic() < deadline:
+            try:
+                msg = self.inbox.get(timeout=0.005)
+            except queue.Empty:
+                msg = None
+            if isinstance(msg, AllocMessage):   # nothing else: the robot does not drive any more
+                self.allocation.on_message(msg)
+            self.allocate(start=False)   # peers leaving now must not start rounds of their own
 
 
 def fetch_mission(bus: Bus, stop: threading.Event, timeout: float) -> MissionSpec | None:

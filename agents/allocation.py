@@ -149,15 +149,16 @@ class Allocation:
         free = any(r not in self.plan or self.plan[r][0] not in view.open_goals for r in view.members)
         return free and bool(set(view.open_goals) - held)
 
-    def poll(self, state: Sequence[float]) -> tuple[AllocMessage | None, Assignment | None]:
-        """What to send, and a newly agreed assignment if there is one. `state` is (x, y, yaw, soc)."""
+    def poll(self, state: Sequence[float], start: bool = True) -> tuple[AllocMessage | None, Assignment | None]:
+        """What to send, and a newly agreed assignment if there is one. `state` is (x, y, yaw, soc).
+        Without `start` no new round is begun (an agent on its way out only ends the one under way)."""
         now = time.monotonic()
         frontier = self.frontier() if self.frontier is not None else None
         if self.frontier is not None and frontier is None:
             return None, None   # exploring, and the map is not in yet: there is nothing to share out
         view = self.view(now, frontier)
         rnd = self.consensus.round
-        if self.robot in view.members and (rnd is None or rnd.view != view):
+        if start and self.robot in view.members and (rnd is None or rnd.view != view):
             pending = self.consensus.pending(view)
             if pending is not None or self.needs_round(view):
                 self.consensus.start(view, state, now, pending or 0)
