@@ -2,7 +2,8 @@
 
 The goals of an exploration mission are the points of a fixed lattice over the arena, the same for
 every robot (so that goal ids mean the same everywhere). A lattice point is *open* when the merged
-map says a robot can stand there (every cell within `CLEAR_M` known free) and that something is
+map says a robot can stand there (every cell within `CLEAR_M` known free) and turn round anywhere
+it may stop for it (nothing seen within `ROOM_M`), and that something is
 left to see near it (at least `MIN_FRONTIER` frontier cells, known free beside unknown, within
 `REACH_M`). The arena's size is known: what lies beyond its walls is not left to see, nor the
 cells at their very face, which grazing rays leave half seen. Open points are a pure function of
@@ -18,6 +19,11 @@ from mapping.grid import CELL, GridSpec, known_free, known_occupied
 SPACING_M = 1.0      # lattice pitch
 EDGE_M = 0.7         # the lattice keeps this far from the walls (world.scenario.WALL_MARGIN)
 CLEAR_M = 0.4        # free radius a goal needs: the robot's footprint and a little
+#: No occupied cell this close to a goal: a robot stops up to the goal radius (0.3 m) short of it,
+#: and a forward-only robot must then turn round where it stands (its corners sweep 0.29 m). A goal
+#: 0.48 m from a cylinder (exploring, seed 4) left a robot wedged between it and the walls for 540 s.
+#: Below EDGE_M, so that the walls never close a point.
+ROOM_M = 0.6
 REACH_M = 1.5        # frontier cells this close make a point worth visiting
 MIN_FRONTIER = 8     # ... at least this many (0.4 m of frontier at 5 cm cells)
 
@@ -65,5 +71,6 @@ def _disc_counts(mask: np.ndarray, grid: GridSpec, points: np.ndarray, radius: f
 def open_points(logodds: np.ndarray, grid: GridSpec, points: np.ndarray, inside: np.ndarray) -> list[int]:
     """Ids of the lattice points that are worth visiting now (`inside`: the arena's `interior`)."""
     free_near, disc = _disc_counts(known_free(logodds), grid, points, CLEAR_M)
+    occupied_near, _ = _disc_counts(known_occupied(logodds), grid, points, ROOM_M)
     frontier_near, _ = _disc_counts(frontier_cells(logodds, inside), grid, points, REACH_M)
-    return [int(i) for i in np.flatnonzero((free_near == disc) & (frontier_near >= MIN_FRONTIER))]
+    return [int(i) for i in np.flatnonzero((free_near == disc) & (occupied_near == 0) & (frontier_near >= MIN_FRONTIER))]

@@ -15,7 +15,7 @@ from agents.tasks import TaskFollower
 from conftest import dream_run
 from logs.plot_map import Replayed, plot
 from logs.stream import read_stream
-from mapping.frontiers import interior, lattice, open_points
+from mapping.frontiers import ROOM_M, interior, lattice, open_points
 from mapping.grid import (BAND_ROWS, HIT, MISS, FleetMap, GridSpec, LocalGrid, MapError, decode_band, known_free,
                           known_occupied)
 from mapping.truth import score, surface, truth
@@ -163,6 +163,13 @@ def test_frontier_goals_lie_where_a_robot_can_stand_and_something_is_left_to_see
     for i in some:
         x, y = points[i]
         assert known_free(first)[cell(x, y)] and free[cell(x, y)]
+    # seen from the middle, two points would be open that lie 0.4-0.55 m from an obstacle: a robot
+    # stopping short of them could not turn round there
+    middle = surveyed(SPEC, [(0.0, 0.0, yaw) for yaw in (0.0, math.pi / 2, math.pi, -math.pi / 2)]).logodds
+    cx, cy = GRID.centres()
+    for i in open_points(middle, GRID, points, inside):
+        near = np.hypot(cx - points[i][0], cy - points[i][1]) < ROOM_M - GRID.resolution
+        assert not occupied[near].any(), "room to turn round wherever a robot stops for the goal"
     assert open_points(surveyed(SPEC, EVERYWHERE).logodds, GRID, points, inside) == [], "all seen: exploration is over"
 
 
