@@ -129,7 +129,8 @@ def test_watchdog_stops_the_robot_when_the_world_dies(tmp_path: Path, endpoint: 
         agent = spawn("agent", "--id", "0", "--run", run.run, "--connect", endpoint)
         try:
             deadline = time.monotonic() + 60
-            while len(commands) < 20 and time.monotonic() < deadline:
+            # driving, not only turning first to its goal (seed 2: a turn of about 2 s on the spot)
+            while not (len(commands) >= 20 and any(c.v > 0 for _, c in commands)) and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert len(commands) >= 20 and any(c.v > 0 for _, c in commands)
             world.send_signal(signal.SIGKILL)
