@@ -45,8 +45,8 @@ log = logging.getLogger(__name__)
 Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
 POLICIES = ("reactive", "rtd3")
 #: The shipped RTD3 actor turning first (agents.turn_first), with the reactive controller as its
-#: recovery (agents.recovery), both behind the safety shield (agents.shield). Without the shield, RTD3 robots collided in 10 of 40 fixed-assignment
-#: missions (docs/policy.md, "Whole fleets").
+#: recovery (agents.recovery), both behind the safety shield (agents.shield). Without the shield,
+#: RTD3 robots collided in 10 of 40 fixed-assignment missions (docs/policy.md, "Whole fleets").
 DEFAULT_POLICY = "rtd3"
 MISSIONS = ("goals", "explore")
 REPORT_ROUNDS = 50  # allocation rounds kept in the final report
@@ -214,10 +214,10 @@ class Agent:
 
     def allocate(self, start: bool = True) -> None:
         """Take part in the allocation rounds (without `start`, only in the one under way) and follow
-        what is agreed. In a mission that has not
-        begun (the world sent the mission at tick 0, and no robot moves before this agent answers
-        tick 0) the first round starts from the start pose as soon as the whole team is up; an agent
-        that joins later (a restart) waits for the world's odometry: its robot is where it stopped."""
+        what is agreed. In a mission that has not begun (the world sent the mission at tick 0, and
+        no robot moves before this agent answers tick 0) the first round starts from the start pose
+        as soon as the whole team is up; an agent that joins later (a restart) waits for the world's
+        odometry: its robot is where it stopped."""
         if self.allocation is None:
             return
         if self.odom is not None:

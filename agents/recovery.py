@@ -8,8 +8,8 @@ first) and, after `stall_ticks` without `progress` metres of gain on the best di
 target so far, hands the wheel to the fallback for `handover_ticks`. The primary is still asked
 every tick, and its answer dropped while the fallback drives, so that state it keeps (how far into
 its leg it is) stays true. The agents put the safety shield round both (`agents.shield.shielded`):
-the fallback's commands are checked too. A target further away than the best
-distance by more than `new_target` metres is a new one and starts the count again.
+the fallback's commands are checked too. A target further away than the best distance by more
+than `new_target` metres is a new one and starts the count again.
 """
 
 from __future__ import annotations

@@ -46,8 +46,9 @@ TURN_SLACK = 0.04
 ESCAPE_TICKS = 16
 MEMORY_RANGE = 1.0    # m: returns further from the robot than this are forgotten
 #: A robot that can turn neither way within half its margin may turn in place down to this clearance
-#: (m) rather than stand for good: two robots met in a passage 1.2 m wide (exploring, 3 robots,
-#: seed 0) each had the other's corner a centimetre outside the circle its own corners sweep.
+#: (m) rather than stand for good, and a turn in place once begun goes on down to it: two robots met
+#: in a passage 1.2 m wide (exploring, 3 robots, seed 0) each had the other's corner a centimetre
+#: outside the circle its own corners sweep, and stood for 450 s.
 TURN_FLOOR = 0.005
 
 
