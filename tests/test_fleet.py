@@ -145,6 +145,9 @@ def test_watchdog_stops_the_robot_when_the_world_dies(tmp_path: Path, endpoint: 
             assert after and all(c.v == 0.0 and c.omega == 0.0 for c in after)
             assert agent.poll() is None, "the agent must outlive the world"
         finally:
+            if world.poll() is None:   # the test failed before it killed the world: leave no orphan
+                world.kill()
+                world.wait()
             agent.send_signal(signal.SIGINT)
             assert agent.wait(20) == 0
 
