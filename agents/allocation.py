@@ -6,8 +6,10 @@ or, exploring, the lattice points that the shared map's frontiers make worth a v
 A round is started at mission start, when the members change (a robot died, stopped, rejoined, or
 stopped answering), when a goal is left without a holder while some robot is free to take it, and
 when a robot finds that its charge no longer covers what is left of its journey (it raises the
-view's generation; peers follow). The rounds themselves are `allocator.consensus`; this class only
-feeds them and hands the agreed assignment to the agent.
+view's generation; peers follow), and when a robot left out turns out to keep a member's dock. A
+robot left out keeps the dock it is on or bound for (`kept_dock`): a round shares out the others.
+The rounds themselves are `allocator.consensus`; this class only feeds them and hands the agreed
+assignment to the agent.
 """
 
 from __future__ import annotations
@@ -62,7 +64,8 @@ class Allocation:
         self.energy_aware = method in ENERGY_AWARE
         self.goals = np.array([[g.x, g.y] for g in spec.goals]).reshape(-1, 2) if goals is None else goals
         self.frontier = frontier
-        mission = Mission(self.goals, np.array([[h.x, h.y] for h in spec.homes]).reshape(-1, 2), model, spec.arena)
+        self.homes = np.array([[h.x, h.y] for h in spec.homes]).reshape(-1, 2)
+        mission = Mission(self.goals, self.homes, model, spec.arena)
         self.consensus = Consensus(robot, make_method(method), mission, timeout, seed=spec.seed ^ (seed << 20))
         self.consensus.rehearse({k: (p.x, p.y, p.yaw, 1.0) for k, p in enumerate(spec.starts)})
         self.n_goals = len(self.goals)
@@ -71,6 +74,9 @@ class Allocation:
         self.reached: set[int] = set()
         self.dropped: set[int] = set()
         self.following: set[int] = set()       # robots whose task state shows they follow a plan
+        self.tasks: dict[int, TaskState] = {}  # each robot's latest task state
+        self.bound: dict[int, int] = {}        # robot -> its dock in the latest plan that included it
+        self.last_home: dict[int, int] = {}    # robot -> the dock it was last home on
         self.suspects: dict[int, float] = {}   # robot -> until when it is left out
         self.suspect_for = 4 * timeout
         self.plan: Assignment | None = None
@@ -93,6 +99,9 @@ class Allocation:
             self.lost_at.setdefault(str(item.robot), time.monotonic())
 
     def on_task(self, msg: TaskState) -> None:
+        self.tasks[msg.robot] = msg
+        if msg.phase == "home":
+            self.last_home[msg.robot] = self._dock_of(msg)
         self.reached.update(msg.goals_reached)
         self.dropped.update(msg.goals_dropped)
         if msg.phase != "waiting":
@@ -136,7 +145,28 @@ class Allocation:
         members = (self.live | {self.robot}) - self.retired - set(self.suspects)
         candidates = range(self.n_goals) if frontier is None else frontier
         done = self.reached | self.dropped
-        return View(tuple(sorted(members)), tuple(g for g in candidates if g not in done), self.generation)
+        taken = {self.kept_dock(r) for r in range(len(self.spec.starts)) if r not in members}
+        return View(tuple(sorted(members)), tuple(g for g in candidates if g not in done), self.generation,
+                    tuple(sorted(taken)))
+
+    def kept_dock(self, robot: int) -> int:
+        """The dock that `robot`, left out of a round, keeps from it, so that no member is sent where it
+        stands or will stand. Its task state names the dock it is on (home), is driving to, was driving
+        to when it stopped for good or died (it may be nearly there, or there: its agent can vanish
+        before its last task state is heard), or waits by. Driving to a goal, it is bound for its plan's
+        dock; dead on the way to a goal, it stands somewhere past the dock it set out from: the one it
+        was last home on, or its own (dock k is robot k's start, by default). One not heard from keeps
+        its own. One dock each: the members are always left as many as they need."""
+        task = self.tasks.get(robot)
+        if task is None:
+            return robot
+        if task.phase != "to_goal":
+            return self._dock_of(task)
+        return (self.bound if robot in self.live else self.last_home).get(robot, robot)
+
+    def _dock_of(self, task: TaskState) -> int:
+        """The dock a task state's target is (the nearest: the target went over the wire)."""
+        return int(np.argmin(np.hypot(*(self.homes - (task.target_x, task.target_y)).T)))
 
     def needs_round(self, view: View) -> bool:
         if self.plan is None or self.plan_view is None:
@@ -145,6 +175,8 @@ class Allocation:
             return True
         if view == self.plan_view:
             return False
+        if any(k in view.taken for r, (_, k) in self.plan.items() if r in view.members):
+            return True   # a robot left out keeps a member's dock (its task state was heard late)
         held = {g for r, (g, _) in self.plan.items() if r in view.members and g in view.open_goals}
         free = any(r not in self.plan or self.plan[r][0] not in view.open_goals for r in view.members)
         return free and bool(set(view.open_goals) - held)
@@ -171,6 +203,7 @@ class Allocation:
         if rnd is not None and rnd.agreed is not None and rnd is not self._taken:
             self._taken = rnd
             self.plan, self.plan_view, fresh = rnd.agreed, rnd.view, rnd.agreed
+            self.bound.update({r: k for r, (_, k) in rnd.agreed.items()})
             self.rounds.append({"members": list(rnd.view.members), "open_goals": len(rnd.view.open_goals),
                                 "attempts": rnd.attempt + 1, "agreed_ms": round((rnd.agreed_at - rnd.started) * 1e3, 2),
                                 "started_at": rnd.started, "agreed_at": rnd.agreed_at,

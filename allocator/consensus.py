@@ -57,15 +57,20 @@ def f32(values: Sequence[float] | np.ndarray) -> Payload:
 @dataclass(frozen=True)
 class View:
     """Who takes part (sorted robot ids) and which goals are open (sorted goal ids). `generation` is
-    raised by a robot whose plan has become infeasible, to ask for a new round of the same team."""
+    raised by a robot whose plan has become infeasible, to ask for a new round of the same team.
+    `taken`: the docks that robots left out of the round keep (sorted dock ids), out of play."""
 
     members: tuple[int, ...]
     open_goals: tuple[int, ...]
     generation: int = 0
+    taken: tuple[int, ...] = ()
 
     @cached_property   # asked for on every message received
     def digest(self) -> str:
-        return hashlib.sha256(repr((self.members, self.open_goals, self.generation)).encode()).hexdigest()[:16]
+        """Names the round; it also seeds the random allocator, so a view that takes no dock keeps
+        the digest it had before docks could be taken (the random plans measured stay as they were)."""
+        fields = (self.members, self.open_goals, self.generation) + ((self.taken,) if self.taken else ())
+        return hashlib.sha256(repr(fields).encode()).hexdigest()[:16]
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,10 +87,10 @@ class Mission:
 class Problem:
     """One round's allocation problem, built identically by every member from the exchanged states.
 
-    The docks in play are the members' own (dock k is robot k's home): a robot that is gone may have
-    died on or near its dock, so its dock is left alone. Members that cannot afford any open goal's
-    journey are `parked`: they get the docks cheapest to reach, first; the others (`robots`, in id
-    order) share the open goals and the remaining docks.
+    The docks in play are all but the view's `taken`: those that robots outside the round are on or
+    bound for, which need not be their own once a plan has moved docks around. Members that cannot
+    afford any open goal's journey are `parked`: they get the docks cheapest to reach, first; the
+    others (`robots`, in id order) share the open goals and the remaining docks.
     """
 
     view: View
@@ -100,7 +105,7 @@ class Problem:
         members = view.members
         poses = np.array([states[r] for r in members], dtype=float).reshape(len(members), 4)
         goals = mission.goals[list(view.open_goals)].reshape(-1, 2)
-        in_play = [k for k in members if k < len(mission.docks)]
+        in_play = [k for k in range(len(mission.docks)) if k not in view.taken]
         everyone = Instance(poses, goals, mission.docks[in_play], mission.arena)
         costs = Costs.of(everyone, mission.model)
         can_go = (costs.journey.reshape(len(members), -1).min(axis=1, initial=np.inf) <= costs.budget)

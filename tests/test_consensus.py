@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import threading
@@ -10,8 +11,8 @@ import time
 import numpy as np
 import pytest
 
-from agents.allocation import Allocation
-from allocator.consensus import MAX_ATTEMPTS, Consensus, Mission, Problem, View, f32, make_method
+from agents.allocation import Allocation, Liveness
+from allocator.consensus import MAX_ATTEMPTS, Assignment, Consensus, Mission, Problem, View, f32, make_method
 from allocator.energy import fitted_model, paper_model
 from allocator.methods import make_allocator
 from allocator.problem import Costs
@@ -141,6 +142,27 @@ def test_a_silent_member_is_reported_missing_after_the_timeout() -> None:
     assert peers[0].missing(0.6) == {2} and peers[0].agreed is None
 
 
+def agree(allocations: dict[int, Allocation], states: dict[int, tuple[float, ...]]) -> Assignment:
+    """Poll the agents in turn, every message handed to the others, until each has agreed on the view
+    it has now; the plan they agreed."""
+    for _ in range(200):
+        for k, a in allocations.items():
+            msg, _ = a.poll(states[k])
+            for other in (allocations[j] for j in allocations if j != k and msg is not None):
+                other.on_message(msg)
+        if all(not a.busy and a.plan_view == a.view(time.monotonic()) for a in allocations.values()):
+            plans = [a.plan for a in allocations.values()]
+            assert all(p == plans[0] for p in plans)
+            return plans[0]
+    raise AssertionError("the agents did not agree")
+
+
+def tell(allocations: dict[int, Allocation], **task) -> None:
+    """A task state, as every agent hears it (its sender too)."""
+    for a in allocations.values():
+        a.on_task(TaskState(**task))
+
+
 def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None:
     """An agent that has agreed holds its first tick until its peers' task states show that they
     follow the plan too: until then a peer may still be settling the round."""
@@ -148,14 +170,7 @@ def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None
     allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
     for a in allocations.values():
         a.live = {0, 1, 2}
-    for _ in range(100):
-        for k, a in allocations.items():
-            start = spec.starts[k]
-            msg, _ = a.poll((start.x, start.y, start.yaw, 1.0))
-            for other in (allocations[j] for j in allocations if j != k and msg is not None):
-                other.on_message(msg)
-        if all(a.plan is not None for a in allocations.values()):
-            break
+    agree(allocations, {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)})
     first = allocations[0]
     assert first.plan is not None and not first.team_follows
     first.on_task(TaskState(robot=1, phase="to_goal"))
@@ -163,6 +178,96 @@ def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None
     assert not first.team_follows
     first.on_task(TaskState(robot=2, phase="to_home"))
     assert first.team_follows
+
+
+def test_a_round_leaves_out_the_docks_of_the_robots_it_leaves_out() -> None:
+    """The failed `kill-agent` flight, agent by agent: robot 1 dies driving to its goal; a later round
+    moves robot 2 to dock 0, robot 0's, where it docks; robot 2's agent leaves as the mission ends, and
+    robot 0, alone in the last round, must stay on its dock, not be sent to robot 2's (nor to robot
+    1's, the start it died near)."""
+    spec = generate(3, 2)
+    goals = [(g.x, g.y) for g in spec.goals]
+    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
+    for a in allocations.values():
+        a.live = {0, 1, 2}
+
+    def on_way(k: int, goal: int, frac: float) -> tuple[float, ...]:
+        s, (gx, gy) = spec.starts[k], goals[goal]
+        return s.x + frac * (gx - s.x), s.y + frac * (gy - s.y), float(np.arctan2(gy - s.y, gx - s.x)), 0.9
+
+    first = agree(allocations, {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)})
+    for k, (g, _) in first.items():
+        tell(allocations, robot=k, phase="to_goal", goal=g, target_x=goals[g][0], target_y=goals[g][1])
+    del allocations[1]
+    for a in allocations.values():
+        a.on_alive(Liveness(1, False))
+    second = agree(allocations, {k: on_way(k, first[k][0], 0.3) for k in allocations})
+    g0 = second[0][0]
+    tell(allocations, robot=0, phase="to_home", goals_reached=(g0,), target_x=goals[g0][0], target_y=goals[g0][1])
+    third = agree(allocations, {0: (*goals[g0], 0.0, 0.8), 2: on_way(2, second[2][0], 0.7)})
+    assert third[2][1] == 0 and third[0][0] is not None   # robot 2 is moved to robot 0's dock
+    (g2, d2), (_, d0) = third[2], third[0]
+    tell(allocations, robot=2, phase="home", goals_reached=(g2,), target_x=spec.homes[d2].x, target_y=spec.homes[d2].y)
+    tell(allocations, robot=0, phase="home", goals_reached=(g0, third[0][0]),
+         target_x=spec.homes[d0].x, target_y=spec.homes[d0].y)
+    del allocations[2]
+    allocations[0].on_alive(Liveness(2, False))
+    last = agree(allocations, {0: (spec.homes[d0].x, spec.homes[d0].y, 0.0, 0.7)})
+    assert last == {0: (None, d0)}
+    assert allocations[0].plan_view.members == (0,) and allocations[0].plan_view.taken == (0, 1)
+
+
+def test_a_robot_left_out_keeps_the_dock_it_is_on_or_bound_for() -> None:
+    """The first plan sends robot 1 to dock 2; robot 1 is then left out. Not answering while it drives
+    to its goal, it keeps dock 2. Dead on its way to its goal, it keeps its own dock, the start it
+    left; dead on its way home or at home, dock 2, and so after it set out again from there. Stopped
+    for good (an empty battery), it keeps the dock it was bound for."""
+    spec = generate(3, 606)
+    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
+    for a in allocations.values():
+        a.live = {0, 1, 2}
+    assert agree(allocations, {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)})[1] == (1, 2)
+    a, dock2 = allocations[0], {"target_x": spec.homes[2].x, "target_y": spec.homes[2].y}
+    goal1 = {"goal": 1, "target_x": spec.goals[1].x, "target_y": spec.goals[1].y}
+
+    def taken(**task) -> tuple[int, ...]:
+        a.on_task(TaskState(robot=1, **task))
+        view = a.view(time.monotonic())
+        assert view.members == (0, 2)
+        return view.taken
+
+    a.suspects[1] = time.monotonic() + 60
+    assert taken(phase="to_goal", **goal1) == (2,)
+    a.on_alive(Liveness(1, False))
+    assert taken(phase="to_goal", **goal1) == (1,)
+    assert taken(phase="to_home", **dock2) == (2,)
+    assert taken(phase="home", **dock2) == (2,)
+    assert taken(phase="to_goal", **goal1) == (2,)
+    a.on_alive(Liveness(1, True))
+    assert taken(phase="stopped", **dock2) == (2,)
+
+
+def test_a_dock_heard_late_to_be_kept_by_a_robot_left_out_starts_a_new_round() -> None:
+    """Robot 1's agent vanishes before its peers hear that it reached its goal and drives home to dock
+    2: the round without it keeps robot 1's own dock out, and gives dock 2 to a member. The task state
+    heard then starts a new round, which keeps dock 2 out."""
+    spec = generate(3, 606)
+    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
+    for a in allocations.values():
+        a.live = {0, 1, 2}
+    starts = {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)}
+    first = agree(allocations, starts)
+    assert first[1] == (1, 2)
+    for k, (g, _) in first.items():
+        tell(allocations, robot=k, phase="to_goal", goal=g, target_x=spec.goals[g].x, target_y=spec.goals[g].y)
+    del allocations[1]
+    for a in allocations.values():
+        a.on_alive(Liveness(1, False))
+    second = agree(allocations, starts)
+    assert allocations[0].plan_view.taken == (1,) and 2 in {d for _, d in second.values()}
+    tell(allocations, robot=1, phase="to_home", goals_reached=(1,), target_x=spec.homes[2].x, target_y=spec.homes[2].y)
+    third = agree(allocations, starts)
+    assert allocations[0].plan_view.taken == (2,) and {d for _, d in third.values()} == {0, 1}
 
 
 def test_five_agent_processes_settle_an_assignment_over_zenoh(tmp_path, hub, endpoint) -> None:
@@ -180,7 +285,8 @@ def test_five_agent_processes_settle_an_assignment_over_zenoh(tmp_path, hub, end
 
     with open_session(hub) as session:
         bus = Bus(session, keys, "test")
-        queryable = session.declare_queryable(keys.mission, lambda q: q.reply(keys.mission, encode(spec)))
+        world = dataclasses.replace(spec, sender="world")   # only the world may answer for the mission
+        queryable = session.declare_queryable(keys.mission, lambda q: q.reply(keys.mission, encode(world)))
         bus.subscribe(keys.reports, ProcessReport, on_report)
         agents = [spawn("agent", "--id", str(k), "--run", keys.run, "--connect", endpoint, "--soc", "0.9",
                         "--battery-model", "spm") for k in range(5)]
