@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import logging
 import queue
 import threading
@@ -36,8 +37,9 @@ from protocol.bus import Bus
 from protocol.keys import Keys
 from allocator.energy import energy_model
 from mapping.grid import MapError
+from protocol.identity import decode_from
 from protocol.messages import (AllocMessage, BatteryState, DecodeError, LidarScan, LocalMap, Message, MissionSpec,
-                               Odometry, RobotStatus, TaskState, VelocityCommand, decode)
+                               Odometry, RobotStatus, TaskState, VelocityCommand)
 from protocol.session import add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
@@ -56,6 +58,7 @@ TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 #: watchdog (0.5 s) and the world's lockstep timeout (0.5 s), so that neither trips over it.
 FIRST_PLAN_WAIT_S = 0.4
 ROUND_GRACE_S = 1.0  # how long a stopping agent lets a round under way end (as --alloc-timeout by default)
+DISABLE = ("watchdog", "sensor-check", "identity")   # handlings a negative control may switch off
 
 
 def make_policy(name: str, weights: str | None = None) -> Policy:
@@ -97,9 +100,10 @@ class BatteryFault:
 class Agent:
     def __init__(self, bus: Bus, robot: int, spec: MissionSpec, policy: Policy, battery: Battery,
                  watchdog: float = 0.5, allocation: Allocation | None = None, mapper: Mapper | None = None,
-                 explore: bool = False) -> None:
+                 explore: bool = False, sensor_check: bool = True) -> None:
         """Without `allocation` the robot follows the mission's fixed assignment. `explore`: the goals
-        are the frontiers of the shared map (`allocation` built on `mapper`'s)."""
+        are the frontiers of the shared map (`allocation` built on `mapper`'s). Without `sensor_check`
+        a lidar that reads nothing plausible is driven on (a negative control)."""
         self.bus, self.keys, self.robot = bus, bus.keys, robot
         self.spec = spec
         self.policy = policy
@@ -108,6 +112,7 @@ class Agent:
         self.allocation = allocation
         self.mapper = mapper or Mapper(robot, spec)
         self.explore = explore
+        self.sensor_check = sensor_check
         self.tasks = TaskFollower.for_robot(spec, robot, allocated=allocation is not None)
         if explore:
             self.tasks.give_up_s = GIVE_UP_S
@@ -180,7 +185,7 @@ class Agent:
     def step(self, scan: LidarScan, odom: Odometry) -> None:
         """Answer one tick: follow the task, ask the policy, command; then the slower bookkeeping."""
         changed = self.tasks.update(odom.x, odom.y, odom.stamp)
-        if blind(scan.ranges):
+        if self.sensor_check and blind(scan.ranges):
             self.set_state("sensor", scan.stamp, "the lidar reads nothing plausible: holding still")
         elif self.state == "sensor":
             self.set_state("ok", scan.stamp)
@@ -355,7 +360,7 @@ def fetch_mission(bus: Bus, stop: threading.Event, timeout: float) -> MissionSpe
             if reply.ok is None:
                 continue
             try:
-                return decode(reply.ok.payload.to_bytes(), MissionSpec)
+                return decode_from(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), MissionSpec)
             except DecodeError as err:
                 bus.reject(bus.keys.mission, err)
         stop.wait(0.2)
@@ -387,6 +392,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
                         help="seconds a peer may take to answer an allocation stage before it is left out")
     parser.add_argument("--expect-logger", action="store_true", help="wait for the logger before joining")
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for the world")
+    parser.add_argument("--disable", action="append", choices=DISABLE, default=[],
+                        help="switch a fault handling off, for a fault scenario's negative control only: the "
+                             "watchdog, the blind-lidar check, or the check that a message speaks for its key")
     add_arguments(parser)
 
 
@@ -394,7 +402,7 @@ def main(args: argparse.Namespace) -> int:
     stop = stop_event()
     policy = make_policy(args.policy, args.weights)
     with open_session(options_from_args(args)) as session:
-        bus = Bus(session, Keys(args.run), f"agent/{args.id}")
+        bus = Bus(session, Keys(args.run), f"agent/{args.id}", trust_payload="identity" in args.disable)
         spec = fetch_mission(bus, stop, args.startup_timeout)
         if spec is None:
             log.error("robot %d: no world answered within %.0f s", args.id, args.startup_timeout)
@@ -412,8 +420,9 @@ def main(args: argparse.Namespace) -> int:
             goals, frontier = (mapper.lattice, mapper.open_goals) if explore else (None, None)
             allocation = Allocation(args.id, spec, args.allocator, energy_model(args.energy_model, spec.arena),
                                     args.alloc_timeout, args.alloc_seed, goals, frontier)
-        agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), args.watchdog, allocation,
-                      mapper, explore)
+        watchdog = math.inf if "watchdog" in args.disable else args.watchdog
+        agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), watchdog, allocation,
+                      mapper, explore, sensor_check="sensor-check" not in args.disable)
         agent.subscribe()
         if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):
             log.warning("robot %d: no logger seen; going on", args.id)

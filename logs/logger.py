@@ -32,14 +32,16 @@ from logs.foxglove import SIM_TIME_METADATA, FoxgloveView, JsonRecord, Out, deri
 from logs.stream import WIRE_ENCODING
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import DecodeError, MissionSpec, Odometry, decode
-from protocol.session import add_arguments, open_session, options_from_args
+from protocol.identity import decode_from
+from protocol.messages import DecodeError, MissionSpec, Odometry
+from protocol.session import ZenohOptions, add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
 CHUNK_BYTES = 32 * 1024
 MISSION_QUERY_S = 2.0
 STOP_CHECK_S = 0.5     # the longest a stop request waits while messages keep coming
 FINAL_DRAIN_S = 2.0    # the longest the in-flight tail may take once asked to stop
+RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024   # the kernel caps it at net.core.rmem_max (4 MiB here)
 WATCHED_ROLES = ("world", "agent")
 
 
@@ -190,19 +192,19 @@ class Logger:
         if not derives_from(rec.key):
             return []
         try:
-            msg = decode(rec.data)
-        except DecodeError as err:
+            msg = decode_from(rec.key, rec.data)
+            if isinstance(msg, Odometry) and self.view.mission is None and self.fetch_mission is not None:
+                fetch, self.fetch_mission = self.fetch_mission, None
+                spec = fetch()
+                if spec is not None:
+                    self.view.mission = spec
+            return self.view.on_message(msg, rec.log_ns)
+        except Exception as err:   # malformed (DecodeError), or valid but not drawable: the raw record stays
             self.rejected += 1
             if self.rejected <= 10 or self.rejected % 1000 == 0:  # a flood must not flood the log as well
-                log.warning("rejected message #%d on %s: %s", self.rejected, rec.key, err)
+                log.warning("rejected message #%d on %s: %s: %s", self.rejected, rec.key, type(err).__name__, err)
                 return self.view.on_reject(rec.key, err, rec.log_ns)
             return []
-        if isinstance(msg, Odometry) and self.view.mission is None and self.fetch_mission is not None:
-            fetch, self.fetch_mission = self.fetch_mission, None
-            spec = fetch()
-            if spec is not None:
-                self.view.mission = spec
-        return self.view.on_message(msg, rec.log_ns)
 
     def write_all(self, outs: list[Out]) -> None:
         if not self._epoch_written and self.view.epoch_ns is not None:
@@ -218,12 +220,21 @@ def mission_fetcher(session: zenoh.Session, keys: Keys) -> Callable[[], MissionS
         for reply in session.get(keys.mission, timeout=MISSION_QUERY_S):
             if reply.ok is not None:
                 try:
-                    return decode(reply.ok.payload.to_bytes(), MissionSpec)
+                    return decode_from(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), MissionSpec)
                 except DecodeError as err:
                     log.warning("the mission the world answered is malformed: %s", err)
         log.warning("no mission from the world: the scene has no walls or obstacles")
         return None
     return fetch
+
+
+def receiving(options: ZenohOptions, buffer_bytes: int) -> ZenohOptions:
+    """The logger's session with room to receive while it cannot read (a paused or slow logger):
+    the fleet's reliable publishers block once a subscriber's socket and their own queues are full,
+    and the whole lockstep fleet with them (`dream faults run pause-logger`). 0: the system's default."""
+    if buffer_bytes:
+        options.extra.append(("transport/link/tcp/so_rcvbuf", json.dumps(buffer_bytes)))
+    return options
 
 
 def default_path() -> Path:
@@ -234,6 +245,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
     parser.add_argument("--out", type=Path, default=None, help="MCAP file to write (default logs/<time>.mcap)")
     parser.add_argument("--chunk-bytes", type=int, default=CHUNK_BYTES, help="MCAP chunk size: what a crash may lose")
+    parser.add_argument("--receive-buffer", type=int, default=RECEIVE_BUFFER_BYTES, metavar="BYTES",
+                        help="socket receive buffer: what the fleet may send while the logger cannot read "
+                             "(0: the system's default)")
     add_arguments(parser)
 
 
@@ -241,20 +255,22 @@ def main(args: argparse.Namespace) -> int:
     stop = stop_event()
     keys = Keys(args.run)
     out = McapLog(args.out or default_path(), args.chunk_bytes)
-    with open_session(options_from_args(args)) as session:
-        logger = Logger(out, mission_fetcher(session, keys))
-        bus = Bus(session, keys, "logger")
-        subscriber = session.declare_subscriber(keys.all, logger.on_sample)
-        queryable = session.declare_queryable(keys.ctl("logger"), logger.on_query)
-        for role in WATCHED_ROLES:
-            bus.watch_alive(role, logger.on_alive(role))
-        bus.declare_alive("logger")
-        log.info("recording %s to %s", keys.all, out.path)
-        logger.run(stop)
-        bus.close()
-        queryable.undeclare()
-        subscriber.undeclare()
-        logger.finish()
-    out.close()
+    try:   # whatever happens, the file gets its footer
+        with open_session(receiving(options_from_args(args), args.receive_buffer)) as session:
+            logger = Logger(out, mission_fetcher(session, keys))
+            bus = Bus(session, keys, "logger")
+            subscriber = session.declare_subscriber(keys.all, logger.on_sample)
+            queryable = session.declare_queryable(keys.ctl("logger"), logger.on_query)
+            for role in WATCHED_ROLES:
+                bus.watch_alive(role, logger.on_alive(role))
+            bus.declare_alive("logger")
+            log.info("recording %s to %s", keys.all, out.path)
+            logger.run(stop)
+            bus.close()
+            queryable.undeclare()
+            subscriber.undeclare()
+            logger.finish()
+    finally:
+        out.close()
     log.info("wrote %d messages and %d for Foxglove to %s", out.written, out.derived, out.path)
     return 0

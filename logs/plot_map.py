@@ -16,7 +16,8 @@ import numpy as np
 from logs.stream import WIRE_ENCODING, read_stream
 from mapping.grid import FleetMap, MapError, known_free, known_occupied
 from mapping.truth import score
-from protocol.messages import DecodeError, LocalMap, MissionSpec, Odometry, decode
+from protocol.identity import decode_from
+from protocol.messages import DecodeError, LocalMap, MissionSpec, Odometry
 
 
 class Replayed:
@@ -35,7 +36,7 @@ class Replayed:
         if topic not in ("map", "odom", "mission"):
             return
         try:
-            msg = decode(record.data)
+            msg = decode_from(channel.topic, record.data)
             if isinstance(msg, LocalMap):
                 self.map = self.map or FleetMap.like(msg)
                 self.map.receive(msg)

@@ -4,7 +4,7 @@ A secure run is a star around one Zenoh router that knows every process's passwo
 these rules on what each one sends it (ingress). Everything the router forwards (egress) is allowed:
 a process may listen to the whole run, it just cannot speak for another.
 
-    world        scans, odometry, the clock, the mission; its report and liveliness token
+    world        scans, odometry, the clock, the mission, its truth; its report and liveliness token
     agent-<k>    robot k's commands and state (cmd_vel, battery, task, status, map), its allocation
                  messages alloc/<k>, its report and token, its `ctl` queryable
     logger       its report, token and `ctl` queryable
@@ -45,15 +45,16 @@ def _rule(rule_id: str, messages: list[str], keys: list[str], flow: str = "ingre
     return {"id": rule_id, "messages": messages, "flows": [flow], "permission": "allow", "key_exprs": keys}
 
 
-def access_control(keys: Keys, robots: int) -> dict:
-    """The router's `access_control` settings for a run of `robots` robots; default deny."""
+def access_control(keys: Keys, robots: int, default: str = "deny") -> dict:
+    """The router's `access_control` settings for a run of `robots` robots; default deny (`allow`
+    only for the negative control of a fault scenario: every put that no rule names then passes)."""
     k_all = [keys.all]
     rules = [
         _rule("listen", _LISTEN, k_all),
         _rule("receive", _EVERYTHING, k_all, flow="egress"),
         _rule("ask-mission", ["query"], [keys.mission]),
         _rule("world-says", ["put"], [keys.robots("scan"), keys.robots("odom"), keys.clock, keys.mission,
-                                      keys.report(WORLD)]),
+                                      keys.truth, keys.report(WORLD)]),
         _rule("world-token", ["liveliness_token"], [keys.alive(WORLD)]),
         _rule("world-serves", _SERVE, [keys.mission, keys.ctl(WORLD)]),
         _rule("logger-says", ["put"], [keys.report(LOGGER)]),
@@ -75,10 +76,10 @@ def access_control(keys: Keys, robots: int) -> dict:
                   _rule(f"{user}-serves", _SERVE, [keys.ctl(f"agent/{k}")])]
         policies.append({"id": user, "subjects": [user],
                          "rules": common + ["ask-mission", f"{user}-says", f"{user}-token", f"{user}-serves"]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+    return {"enabled": True, "default_permission": default, "rules": rules, "subjects": subjects, "policies": policies}
 
 
-def write_credentials(directory: Path, keys: Keys, robots: int) -> dict[str, Path]:
+def write_credentials(directory: Path, keys: Keys, robots: int, default: str = "deny") -> dict[str, Path]:
     """A fresh random password per user (`<user>.password`, readable by the owner only), the router's
     list of them (`users.txt`) and its rules (`access.json5`). Returns user -> password file."""
     directory.mkdir(parents=True, exist_ok=True)
@@ -88,7 +89,7 @@ def write_credentials(directory: Path, keys: Keys, robots: int) -> dict[str, Pat
         files[user] = _private(directory / f"{user}.password", password)
         lines.append(f"{user}:{password}")
     _private(directory / USERS_FILE, "\n".join(lines) + "\n")
-    _private(directory / ACL_FILE, json.dumps(access_control(keys, robots), indent=2))
+    _private(directory / ACL_FILE, json.dumps(access_control(keys, robots, default), indent=2))
     return files
 
 

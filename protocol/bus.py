@@ -1,8 +1,9 @@
 """Typed publish/subscribe over one Zenoh session, with the bookkeeping every process needs.
 
-The bus stamps each outgoing message with the sender and a per-sender sequence number, counts what
-it publishes (the run summary checks that the log holds exactly that many), decodes what arrives and
-counts and logs what it rejects instead of raising into Zenoh's threads.
+The bus stamps each outgoing message with the sender, its incarnation (this process's start) and a
+per-incarnation sequence number, counts what it publishes (the run summary checks that the log holds
+exactly that many), decodes what arrives, checks it against the key it came on
+(`protocol.identity`), and counts and logs what it rejects instead of raising into Zenoh's threads.
 """
 
 from __future__ import annotations
@@ -10,26 +11,35 @@ from __future__ import annotations
 import dataclasses
 import logging
 import threading
+import time
 from collections.abc import Callable
-from typing import TypeVar
 
 import zenoh
 
+from protocol.identity import decode_from
 from protocol.keys import Keys
-from protocol.messages import DecodeError, Message, ProcessReport, decode, encode
+from protocol.messages import DecodeError, M, Message, ProcessReport, decode, encode
 
 log = logging.getLogger(__name__)
-M = TypeVar("M", bound=Message)
+
+
+def decode_key_blind(key: str, data: bytes, expected: type[M] | None = None) -> M:
+    """`decode` alone: the payload is believed, whatever key it came on."""
+    return decode(data, expected)
 
 
 class Bus:
-    def __init__(self, session: zenoh.Session, keys: Keys, sender: str, *, block_all: bool = False) -> None:
+    def __init__(self, session: zenoh.Session, keys: Keys, sender: str, *, block_all: bool = False,
+                 trust_payload: bool = False) -> None:
         """`block_all` makes best-effort streams (scans, odometry, clock) block instead of drop:
-        lockstep runs use it so that nothing is lost and a replay is exact."""
+        lockstep runs use it so that nothing is lost and a replay is exact. `trust_payload` believes
+        whoever a message says it is from: only for a fault scenario's negative control."""
         self.session = session
         self.keys = keys
         self.sender = sender
+        self.incarnation = time.time_ns()   # a restart of `sender` is told apart from the process before it
         self.block_all = block_all
+        self._decode = decode_key_blind if trust_payload else decode_from
         self.published = 0
         self.rejected = 0
         # Two locks: a publisher may block in `put` (congestion control BLOCK) while Zenoh's threads
@@ -61,7 +71,7 @@ class Bus:
         """Put `msg` on `key`. Reliable messages block when congested; others may be dropped."""
         with self._publish_lock:
             pub = self._publisher(key, reliable)
-            msg = dataclasses.replace(msg, sender=self.sender, seq=self.published)
+            msg = dataclasses.replace(msg, sender=self.sender, incarnation=self.incarnation, seq=self.published)
             self.published += 1
             pub.put(encode(msg))
         return msg
@@ -74,17 +84,19 @@ class Bus:
 
     # ------------------------------------------------------------ receiving
     def subscribe(self, key: str, msg_type: type[M], callback: Callable[[M], None]) -> None:
-        """Call `callback` with each valid `msg_type` message on `key`; count and log the rest.
+        """Call `callback` with each valid `msg_type` message on `key` that speaks for whom its key
+        says; count and log the rest, and whatever the callback raises on one.
 
         The callback runs on a Zenoh thread: it must be quick and must not call Zenoh.
         """
         def on_sample(sample: zenoh.Sample) -> None:
+            key = str(sample.key_expr)
             try:
-                msg = decode(sample.payload.to_bytes(), msg_type)
+                callback(self._decode(key, sample.payload.to_bytes(), msg_type))
             except DecodeError as err:
-                self.reject(str(sample.key_expr), err)
-                return
-            callback(msg)
+                self.reject(key, err)
+            except Exception as err:   # a message we could not handle: never into Zenoh's thread
+                self.reject(key, RuntimeError(f"handling it failed: {type(err).__name__}: {err}"))
 
         self._handles.append(self.session.declare_subscriber(key, on_sample))
 
@@ -101,9 +113,15 @@ class Bus:
         self._handles.append(self.session.liveliness().declare_token(self.keys.alive(role, index)))
 
     def watch_alive(self, role: str, callback: Callable[[int, bool], None]) -> None:
-        """Call `callback(index, alive)` as processes of `role` appear and vanish (past ones included)."""
+        """Call `callback(index, alive)` as processes of `role` appear and vanish (past ones included).
+        A token of another shape (`alive/agent/x`) is counted as rejected and ignored."""
         def on_sample(sample: zenoh.Sample) -> None:
-            _, k = Keys.parse_alive(str(sample.key_expr))
+            key = str(sample.key_expr)
+            try:
+                _, k = Keys.parse_alive(key)
+            except ValueError as err:
+                self.reject(key, err)
+                return
             callback(k, sample.kind == zenoh.SampleKind.PUT)
 
         self._handles.append(self.session.liveliness().declare_subscriber(

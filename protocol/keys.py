@@ -10,7 +10,13 @@ import re
 from dataclasses import dataclass
 
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+_INDEX = re.compile(r"0|[1-9][0-9]{0,4}")   # a robot or process index as keys spell it: no sign, no padding
 ROLES = ("world", "agent", "logger", "rogue")
+
+
+def parse_index(text: str) -> int | None:
+    """The index a key part spells (`robot/<k>/...`), or None if it spells none."""
+    return int(text) if _INDEX.fullmatch(text) else None
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,11 @@ class Keys:
     def mission(self) -> str:
         return f"{self.prefix}/world/mission"
 
+    @property
+    def truth(self) -> str:
+        """The world's account of each tick (`WorldTruth`): what a run is judged by."""
+        return f"{self.prefix}/world/truth"
+
     def report(self, role: str, k: int = 0) -> str:
         return f"{self.prefix}/report/{role}/{k}"
 
@@ -87,15 +98,9 @@ class Keys:
 
     @staticmethod
     def parse_alive(key: str) -> tuple[str, int]:
-        """(role, index) from a liveliness key."""
+        """(role, index) from a liveliness key; `ValueError` for a token of any other shape."""
         *_, role, k = key.split("/")
-        return role, int(k)
-
-    @staticmethod
-    def robot_of(key: str) -> int | None:
-        """The robot index in a `.../robot/<k>/...` key, or None."""
-        parts = key.split("/")
-        try:
-            return int(parts[parts.index("robot") + 1])
-        except (ValueError, IndexError):
-            return None
+        index = parse_index(k)
+        if index is None:
+            raise ValueError(f"liveliness token {key[:120]!r}: its last part is not a process index")
+        return role, index

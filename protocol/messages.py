@@ -44,6 +44,9 @@ class Message:
 
     TYPE: ClassVar[str] = ""
     sender: str = field(default="", metadata={"max_len": 64})
+    #: which start of the sender this is (`protocol.bus` uses its start time in ns): sequence numbers
+    #: count from 0 again in a restarted process, so they are only comparable within one incarnation
+    incarnation: int = field(default=0, metadata=_lim(0, 2**63 - 1))
     seq: int = field(default=0, metadata=_lim(0, 2**63 - 1))
     stamp: float = field(default=0.0, metadata=_lim(0.0, 1e9))
 
@@ -239,10 +242,29 @@ class ProcessReport(Message):
     extra: str = field(default="", metadata={"max_len": 16384})
 
 
+@dataclass(frozen=True, kw_only=True)
+class WorldTruth(Message):
+    """The world's own account of tick `tick`, which a run is judged by (`logs.truth`) rather than by
+    what the agents say: entry k of each tuple is robot k's true pose, its collisions so far and the
+    goal and dock (indices into the mission's `goals` and `homes`) it is within `goal_radius` of, -1
+    for none (the nearest where several are: layouts keep them far apart). `in_contact` lists the
+    robots whose last move touched something."""
+
+    TYPE: ClassVar[str] = "truth"
+    tick: int = field(default=0, metadata=_lim(0, 2**53))
+    x: tuple[float, ...] = field(default=(), metadata=_lim(-1e4, 1e4, max_len=1024))
+    y: tuple[float, ...] = field(default=(), metadata=_lim(-1e4, 1e4, max_len=1024))
+    yaw: tuple[float, ...] = field(default=(), metadata=_lim(-4.0, 4.0, max_len=1024))
+    collisions: tuple[int, ...] = field(default=(), metadata=_lim(0, 2**31, max_len=1024))
+    in_contact: tuple[int, ...] = field(default=(), metadata=_lim(0, 1024, max_len=1024))
+    goal: tuple[int, ...] = field(default=(), metadata=_lim(-1, 1024, max_len=1024))
+    dock: tuple[int, ...] = field(default=(), metadata=_lim(-1, 1024, max_len=1024))
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
     for cls in (ClockTick, LidarScan, Odometry, VelocityCommand, BatteryState, TaskState, LocalMap,
-                RobotStatus, MissionSpec, AllocMessage, ProcessReport)
+                RobotStatus, MissionSpec, AllocMessage, ProcessReport, WorldTruth)
 }
 _NESTED: dict[str, type] = {"Obstacle": Obstacle, "Pose2D": Pose2D, "AllocPart": AllocPart}
 
@@ -334,7 +356,7 @@ def _checker(hint: Any, meta: dict[str, Any]) -> Check:
             if len(is_str(name, value)) > meta.get("max_len", MAX_STR):
                 raise DecodeError(f"{name}: string of {len(value)} characters is too long")
             if "choices" in meta and value not in meta["choices"]:
-                raise DecodeError(f"{name}: {value!r} is not one of {meta['choices']}")
+                raise DecodeError(f"{name}: {_short(value)} is not one of {meta['choices']}")
             return value
         return check_str
     if getattr(hint, "__origin__", None) is tuple:
@@ -386,7 +408,7 @@ def _build(name: str, cls: type, body: Any, skip: tuple[str, ...] = ()) -> Any:
     got = body.keys() - set(skip)
     if got != expected:
         missing, unknown = sorted(expected - got), sorted(map(str, got - expected))
-        raise DecodeError(f"{name}: missing fields {missing}, unknown fields {unknown}")
+        raise DecodeError(f"{name}: missing fields {missing}, unknown fields {_short(unknown)}")
     return cls(**{field_name: check(f"{name}.{field_name}", body[field_name]) for field_name, check in checks})
 
 
@@ -407,11 +429,23 @@ def decode(data: bytes, expected: type[M] | None = None) -> M:
     if not isinstance(body, dict):
         raise DecodeError(f"expected a map at the top, got {type(body).__name__}")
     version = body.get(VERSION_KEY)
-    if version != SCHEMA_VERSION:
-        raise DecodeError(f"unknown schema version {version!r} (this build speaks {SCHEMA_VERSION})")
-    cls = MESSAGE_TYPES.get(body.get(TYPE_KEY))  # type: ignore[arg-type]
+    if type(version) is not int or version != SCHEMA_VERSION:   # not True, not 1.0
+        raise DecodeError(f"unknown schema version {_short(version)} (this build speaks {SCHEMA_VERSION})")
+    type_name = body.get(TYPE_KEY)
+    cls = MESSAGE_TYPES.get(type_name) if isinstance(type_name, str) else None   # a list is unhashable
     if cls is None:
-        raise DecodeError(f"unknown message type {body.get(TYPE_KEY)!r}")
+        raise DecodeError(f"unknown message type {_short(type_name)}")
     if expected is not None and cls is not expected:
         raise DecodeError(f"expected a {expected.TYPE!r} message, got {cls.TYPE!r}")
-    return _build(cls.TYPE, cls, body, skip=(VERSION_KEY, TYPE_KEY))
+    try:
+        return _build(cls.TYPE, cls, body, skip=(VERSION_KEY, TYPE_KEY))
+    except DecodeError:
+        raise
+    except Exception as exc:   # a hole in the checks above: still bad input to the caller, never a crash
+        raise DecodeError(f"{cls.TYPE}: malformed ({type(exc).__name__}: {exc})") from exc
+
+
+def _short(value: Any) -> str:
+    """`value` for an error message, cut short: a hostile payload must not fill the log."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."

@@ -11,7 +11,7 @@ import zenoh
 from conftest import spawn
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import Odometry, VelocityCommand
+from protocol.messages import BatteryState, Odometry, ProcessReport, VelocityCommand, encode
 from protocol.session import ZenohOptions, open_session
 
 KEYS = Keys("bus-test")
@@ -29,8 +29,8 @@ def wait_for(cond, timeout: float = 10.0) -> bool:
 
 def test_valid_messages_arrive_in_order_and_garbage_is_counted(hub, endpoint) -> None:
     with open_session(hub) as rx_session, open_session(ZenohOptions(connect=[endpoint])) as tx_session:
-        rx = Bus(rx_session, KEYS, "rx")
-        tx = Bus(tx_session, KEYS, "tx")
+        rx = Bus(rx_session, KEYS, "logger")
+        tx = Bus(tx_session, KEYS, "agent/1")
         got: list[VelocityCommand] = []
         rx.subscribe(KEYS.cmd_vel(1), VelocityCommand, got.append)
         ready = threading.Event()
@@ -44,7 +44,8 @@ def test_valid_messages_arrive_in_order_and_garbage_is_counted(hub, endpoint) ->
         tx.publish(KEYS.cmd_vel(1), Odometry(robot=1))                   # valid, but not a command
         assert wait_for(lambda: len(got) == 50 and rx.rejected == 51), (len(got), rx.rejected)
         assert [m.tick for m in got] == list(range(50))
-        assert [m.seq for m in got] == list(range(50)) and {m.sender for m in got} == {"tx"}
+        assert [m.seq for m in got] == list(range(50)) and {m.sender for m in got} == {"agent/1"}
+        assert {m.incarnation for m in got} == {tx.incarnation}
         assert tx.published == 51
         time.sleep(0.2)
         assert len(got) == 50 and rx.rejected == 51
@@ -67,3 +68,38 @@ def test_a_killed_process_vanishes_for_its_peers(hub, endpoint) -> None:
         finally:
             world.kill()
             world.wait()
+
+
+def test_identity_comes_from_the_key_not_the_payload(hub, endpoint) -> None:
+    """Robot 1, on its own keys, writes robot 2 or agent/2 into its messages: none is believed, each
+    is counted, and a callback that raises on a valid message is counted too, never into Zenoh."""
+    with open_session(hub) as rx_session, open_session(ZenohOptions(connect=[endpoint])) as tx_session:
+        rx = Bus(rx_session, KEYS, "world")
+        commands: list[VelocityCommand] = []
+        reports: list[ProcessReport] = []
+        rx.subscribe(KEYS.robots("cmd_vel"), VelocityCommand, commands.append)
+        rx.subscribe(KEYS.reports, ProcessReport, reports.append)
+        rx.subscribe(KEYS.robots("battery"), BatteryState, lambda msg: 1 / 0)
+        tokens: list[int] = []
+        rx.watch_alive("agent", lambda k, alive: tokens.append(k))
+        robot1 = Bus(tx_session, KEYS, "agent/1")
+        ready = threading.Event()
+        robot1.watch_alive("logger", lambda k, alive: ready.set())
+        rx.declare_alive("logger")
+        assert ready.wait(10)
+        robot1.publish(KEYS.cmd_vel(1), VelocityCommand(robot=2, v=1.0))                 # another robot
+        robot1.publish(KEYS.report("agent", 1), ProcessReport(role="agent", index=2))    # another index
+        robot1.publish(KEYS.report("agent", 1), ProcessReport(role="world", index=1))    # another role
+        forged = encode(VelocityCommand(sender="agent/2", robot=1, v=1.0))              # another sender
+        tx_session.put(KEYS.cmd_vel(1), forged, congestion_control=BLOCK)
+        tx_session.put(f"{KEYS.prefix}/robot/x/cmd_vel", encode(VelocityCommand(sender="agent/1", robot=1)),
+                       congestion_control=BLOCK)                                         # a key of no robot
+        robot1.publish(KEYS.battery(1), BatteryState(robot=1))                           # valid; the callback raises
+        bad_token = tx_session.liveliness().declare_token(f"{KEYS.prefix}/alive/agent/x")
+        robot1.publish(KEYS.cmd_vel(1), VelocityCommand(robot=1, v=0.5))                 # the one to believe
+        robot1.declare_alive("agent", 1)
+        assert wait_for(lambda: rx.rejected == 7 and commands and 1 in tokens), (rx.rejected, commands, tokens)
+        time.sleep(0.2)
+        assert [(c.robot, c.v) for c in commands] == [(1, 0.5)] and reports == [] and tokens == [1]
+        assert rx.rejected == 7
+        bad_token.undeclare()

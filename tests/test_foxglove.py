@@ -3,6 +3,7 @@ checked against the raw wire messages beside them; and a replay of that file int
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import signal
@@ -351,20 +352,21 @@ def test_logger_reports_trouble_and_asks_for_a_missed_mission(tmp_path: Path, hu
     spec = MissionSpec(arena=8.0, obstacles=(Obstacle(shape="box", x=1.0, y=2.0), Obstacle(shape="cylinder", x=-2.0)),
                        starts=(Pose2D(),), goals=(Pose2D(x=3.0),), homes=(Pose2D(y=-3.0),))
     with open_session(hub) as session:
-        queryable = session.declare_queryable(keys.mission, lambda query: query.reply(keys.mission, encode(spec)))
+        world_spec = dataclasses.replace(spec, sender="world")
+        queryable = session.declare_queryable(keys.mission, lambda query: query.reply(keys.mission, encode(world_spec)))
         logger = start_logger(session, keys, path, endpoint)
-        bus = Bus(session, keys, "test")
+        world, agent = Bus(session, keys, "world"), Bus(session, keys, "agent/5")
         token = session.liveliness().declare_token(keys.alive("agent", 5))
         time.sleep(0.3)
-        bus.publish(keys.odom(5), Odometry(robot=5, stamp=0.1, tick=1, x=0.5))
-        bus.publish(keys.clock, ClockTick(stamp=0.2, tick=2))
-        bus.publish(keys.status(5), RobotStatus(robot=5, stamp=0.2, state="watchdog", detail="no scan"))
+        world.publish(keys.odom(5), Odometry(robot=5, stamp=0.1, tick=1, x=0.5))
+        world.publish(keys.clock, ClockTick(stamp=0.2, tick=2))
+        agent.publish(keys.status(5), RobotStatus(robot=5, stamp=0.2, state="watchdog", detail="no scan"))
         session.put(keys.robot(5, "task"), b"not msgpack at all")
-        bus.publish(keys.task(5), TaskState(robot=5, stamp=0.2, phase="to_goal", goal=0))
+        agent.publish(keys.task(5), TaskState(robot=5, stamp=0.2, phase="to_goal", goal=0))
         time.sleep(0.3)
         token.undeclare()
         time.sleep(0.3)
-        stop_logger(session, keys, logger, bus.published + 1)
+        stop_logger(session, keys, logger, world.published + agent.published + 1)
         queryable.undeclare()
     log = read_log(path)
     lines = [(LEVELS[d.value.level], d.value.message) for d in log.messages["/log"]]

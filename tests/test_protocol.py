@@ -9,13 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dream.faults.mutants import mutants
 from protocol.keys import Keys
 from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, AllocMessage, AllocPart,
                                BatteryState, ClockTick,
                                DecodeError, LidarScan, LocalMap, MESSAGE_TYPES, MissionSpec, Obstacle, Odometry, Pose2D,
-                               ProcessReport, RobotStatus, TaskState, VelocityCommand, decode, encode)
+                               ProcessReport, RobotStatus, TaskState, VelocityCommand, WorldTruth, decode, encode)
 
-HEADER = dict(sender="agent/2", seq=41, stamp=12.5)
+HEADER = dict(sender="agent/2", incarnation=1_797_000_000_123_456_789, seq=41, stamp=12.5)
 SAMPLES = [
     ClockTick(**HEADER, tick=125, dt=0.1, lockstep=True),
     LidarScan(**HEADER, robot=2, tick=125, angle_min=-1.5620696, angle_increment=0.0174533, range_max=5.0,
@@ -34,6 +35,8 @@ SAMPLES = [
     AllocMessage(**HEADER, robot=2, view="3f2a", attempt=1, members=(0, 2, 4), open_goals=(1, 3),
                  parts=(AllocPart(values=(1.5, -2.0, 0.25, 0.75, 2.0)), AllocPart(values=(0.5,) * 128))),
     ProcessReport(**HEADER, role="agent", index=2, published=1234, rejected=5, extra='{"a": 1}'),
+    WorldTruth(**HEADER, tick=125, x=(1.25, -3.5), y=(0.5, 2.0), yaw=(0.75, -0.25), collisions=(0, 1),
+               in_contact=(1,), goal=(2, -1), dock=(-1, 0)),
     LocalMap(**HEADER, robot=2, tick=125, resolution=0.05, origin_x=-5.25, origin_y=-5.25,
              width=210, height=210, row0=32, rows=32, cells=bytes(range(256)) * 3),
 ]
@@ -130,12 +133,49 @@ def test_mutated_messages_raise_only_decode_error(data) -> None:
         pass
 
 
+POISON = bytes.fromhex("82a25f7601a55f7479706590")   # {"_v": 1, "_type": []}: it once escaped as a TypeError
+
+
+def test_the_unhashable_type_name_is_a_decode_error() -> None:
+    with pytest.raises(DecodeError, match="unknown message type") as err:
+        decode(POISON)
+    assert err.value.__cause__ is None
+
+
+def decodes_or_rejects(cases) -> dict[str, int]:
+    """Decode every (what, payload): each must be a valid message (it round-trips) or a DecodeError
+    raised by the checks themselves, not by decode's last-resort net (which sets `__cause__`)."""
+    seen = {"valid": 0, "rejected": 0}
+    for what, data in cases:
+        try:
+            msg = decode(data)
+        except DecodeError as err:
+            assert err.__cause__ is None, f"{what}: only the net caught it: {err}"
+            seen["rejected"] += 1
+        else:
+            assert decode(encode(msg)) == msg, what
+            seen["valid"] += 1
+    return seen
+
+
+def test_messages_broken_field_by_field_raise_only_decode_error() -> None:
+    """10,000 mutants of well-formed messages: every field at any depth (the envelope too) given a
+    wrong type, an unhashable, deep nesting, a huge or an empty value, deleted, or joined by another."""
+    seen = decodes_or_rejects(mutants(SAMPLES, 10_000))
+    assert sum(seen.values()) == 10_000 and seen["rejected"] > 9_000, seen
+
+
+@pytest.mark.slow
+def test_a_hundred_thousand_broken_messages_raise_only_decode_error() -> None:
+    seen = decodes_or_rejects(mutants(SAMPLES, 100_000, seed=1))
+    assert sum(seen.values()) == 100_000, seen
+
+
 def test_keys_layout() -> None:
     keys = Keys("run-7")
     assert keys.scan(3) == "dream/run-7/robot/3/scan"
     assert keys.alive("agent", 3) == "dream/run-7/alive/agent/3"
     assert Keys.parse_alive(keys.alive("agent", 3)) == ("agent", 3)
-    assert Keys.robot_of(keys.cmd_vel(12)) == 12
     assert keys.all == "dream/run-7/**"
     with pytest.raises(ValueError):
         Keys("bad/run")

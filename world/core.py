@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
-from protocol.messages import MissionSpec, Obstacle, Pose2D
+from protocol.messages import MissionSpec, Obstacle, Pose2D, WorldTruth
 
 from world.robot import (LIDAR_HEIGHT, OMEGA_MAX, ROBOT_HEIGHT, ROBOT_LENGTH, ROBOT_WIDTH, V_MAX,
                          LidarGeometry, wrap_angle)
@@ -146,6 +146,26 @@ class World:
     @property
     def sim_time(self) -> float:
         return self.tick * self.dt
+
+    # ------------------------------------------------------------ truth
+    def within(self, points: tuple[Pose2D, ...], radius: float) -> list[int]:
+        """Per robot, the index of the nearest of `points` at most `radius` away (-1: none), as the
+        agents judge arrival (`agents.tasks.TaskFollower`)."""
+        if not points or not self.robots:
+            return [-1] * len(self.robots)
+        diff = np.array([[r.x, r.y] for r in self.robots])[:, None] - np.array([[p.x, p.y] for p in points])[None]
+        d = np.hypot(diff[..., 0], diff[..., 1])
+        nearest = d.argmin(axis=1)
+        return [int(g) if d[k, g] <= radius else -1 for k, g in enumerate(nearest)]
+
+    def truth(self) -> WorldTruth:
+        """Where every robot really is now, and what it has hit: what a run is judged by."""
+        rs, radius = self.robots, self.spec.goal_radius
+        return WorldTruth(stamp=self.sim_time, tick=self.tick, x=tuple(r.x for r in rs), y=tuple(r.y for r in rs),
+                          yaw=tuple(r.yaw for r in rs), collisions=tuple(r.collisions for r in rs),
+                          in_contact=tuple(k for k, r in enumerate(rs) if r.in_contact),
+                          goal=tuple(self.within(self.spec.goals, radius)),
+                          dock=tuple(self.within(self.spec.homes, radius)))
 
     # ------------------------------------------------------------ sensing
     def scans(self, robots: list[int] | None = None) -> np.ndarray:

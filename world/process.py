@@ -1,9 +1,11 @@
 """`dream world`: the world core on the bus.
 
-Each tick it publishes the clock and every robot's odometry and scan, then applies each robot's
-latest command. In `lockstep` it waits for every live agent's answer to the tick (with a timeout, so
-that a dead or slow agent cannot stall the others); in `realtime` it ticks on the wall clock at 10 Hz
-and counts the ticks it could not finish in time.
+Each tick it publishes the clock, every robot's odometry and scan and, last (no agent waits for
+it), its truth (`WorldTruth`, what the run is judged by: reliably, in realtime too, so that no
+verdict hangs on a dropped tick), then applies each robot's latest command. In `lockstep` it waits
+for every live agent's answer to the tick (with a timeout, so that a dead or slow agent cannot stall
+the others); in `realtime` it ticks on the wall clock at 10 Hz and counts the ticks it could not
+finish in time.
 
 Tick 0 waits for the fleet to be up and, in a goals mission, for the agents' first allocation round:
 until every agent's task state has left "waiting" (at most `PLAN_WAIT_S`). The round then has the
@@ -89,7 +91,8 @@ class WorldNode:
             self._cond.notify_all()
 
     def on_query(self, query: zenoh.Query) -> None:
-        query.reply(self.keys.mission, encode(dataclasses.replace(self.world.spec, tick=self.world.tick)))
+        query.reply(self.keys.mission, encode(dataclasses.replace(
+            self.world.spec, sender=self.bus.sender, incarnation=self.bus.incarnation, tick=self.world.tick)))
 
     def on_ctl(self, query: zenoh.Query) -> None:
         """`{"lidar_fault": {"robot": K, "mode": "nan"|"inf"|"zeros", "ticks": N}}`: break robot K's lidar."""
@@ -149,6 +152,10 @@ class WorldNode:
                                                           angle_increment=lidar.increment,
                                                           range_max=lidar.range_max, ranges=ranges),
                              reliable=False)
+        self.publish_truth()
+
+    def publish_truth(self) -> None:
+        self.bus.publish(self.keys.truth, self.world.truth())
 
     def commands_for_tick(self, tick: int, deadline: float) -> dict[int, tuple[float, float]]:
         with self._cond:
@@ -212,6 +219,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--startup-timeout", type=float, default=60.0,
                         help="seconds to wait for every agent before the first tick")
     parser.add_argument("--expect-logger", action="store_true", help="hold the first tick until the logger is up")
+    parser.add_argument("--disable", action="append", choices=("identity",), default=[],
+                        help="for a fault scenario's negative control only: believe a command's robot field, "
+                             "not the key it came on")
     add_arguments(parser)
 
 
@@ -223,7 +233,7 @@ def main(args: argparse.Namespace) -> int:
         spec = dataclasses.replace(spec, goals=(), assignment=())
     keys = Keys(args.run)
     with open_session(options_from_args(args)) as session, World(spec) as world:
-        bus = Bus(session, keys, "world", block_all=args.clock == "lockstep")
+        bus = Bus(session, keys, "world", block_all=args.clock == "lockstep", trust_payload="identity" in args.disable)
         node = WorldNode(bus, world, args.clock, args.lockstep_timeout)
         queryable = session.declare_queryable(keys.mission, node.on_query)
         ctl = session.declare_queryable(keys.ctl("world"), node.on_ctl)
@@ -231,9 +241,9 @@ def main(args: argparse.Namespace) -> int:
         bus.subscribe(keys.robots("task"), TaskState, node.on_task)
         bus.watch_alive("agent", node.on_agent)
         bus.watch_alive("logger", node.on_logger)
-        for key in [keys.clock, keys.mission, *(keys.odom(k) for k in range(args.robots)),
+        for key in [keys.clock, keys.mission, keys.truth, *(keys.odom(k) for k in range(args.robots)),
                     *(keys.scan(k) for k in range(args.robots))]:
-            bus.declare(key, reliable=key == keys.mission)
+            bus.declare(key, reliable=key in (keys.mission, keys.truth))
         bus.declare_alive("world")
         node.wait_for_fleet(args.expect_logger, args.startup_timeout, stop)
         if args.mission != "explore":
@@ -242,6 +252,7 @@ def main(args: argparse.Namespace) -> int:
         log.info("mission seed %d: %d robots, %d obstacles, clock %s", spec.seed, len(spec.starts),
                  len(spec.obstacles), args.clock)
         node.run(stop)
+        node.publish_truth()   # where the last step left the robots: no tick published that
         bus.report("world", 0, extra=json.dumps(node.summary()))
         ctl.undeclare()
         queryable.undeclare()

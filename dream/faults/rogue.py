@@ -1,10 +1,13 @@
 """A rogue process for the `garbage` scenario: bad payloads on every key of a run.
 
-Kinds, in turn: random bytes, valid messages cut short, oversized payloads, a valid message with
-another schema version, a valid message of the wrong type for the key, msgpack that is not a map,
-and maps with a missing, an unknown or an out-of-range field. Everything is published reliably, so
-that every subscriber receives every payload and its reject count can be checked exactly. Prints
-what it sent per key as JSON on stdout.
+First, with `--poison HEX`, that one payload `--poison-per-key` times on every key; then `--count`
+payloads of these kinds, in turn: random bytes, valid messages cut short, oversized payloads, a valid
+message with another schema version, a valid message of the wrong type for the key, msgpack that is
+not a map, maps with a missing, an unknown or an out-of-range field, well-formed messages broken
+field by field (`dream.faults.mutants`: wrong types, unhashables, nesting, huge and empty values),
+and a well-formed task state from a sender that may speak on no key (`protocol.identity`).
+Everything is published reliably, so that every subscriber receives every payload and its reject
+count can be checked exactly. Prints what it sent per key as JSON on stdout.
 
     python -m dream.faults.rogue --run RUN --robots 3 --count 10000 --connect tcp/127.0.0.1:7447
 """
@@ -17,23 +20,39 @@ import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
 
 import msgpack
 import numpy as np
 import zenoh
 
 from protocol.keys import Keys
-from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, AllocMessage, ClockTick,
-                               Odometry, TaskState, encode)
+from dream.faults.mutants import mixed
+from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, AllocMessage, BatteryState,
+                               ClockTick, DecodeError, LidarScan, Odometry, TaskState, VelocityCommand, decode, encode)
 from protocol.session import add_arguments, open_session, options_from_args
 
 ROBOT_TOPICS = ("scan", "odom", "cmd_vel", "battery", "task", "status", "map")
 
 
 OVERSIZED_EVERY = 10   # rounds of payloads per oversized one: 64 KiB each, they are kept to about 1 %
+MUTANTS_PER_ROUND = 4
+#: what the mutants are made from: a message of each kind a robot's keys carry
+MUTATED = (LidarScan(robot=0, ranges=(1.0,) * 8), Odometry(robot=0), VelocityCommand(robot=0), BatteryState(robot=0),
+           TaskState(robot=0, goals_reached=(1,)), AllocMessage(robot=0, members=(0, 1)))
 
 
-def payloads(rng: np.random.Generator, oversized: bool) -> list[bytes]:
+def invalid_mutants(rng: np.random.Generator) -> Iterator[bytes]:
+    """Mutants that no receiver may accept, whatever its key: some changes leave a message valid
+    (an int where a float goes), and a valid payload would not be counted as rejected."""
+    for _, data in mixed(MUTATED, rng):
+        try:
+            decode(data)
+        except DecodeError:
+            yield data
+
+
+def payloads(rng: np.random.Generator, oversized: bool, mutants: Iterator[bytes]) -> list[bytes]:
     """One of each kind of bad payload (fresh random parts each call)."""
     valid = encode(Odometry(robot=0, tick=1, x=1.0, y=2.0))
     body = msgpack.unpackb(encode(TaskState(robot=0, phase="to_goal")))
@@ -49,6 +68,8 @@ def payloads(rng: np.random.Generator, oversized: bool) -> list[bytes]:
         msgpack.packb({**body, "robot": -5}),                                    # out of range
         msgpack.packb({**body, TYPE_KEY: "alloc", "parts": "x"}),                # type confusion
         msgpack.packb({**msgpack.unpackb(encode(AllocMessage(robot=1))), "members": [10**9]}),  # alloc, bad member
+        *(next(mutants) for _ in range(MUTANTS_PER_ROUND)),                      # broken field by field
+        encode(TaskState(sender="agent/999", robot=0, phase="to_goal")),         # well-formed, a false speaker
     ]
 
 
@@ -66,6 +87,9 @@ def main() -> int:
     parser.add_argument("--robots", type=int, required=True)
     parser.add_argument("--count", type=int, default=10_000, help="payloads in all, spread over every key")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--poison", type=bytes.fromhex, default=None, metavar="HEX",
+                        help="one payload to send --poison-per-key times on every key first")
+    parser.add_argument("--poison-per-key", type=int, default=1000)
     add_arguments(parser)
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
@@ -88,11 +112,17 @@ def main() -> int:
             print(f"rogue: met only {sorted(seen)}", file=sys.stderr)
         time.sleep(1.0)
         token_sub.undeclare()
+        if args.poison is not None:
+            for _ in range(args.poison_per_key):
+                for key in keys:
+                    pubs[key].put(args.poison)
+                    sent[key] += 1
         kinds: list[bytes] = []
         rounds = 0
+        mutants = invalid_mutants(rng)
         for i in range(args.count):
             if not kinds:
-                kinds = payloads(rng, oversized=rounds % OVERSIZED_EVERY == 0)
+                kinds = payloads(rng, oversized=rounds % OVERSIZED_EVERY == 0, mutants=mutants)
                 rounds += 1
             key = keys[i % len(keys)]
             pubs[key].put(kinds.pop())
