@@ -104,10 +104,22 @@ def main(argv: list[str] | None = None) -> int:
     if name in SINGLE_THREADED:   # before the module imports numpy or torch, which read them
         for var in THREAD_VARS:
             os.environ.setdefault(var, "1")
-    module = importlib.import_module(module_name)
-    parser = argparse.ArgumentParser(prog=f"dream {name}", description=text, formatter_class=_Formatter)
-    module.build_parser(parser)
-    return int(module.main(parser.parse_args(rest)) or 0)
+    try:
+        module = importlib.import_module(module_name)
+        parser = argparse.ArgumentParser(prog=f"dream {name}", description=text, formatter_class=_Formatter)
+        module.build_parser(parser)
+        return int(module.main(parser.parse_args(rest)) or 0)
+    except KeyboardInterrupt:  # before the command set up its own stop (its imports, `dream run`'s start-up)
+        print(f"dream {name}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # its reader has gone (`| head`): nowhere to write, nothing to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # or the exit's flush fails again
+        return 1
+    except OSError as err:
+        if err.filename is None:  # not a file's fault: a bug, with its traceback
+            raise
+        print(f"dream {name}: {err}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

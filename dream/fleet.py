@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import shlex
 import signal
@@ -20,7 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,13 +31,14 @@ from tqdm import tqdm
 
 from agents.agent import DEFAULT_POLICY, MISSIONS, POLICIES
 from agents.allocation import add_arguments as add_allocation_arguments
-from world.scenario import DOCKS
+from world.scenario import DOCKS, FLEET, LayoutError, generate
 from agents.battery import MODELS as BATTERY_MODELS
 from dream.runtime import free_port, stop_event
 from dream.secure import SecureRouter
 from dream.stats import percentiles
 from logs.logger import default_path
 from logs.stream import read_stream
+from logs.truth import TruthReader
 from mapping.grid import FleetMap, GridSpec, MapError
 from mapping.truth import score as score_map
 from protocol.bus import Bus
@@ -49,6 +51,12 @@ GRACE_S = 10.0  # for the last reports, and for the processes to exit: generous,
 SETTLE_S = 2.0
 WORLD_GONE_S = 2.0
 STALL_S = 60.0  # wall seconds without a clock tick, once it has ticked: the mission is stuck, end it
+LOGGER_UP_S = 60.0  # wall seconds for the logger to come up, before anything else is started
+#: What one agent process takes of the machine's memory, for `dream run` to refuse a fleet that cannot
+#: fit: the PSS of `dream agent` (its own pages and its share of the shared ones), at its peak in a
+#: 3-robot `dream run --seed 0`, sampled every 0.5 s with psutil's `memory_full_info`: 351 MiB each
+#: (USS 285, RSS 519 MiB); 328-385 MiB in a 6-robot run (2 cores, 24 GB, Linux).
+AGENT_BYTES = 350 * 2**20
 
 
 @dataclass
@@ -207,6 +215,10 @@ class Monitor:
         return now - self.idle_since >= SETTLE_S
 
 
+class StartupError(RuntimeError):
+    """The fleet could not start; what had started is stopped."""
+
+
 class Fleet:
     """The child processes of one run."""
 
@@ -218,8 +230,46 @@ class Fleet:
     def start(self, role: str) -> None:
         env = {**os.environ, "DREAM_PARENT_PID": str(os.getpid())}
         self.started_at[role] = time.monotonic()
-        self.procs[role] = subprocess.Popen(self.commands[role], env=env, start_new_session=True,
-                                            stdin=subprocess.DEVNULL)
+        try:
+            self.procs[role] = subprocess.Popen(self.commands[role], env=env, start_new_session=True,
+                                                stdin=subprocess.DEVNULL)
+        except OSError as err:  # out of processes or memory
+            raise StartupError(f"cannot start {role}: {err}") from None
+
+    def start_all(self, logger_up: threading.Event, stop: threading.Event) -> None:
+        """The logger, then (once it is up) the world and the agents. Ends at once, stopping what it
+        started, when a child exits (the fleet cannot fly without it, and spawning on would only load
+        the machine: StartupError) or at Ctrl-C (`stop`: KeyboardInterrupt)."""
+        try:
+            self.start("logger")
+            deadline = time.monotonic() + LOGGER_UP_S
+            while not logger_up.wait(0.1):
+                self._check(stop)
+                if time.monotonic() > deadline:
+                    raise StartupError(f"the logger did not come up within {LOGGER_UP_S:.0f} s")
+            for role in self.commands:
+                if role != "logger":
+                    self._check(stop)
+                    self.start(role)
+        except BaseException:
+            self.terminate()
+            raise
+
+    def _check(self, stop: threading.Event) -> None:
+        """Whether the start-up may go on: no Ctrl-C, and no child gone."""
+        if stop.is_set():
+            raise KeyboardInterrupt
+        for role, proc in self.procs.items():
+            if proc.poll() is not None:
+                raise StartupError(f"{role} exited with code {proc.returncode} while the fleet was starting")
+
+    def terminate(self) -> None:
+        """SIGTERM to every child, then wait: one still importing dies quietly (SIGINT would print a
+        traceback), one running stops as at Ctrl-C."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+        self.wait(list(self.procs), GRACE_S)
 
     def rss_mb(self) -> dict[str, float]:
         """Resident memory of each live child, in MB."""
@@ -283,12 +333,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
         flight = Flight(cfg, monitor, fleet, session, keys)
         logger_up = threading.Event()
         bus.watch_alive("logger", lambda k, alive: logger_up.set() if alive else None)
-        fleet.start("logger")
-        if not logger_up.wait(60):
-            raise RuntimeError("the logger did not come up within 60 s")
-        for role in fleet.commands:
-            if role != "logger":
-                fleet.start(role)
+        fleet.start_all(logger_up, stop)
         bar = tqdm(total=round(cfg.max_sim_time), unit="sim s", disable=not progress, file=sys.stderr,
                    desc=f"{cfg.robots} robots")
         stalled = False
@@ -338,6 +383,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
     summary = summarize(cfg, monitor, wall, rss, startup)
     summary["exit_codes"] = {role: proc.returncode for role, proc in fleet.procs.items()}
     summary["stalled"] = stalled
+    summary["interrupted"] = stop.is_set()
     return summary
 
 
@@ -359,7 +405,16 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
     world_report = monitor.reports.get("world")
     world = json.loads(world_report.extra) if world_report else {"per_robot": [], "sim_time_s": monitor.sim_time}
     by_id = {r["id"]: r for r in world["per_robot"]}
-    log_info = read_stream(cfg.out) if cfg.out.exists() else None
+    # Goals, homes, collisions and strandings are the world's logged truth (`logs.truth`), never what
+    # the agents say. Only a log cut short (its logger killed) cannot show the rest of the run: there
+    # the agents' word is taken for what the log holds no trace of (goals claimed after its end, and
+    # being home), and `truth.taken_from_claims` lists it.
+    reader = TruthReader()
+    log_info = read_stream(cfg.out, reader.on_message) if cfg.out.exists() else None
+    truth = reader.verdict()
+    cut = log_info is not None and not log_info.complete
+    logged_claims = {k: {g for t in tasks for g in t.goals_reached} for k, tasks in reader.tasks.items()}
+    later = {k: sorted(gs - logged_claims.get(k, set())) for k, gs in monitor.reached.items()} if cut else {}
     logged = log_info.wire_messages if log_info else 0  # raw channels: what was published
     channels = log_info.wire_channels if log_info else 0
     per_robot = []
@@ -367,20 +422,27 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         task = monitor.tasks.get(k)
         w = by_id.get(k, {})
         last, arrived = monitor.battery.get(k), monitor.arrived.get(k)
-        home = bool(task and task.phase == "home")
-        per_robot.append({"id": k, "goals_reached": len(monitor.reached.get(k, ())),
+        seen = truth.robot(k)
+        home = bool(task and task.phase == "home") if cut else seen.home
+        goals = sorted({*seen.goals, *later.get(k, ())})
+        per_robot.append({"id": k, "goals_reached": len(goals), "goals": goals,
                           "distance_m": w.get("distance_m", task.distance_m if task else 0.0),
-                          "collisions": w.get("collisions", 0), "home": home,
+                          "collisions": seen.collisions, "home": home, "dock": seen.dock,
                           "soc_start": cfg.soc[k] if cfg.soc else 1.0,
                           "soc_end": round(last.soc, 4) if last else None,
                           "energy_wh": round(last.energy_wh, 4) if last else 0.0,
-                          "stranded": bool(last and last.depleted and not home),
+                          "stranded": not home, "why_stranded": None if home else seen.why,
+                          "unconfirmed_goals": seen.unconfirmed,   # claimed, and the truth says otherwise
                           # what the journey to home cost, and what waiting at home cost after it
                           "journey": arrived and {"time_s": arrived.stamp, "distance_m": round(arrived.distance_m, 3),
                                                   "turn_rad": round(arrived.turn_rad, 3),
                                                   "energy_wh": round(arrived.energy_wh, 5)},
                           "idle": arrived and last and {"time_s": round(last.stamp - arrived.stamp, 3),
                                                         "energy_wh": round(last.energy_wh - arrived.energy_wh, 5)}})
+    reached_by = truth.reached_by
+    for k, goals in later.items():
+        for g in set(goals) - set(truth.robot(k).goals):
+            reached_by.setdefault(g, []).append(k)
     return {
         "run": cfg.run, "robots": cfg.robots, "seed": cfg.seed, "clock": cfg.clock, "policy": cfg.policy,
         "mission": cfg.mission,
@@ -388,7 +450,8 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         "goals_reached": sum(r["goals_reached"] for r in per_robot),
         "goals_dropped": sum(len(g) for g in monitor.dropped.values()),
         **monitor.map_score(),
-        "reached_by": {str(g): rs for g, rs in sorted(monitor.reached_by.items())},
+        "reached_by": {str(g): sorted(rs) for g, rs in sorted(reached_by.items())},
+        "claimed_by": {str(g): rs for g, rs in sorted(monitor.reached_by.items())},   # what the agents said
         "robots_home": sum(r["home"] for r in per_robot),
         "collisions": sum(r["collisions"] for r in per_robot),
         "stranded": sum(r["stranded"] for r in per_robot),
@@ -398,6 +461,9 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         "messages_published": sum(r.published for r in monitor.reports.values()),
         "messages_logged": logged,
         "mcap": str(cfg.out),
+        "truth": {**truth.coverage(), "log_cut": cut,
+                  "taken_from_claims": {"goals": {str(k): gs for k, gs in sorted(later.items()) if gs},
+                                        "home": [r["id"] for r in per_robot if r["home"]] if cut else []}},
         "channels": channels,
         "reports": sorted(monitor.reports),
         "world": {k: v for k, v in world.items() if k != "per_robot"},
@@ -439,7 +505,7 @@ def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> dict:
 def print_summary(summary: dict) -> None:
     goals = (f"{summary['goals_reached']}/{summary['goals_total']} goals" if summary["goals_total"] is not None
              else f"explored {summary['goals_reached']} frontier goals ({summary['goals_dropped']} given up)")
-    print(f"\nmission {summary['mission']}: {goals}, "
+    print(f"\nmission {summary['mission']}{' interrupted' if summary['interrupted'] else ''}: {goals}, "
           f"{summary['robots_home']}/{summary['robots']} home, {summary['collisions']} collisions, "
           f"{summary['sim_time_s']:.1f} s sim in {summary['wall_time_s']:.1f} s wall")
     if summary["coverage"] is not None:
@@ -474,14 +540,91 @@ def parse_soc(text: str | None, robots: int, seed: int) -> list[float]:
     return values
 
 
+def layout_room(cfg: FleetConfig, limit: int) -> int:
+    """How many robots, up to `limit`, the world's layout holds: `generate` as the world runs it.
+
+    A layout that fails is the slow one (every try of its last point), so this tries `limit`, then
+    doubles up from 1 and halves the gap: few failures however large `limit` is.
+    """
+    level = replace(FLEET, obstacles=FLEET.obstacles if cfg.obstacles is None else cfg.obstacles)
+
+    def fits(robots: int) -> bool:
+        try:
+            generate(robots, cfg.seed, level, arena=cfg.arena, docks=cfg.docks)
+        except LayoutError:
+            return False
+        return True
+
+    if fits(limit):
+        return limit
+    fit, over = 0, 1
+    while over < limit and fits(over):
+        fit, over = over, 2 * over
+    over = min(over, limit)
+    while over - fit > 1:
+        mid = (fit + over) // 2
+        fit, over = (mid, over) if fits(mid) else (fit, mid)
+    return fit
+
+
+def no_room(cfg: FleetConfig, force: bool) -> str | None:
+    """Why the arena or the memory cannot hold the fleet, saying how many robots fit; None if they
+    fit. `force`: whatever the memory."""
+    available = psutil.virtual_memory().available
+    by_memory = available // AGENT_BYTES
+    limit = cfg.robots if force else min(cfg.robots, by_memory)
+    fit = layout_room(cfg, limit)
+    if fit == cfg.robots:
+        return None
+    why = []
+    if fit < limit:
+        why.append(f"the layout of a {cfg.arena:g} m arena (seed {cfg.seed}) holds {fit}")
+    if limit < cfg.robots:
+        why.append(f"memory holds {by_memory} ({available / 2**30:.1f} GiB available, {AGENT_BYTES / 2**20:.0f} MiB "
+                   "an agent; --force to try anyway)")
+    return f"only {fit} of {cfg.robots} robots fit: " + "; ".join(why)
+
+
+def unwritable(path: Path) -> str | None:
+    """Why `path` cannot be written, found by making it as its writer will (its folders first); None
+    if it can. A file made here is removed again."""
+    made = not path.exists()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("ab"):
+            pass
+    except OSError as err:
+        return f"cannot write {path}: {err}"
+    if made:
+        path.unlink()
+    return None
+
+
+def bounded(kind: Callable[[str], float], low: float, strict: bool) -> Callable[[str], float]:
+    """An argparse type: a finite number of `kind` over `low` (`strict`) or at least `low`."""
+    def parse(text: str) -> float:
+        value = kind(text)
+        if not math.isfinite(value) or value < low or strict and value == low:
+            raise argparse.ArgumentTypeError(f"expected a number {'>' if strict else '>='} {low:g}, got {text}")
+        return value
+
+    parse.__name__ = kind.__name__  # argparse names it in "invalid int value"
+    return parse
+
+
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robots", type=int, default=3, help="number of robots (one agent process each)")
-    parser.add_argument("--seed", type=int, default=0, help="layout seed: obstacles, starts, goals")
-    parser.add_argument("--obstacles", type=int, default=None, help="number of obstacles (default: the fleet arena's)")
-    parser.add_argument("--arena", type=float, default=10.0, help="side of the square arena (m)")
+    count, positive = bounded(int, 0, strict=False), bounded(float, 0, strict=True)
+    parser.add_argument("--robots", type=bounded(int, 1, strict=False), default=3,
+                        help="number of robots (one agent process each)")
+    parser.add_argument("--force", action="store_true",
+                        help="start the fleet even if its agents do not fit in the available memory")
+    parser.add_argument("--seed", type=count, default=0, help="layout seed: obstacles, starts, goals")
+    parser.add_argument("--obstacles", type=count, default=None, help="number of obstacles (default: the fleet arena's)")
+    parser.add_argument("--arena", type=positive, default=10.0, help="side of the square arena (m)")
     parser.add_argument("--out", type=Path, default=None, help="MCAP file (default logs/<time>.mcap)")
     parser.add_argument("--summary", type=Path, default=None, help="write the summary as JSON here")
-    parser.add_argument("--max-sim-time", type=float, default=600.0, help="end the mission after this much sim time (s)")
+    parser.add_argument("--max-sim-time", type=positive, default=600.0,
+                        help="end the mission after this much sim time (s)")
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                         help="lockstep: as fast as the agents answer, reproducible; realtime: 10 Hz wall clock")
     parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy of every agent")
@@ -522,17 +665,25 @@ def main(args: argparse.Namespace) -> int:
         for role in ["world", "logger"] + [r for r in cmds if r.startswith("agent")]:
             print(shlex.join(["dream"] + cmds[role][3:]))
         return 0
+    # Refused before anything starts: what would fail only once the world, the logger or N agents run.
+    problem = no_room(cfg, args.force) or unwritable(cfg.out) or (unwritable(args.summary) if args.summary else None)
+    if problem:
+        print(f"dream run: {problem}", file=sys.stderr)
+        return 2
     cfg.endpoint = args.listen or f"tcp/127.0.0.1:{free_port()}"
-    if args.secure:
-        with SecureRouter(cfg.run, cfg.robots) as router:
-            router.configure(cfg)
+    try:
+        if args.secure:
+            with SecureRouter(cfg.run, cfg.robots) as router:
+                router.configure(cfg)
+                summary = fly(cfg, progress=not args.quiet)
+        else:
             summary = fly(cfg, progress=not args.quiet)
-    else:
-        summary = fly(cfg, progress=not args.quiet)
-    print_summary(summary)
-    if args.summary:
-        args.summary.parent.mkdir(parents=True, exist_ok=True)
+    except StartupError as err:
+        print(f"dream run: {err}", file=sys.stderr)
+        return 1
+    if args.summary:  # first: printing can fail (a closed pipe)
         args.summary.write_text(json.dumps(summary, indent=2))
+    print_summary(summary)
     goals_done = summary["goals_total"] is None or summary["goals_reached"] == summary["goals_total"]
-    ok = goals_done and summary["robots_home"] == summary["robots"]
+    ok = goals_done and summary["robots_home"] == summary["robots"] and not summary["interrupted"]
     return 0 if ok else 1

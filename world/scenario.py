@@ -74,6 +74,8 @@ def generate(robots: int, seed: int, level: Level = FLEET, arena: float = 10.0,
         raise ValueError(f"docks must be one of {DOCKS}, got {docks!r}")
     rng = np.random.default_rng(seed)
     half = arena / 2 - WALL_MARGIN
+    if half < 0:
+        raise LayoutError(f"no room for robots in a {arena} m arena: its walls keep {WALL_MARGIN} m clear")
     points: list[tuple[float, float]] = []
 
     def free_point(ok=lambda x, y: True) -> tuple[float, float]:
