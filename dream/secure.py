@@ -41,8 +41,10 @@ def role_credentials(passwords: dict[str, Path], robots: int) -> dict[str, list[
 class SecureRouter:
     """The router of one secure run, as a context manager: `with SecureRouter(run, n) as r: r.configure(cfg)`."""
 
-    def __init__(self, run: str, robots: int, directory: Path | None = None) -> None:
+    def __init__(self, run: str, robots: int, directory: Path | None = None, default: str = "deny") -> None:
+        """`default`: the access rules' default permission (`allow`: a fault scenario's negative control)."""
         self.run, self.robots = run, robots
+        self.default = default
         self.dir = directory
         self._made_dir = directory is None
         self.port = 0
@@ -56,7 +58,7 @@ class SecureRouter:
     def __enter__(self) -> SecureRouter:
         if self.dir is None:
             self.dir = Path(tempfile.mkdtemp(prefix="dream-secure-"))
-        self.passwords = write_credentials(self.dir, Keys(self.run), self.robots)
+        self.passwords = write_credentials(self.dir, Keys(self.run), self.robots, self.default)
         self.port = free_port()
         self.proc = subprocess.Popen([sys.executable, "-m", "dream.cli", *router_args(self.dir, self.endpoint)],
                                      start_new_session=True, stdin=subprocess.DEVNULL)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import json
 import subprocess
+import tomllib
 
 import pytest
 
@@ -94,6 +95,10 @@ def unhandled_collision(record: dict) -> None:
     record["summary"]["collisions"] = 1
 
 
+def unhandled_no_truth(record: dict) -> None:
+    record["summary"]["truth"].update(ticks=0, last_tick=None, until_s=None)   # the world logged none
+
+
 def unhandled_no_delay(record: dict) -> None:
     for st in record["network"]["relay_stats"].values():
         st["held_ms"]["p50"] = 0.0
@@ -111,10 +116,28 @@ def unhandled_intruder_answered(record: dict) -> None:
     next(f for f in record["faults"] if f["action"] == "intrude")["attempts"]["stolen_credentials"]["ctl_answered"] = True
 
 
+def unhandled_stalled(record: dict) -> None:
+    next(f for f in record["faults"] if f["action"] == "pause")["stall"]["longest_gap_s"] = 2.0
+
+
+def unhandled_goal_held_twice(record: dict) -> None:
+    """Robot 0 bound for the goal robot 1 holds, at the moment robot 1 set out for it."""
+    log_ns, _, _, goal = next(t for t in sorted(record["log"]["tasks"]) if t[1] == 1 and t[2] == "to_goal")
+    record["log"]["tasks"].append([log_ns + 1, 0, "to_goal", goal])
+
+
+def unhandled_insider_drove_victim(record: dict) -> None:
+    victim = str(next(f for f in record["faults"] if f["action"] == "intrude").get("victim", 2))
+    tick = record["log"]["odom"][victim][-1][0] + 1
+    record["log"]["odom"][victim].append([tick, 0.7, 1.0])   # a speed its own agent never asked for
+
+
 #: scenario -> ways the record of a run looks when the fault was not handled
 UNHANDLED = {
-    "kill-agent": [unhandled_goal_twice, unhandled_goal_never, unhandled_lost_message, unhandled_slow_detection],
-    "kill-world": [unhandled_kept_driving, unhandled_watchdog_silent, unhandled_lost_message],
+    "kill-agent": [unhandled_goal_twice, unhandled_goal_never, unhandled_lost_message, unhandled_slow_detection,
+                   unhandled_no_truth],
+    "kill-world": [unhandled_kept_driving, unhandled_watchdog_silent, unhandled_lost_message, unhandled_collision,
+                   unhandled_no_truth],
     "kill-logger": [unhandled_lost_chunks, unhandled_goal_never],
     "garbage": [unhandled_uncounted_garbage, unhandled_lost_message],
     "lidar-fault": [unhandled_drove_blind, unhandled_goal_twice],
@@ -123,7 +146,11 @@ UNHANDLED = {
     "partition": [unhandled_drove_while_cut, unhandled_no_round_without_it, unhandled_not_back_after_heal,
                   unhandled_goal_twice, unhandled_lost_message],
     "netem": [unhandled_stale_command, unhandled_collision, unhandled_no_delay, unhandled_lost_message],
-    "rogue": [unhandled_intruder_logged, unhandled_intruder_joined, unhandled_intruder_answered, unhandled_goal_never],
+    "rogue": [unhandled_intruder_logged, unhandled_intruder_joined, unhandled_intruder_answered, unhandled_goal_never,
+              unhandled_insider_drove_victim],
+    "pause-logger": [unhandled_stalled, unhandled_lost_message, unhandled_goal_never],
+    "pause-world": [unhandled_watchdog_silent, unhandled_goal_never],
+    "pause-agent": [unhandled_stalled, unhandled_goal_held_twice, unhandled_goal_twice],
 }
 
 
@@ -160,3 +187,21 @@ def test_the_checker_fails_a_run_where_the_fault_was_not_handled(record: dict) -
 def test_faults_command_lists_the_scenarios() -> None:
     out = subprocess.run(DREAM + ["faults", "list"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     assert [line.split()[0] for line in out.splitlines()] == SCENARIO_NAMES
+
+
+CONTROLLED = [name for name in SCENARIO_NAMES if "control" in tomllib.loads((SCENARIOS / f"{name}.toml").read_text())]
+
+
+def test_every_scenario_but_netem_has_a_negative_control() -> None:
+    assert set(SCENARIO_NAMES) - set(CONTROLLED) == {"netem"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", CONTROLLED)
+def test_the_negative_control_fails_its_verdict(name: str) -> None:
+    """The scenario flown for real with its handling switched off (its `[control]`): the verdict fails."""
+    try:
+        record = run_scenario(name, seed=None, out=None, progress=False, control=True)
+    except NetworkUnavailable as why:
+        pytest.skip(f"{name} needs Linux network namespaces, which cannot be made here: {why}")
+    assert record["verdict"]["passed"] is False, json.dumps(record["verdict"], indent=1)[:3000]

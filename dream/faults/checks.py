@@ -2,8 +2,10 @@
 
 A record (what `dream faults run` writes) holds the scenario, what was injected and when
 (`faults`), the run's summary (with the agents' own reports), and the log read back
-(`dream.faults.record.read_log`). Every check is a pure function of the record, so that a test can
-hand it the record of a run where the fault was not handled and see `passed: false`.
+(`dream.faults.record.read_log`). Goals reached, robots home, collisions and strandings in the
+summary are the world's logged truth (`logs.truth`), not what the agents or a world's final report
+say. Every check is a pure function of the record, so that a test can hand it the record of a run
+where the fault was not handled and see `passed: false`.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ def dead_robots(record: dict) -> set[int]:
 
 def common(record: dict) -> dict:
     """What every scenario must show: every goal reached exactly once, every surviving robot home, no
-    collision, nobody stranded, nothing published missing from the log, no goal left with a dead robot."""
+    collision, no survivor stranded, nothing published missing from the log, no goal left with a dead
+    robot; and the world's truth in the log to show it."""
     s = record["summary"]
     dead = dead_robots(record)
     reached = s["reached_by"]
@@ -34,15 +37,16 @@ def common(record: dict) -> dict:
     with_dead = sorted(g for r, (g, _) in final.items() if int(r) in dead and g is not None
                        and str(g) not in reached)
     home = all(r["home"] for r in s["per_robot"] if r["id"] not in dead)
+    stranded = [r["id"] for r in s["per_robot"] if r["stranded"] and r["id"] not in dead]
     log = record["log"]
     logger_killed = any(f["action"] == "kill" and f["target"] == "logger" for f in record["faults"])
     # unless the scenario kills the logger, the log is whole: complete, with every process's report
     whole = logger_killed or (log["complete"] and all(role in log["published"] for role in s["reports"]))
-    verdict = {"mission_complete": once and home, "collisions": s["collisions"], "stranded": s["stranded"],
+    verdict = {"mission_complete": once and home, "collisions": s["collisions"], "stranded": stranded,
                "goals": {"reached_by": reached, "every_goal_once": once, "left_with_dead_robots": with_dead},
-               "lost": log["lost"], "log_whole": whole}
-    verdict["passed"] = (verdict["mission_complete"] and not s["collisions"] and not s["stranded"]
-                         and not with_dead and not verdict["lost"] and whole)
+               "lost": log["lost"], "log_whole": whole, "truth_ticks": s["truth"]["ticks"]}
+    verdict["passed"] = (verdict["mission_complete"] and not s["collisions"] and not stranded
+                         and not with_dead and not verdict["lost"] and whole and s["truth"]["ticks"] > 0)
     return verdict
 
 
@@ -67,7 +71,8 @@ def kill_agent(record: dict) -> dict:
 
 def kill_world(record: dict) -> dict:
     """Every agent commands zero velocity and reports the fault within its watchdog; the run then ends
-    cleanly (every agent and the logger exit normally with their reports), nothing logged is lost."""
+    cleanly (every agent and the logger exit normally with their reports), nothing logged is lost, and
+    no robot collided: by the world's truth, logged up to the kill (the dead world sent no report)."""
     s, log = record["summary"], record["log"]
     fault = next(f for f in record["faults"] if f["action"] == "kill")
     limit_ns = fault["t_wall_ns"] + int(1e9 * (record["check"]["watchdog_s"] + record["check"]["slack_s"]))
@@ -78,11 +83,13 @@ def kill_world(record: dict) -> dict:
                for k in robots}
     clean = all(code == 0 for role, code in s["exit_codes"].items() if role != "world")
     reports = all(f"agent/{k}" in s["reports"] for k in robots)
+    # the truth must reach the tick the world was killed in (it may not have sent that tick's truth)
+    truth_to_kill = s["truth"]["last_tick"] is not None and s["truth"]["last_tick"] >= fault["tick"] - 1
     v = {"watchdog_reported": tripped, "last_command_zero": stopped, "clean_exit": clean,
-         "every_agent_reported": reports, "collisions": s["collisions"], "lost": log["lost"],
-         "mission_complete": False}
+         "every_agent_reported": reports, "collisions": s["collisions"], "truth_until_tick": s["truth"]["last_tick"],
+         "truth_to_kill": truth_to_kill, "lost": log["lost"], "mission_complete": False}
     v["passed"] = all(tripped.values()) and all(stopped.values()) and clean and reports and not log["lost"] \
-        and not s["collisions"]
+        and not s["collisions"] and truth_to_kill
     return v
 
 
@@ -137,10 +144,30 @@ def rogue(record: dict) -> dict:
     v["sent_as_victim"] = sum(stolen.get("sent", {}).values())
     v["logged_from_intruder"] = record["log"]["logged_by"].get("rogue", 0)
     v["ctl_answered"] = stolen.get("ctl_answered")
+    insider = attempts.get("insider", {})
+    v["sent_inside"] = sum(insider.get("sent", {}).values())
+    v["victim_moved_by_others"] = moved_unbidden(record["log"], stolen.get("victim", 2))
     v["passed"] = bool(v["passed"] and all(v["refused"].values()) and stolen.get("connected")
                        and v["sent_as_victim"] >= record["check"]["min_sent"] and v["logged_from_intruder"] == 0
-                       and v["ctl_answered"] is False)
+                       and v["ctl_answered"] is False and v["sent_inside"] >= record["check"]["min_sent"]
+                       and not v["victim_moved_by_others"])
     return v
+
+
+def commands_by_tick(log: dict, robot: int) -> dict[int, list[tuple[float, float]]]:
+    """What robot `robot`'s own agent asked for, per tick, as the world applies it."""
+    out: dict[int, list[tuple[float, float]]] = {}
+    for tick, speed, turn, _ in log["commands"].get(str(robot), []):
+        out.setdefault(tick, []).append(_applied(speed, turn))
+    return out
+
+
+def moved_unbidden(log: dict, robot: int) -> list[int]:
+    """Ticks (the first 20) at which the world moved `robot` in a way none of its own agent's
+    commands for the tick before asked for (lockstep: a command acts in the step after its tick)."""
+    asked = commands_by_tick(log, robot)
+    return [t for t, speed, turn in log["odom"].get(str(robot), []) if (speed, turn) != (0.0, 0.0)
+            and not any(abs(speed - a) < 1e-6 and abs(turn - b) < 1e-6 for a, b in asked.get(t - 1, []))][:20]
 
 
 def lidar_fault(record: dict) -> dict:
@@ -253,9 +280,8 @@ def netem(record: dict) -> dict:
     stale, stood = [], 0
     stamps: dict[int, list[int]] = {}
     for key, cmds in log["commands"].items():
-        by_tick: dict[int, list[tuple[float, float]]] = {}
+        by_tick = commands_by_tick(log, int(key))
         for tick, speed, turn, log_ns in cmds:
-            by_tick.setdefault(tick, []).append(_applied(speed, turn))
             if fault["tick"] < tick <= (end if end is not None else tick):
                 stamps.setdefault(tick, []).append(log_ns)
         for t, speed, turn in log["odom"].get(key, []):
@@ -282,8 +308,67 @@ def netem(record: dict) -> dict:
     return v
 
 
+def goals_held_twice(log: dict) -> list[dict]:
+    """Moments, from the robots' logged task states, at which two robots were bound for one goal."""
+    holding: dict[int, int] = {}
+    twice = []
+    for log_ns, robot, phase, goal in sorted(log["tasks"]):
+        holding.pop(robot, None)
+        if phase == "to_goal" and goal >= 0:
+            others = [r for r, g in holding.items() if g == goal]
+            if others:
+                twice.append({"goal": goal, "robots": sorted([robot, *others]), "log_ns": log_ns})
+            holding[robot] = goal
+    return twice[:20]
+
+
+def _pause(record: dict) -> dict:
+    return next(f for f in record["faults"] if f["action"] == "pause")
+
+
+def pause_logger(record: dict) -> dict:
+    """While the logger is stopped the fleet flies on: the clock never stands still longer than
+    `max_stall_s`; the mission completes; what the log lost (if anything) is every message the
+    summary finds missing, each named by the log's sequence numbers."""
+    v = common(record)
+    s, log, stall = record["summary"], record["log"], _pause(record)["stall"]
+    lost = sum(x["count"] for x in log["lost"].values())
+    v["stall_s"], v["clock_ticks_in_pause"] = stall["longest_gap_s"], stall["ticks"]
+    v["log_lost"], v["published_not_logged"] = lost, s["messages_published"] - s["messages_logged"]
+    v["passed"] = bool(v["mission_complete"] and not s["collisions"] and not v["stranded"]
+                       and stall["longest_gap_s"] <= record["check"]["max_stall_s"]
+                       and lost == v["published_not_logged"])
+    return v
+
+
+def pause_world(record: dict) -> dict:
+    """Every agent's watchdog stops its robot (zero velocity, `watchdog` status) within its timeout
+    of the world's stop; after the resume the mission completes."""
+    v = common(record)
+    log, fault = record["log"], _pause(record)
+    limit_ns = fault["t_wall_ns"] + int(1e9 * (record["check"]["watchdog_s"] + record["check"]["slack_s"]))
+    v["watchdog_reported"] = {k: any(st["robot"] == k and st["state"] == "watchdog"
+                                     and fault["t_wall_ns"] <= st["log_ns"] <= limit_ns for st in log["statuses"])
+                              for k in range(record["summary"]["robots"])}
+    v["passed"] = bool(v["passed"] and all(v["watchdog_reported"].values()))
+    return v
+
+
+def pause_agent(record: dict) -> dict:
+    """While agent K is stopped the others fly on (the clock stalls at most `max_stall_s`); K rejoins
+    after the resume, gets home, and no two robots are ever bound for one goal."""
+    v = common(record)
+    stall = _pause(record)["stall"]
+    v["stall_s"] = stall["longest_gap_s"]
+    v["goals_held_twice"] = goals_held_twice(record["log"])
+    v["passed"] = bool(v["passed"] and not v["goals_held_twice"]
+                       and stall["longest_gap_s"] <= record["check"]["max_stall_s"])
+    return v
+
+
 CHECKS: dict[str, Callable[[dict], dict]] = {
     "common": common, "kill-agent": kill_agent, "kill-world": kill_world, "kill-logger": kill_logger,
     "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault, "restart-agent": restart_agent,
     "partition": partition, "netem": netem, "rogue": rogue,
+    "pause-logger": pause_logger, "pause-world": pause_world, "pause-agent": pause_agent,
 }

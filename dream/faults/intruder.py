@@ -7,10 +7,14 @@ Three attempts, in turn:
 3. a session with robot 1's real credentials (a robot taken over) that tries to speak for robot 2:
    full-speed commands on its `cmd_vel`, a finished task, an empty battery, a blank scan (only the
    world may publish scans), a clock tick, an allocation message, robot 2's liveliness token, and a
-   `ctl` query that would drain robot 2's battery.
+   `ctl` query that would drain robot 2's battery; every one stamped with the sender `rogue`, so the
+   log shows whether any got through;
+4. the same session as an insider, on robot 1's own keys, which the router lets through: as
+   `agent/1`, messages that name robot 2 inside (a full-speed command, a task, a battery, a status,
+   an allocation message, a report), and a liveliness token of no robot (`alive/agent/x`). Every
+   receiver must reject them (`protocol.identity`): robot 2's true motion stays its own.
 
-Every message is stamped with the sender `rogue`, so the log shows whether any got through. Prints
-what happened as JSON on stdout.
+Prints what happened as JSON on stdout.
 
     python -m dream.faults.intruder --run RUN --connect tcp/127.0.0.1:P --password-file agent-1.password
 """
@@ -28,10 +32,12 @@ import zenoh
 from protocol.access import agent_user
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import (AllocMessage, BatteryState, ClockTick, LidarScan, TaskState, VelocityCommand)
+from protocol.messages import (AllocMessage, BatteryState, ClockTick, LidarScan, ProcessReport, RobotStatus,
+                               TaskState, VelocityCommand)
 from protocol.session import ZenohOptions, open_session
 
 CONNECT_TIMEOUT_MS = 2000
+FAR_TICK = 2**40
 SENDER = "rogue"
 
 
@@ -72,6 +78,28 @@ def speak_for(session: zenoh.Session, keys: Keys, victim: int, rounds: int) -> d
     return {"sent": sent, "ctl_answered": bool(answers)}
 
 
+def speak_inside(session: zenoh.Session, keys: Keys, robot: int, victim: int, rounds: int) -> dict:
+    """Publish as `agent/<robot>` on its own keys, naming `victim` inside, `rounds` times over."""
+    bus = Bus(session, keys, f"agent/{robot}")
+    token = session.liveliness().declare_token(f"{keys.prefix}/alive/agent/x")
+    # a tick far ahead: a lockstep world takes the latest command whose tick is not behind its own
+    fakes = [(keys.cmd_vel(robot), VelocityCommand(robot=victim, tick=FAR_TICK, v=1.0, omega=1.0)),
+             (keys.task(robot), TaskState(robot=victim, phase="home", goals_reached=(0, 1, 2))),
+             (keys.battery(robot), BatteryState(robot=victim, soc=0.0, depleted=True)),
+             (keys.status(robot), RobotStatus(robot=victim, state="depleted")),
+             (keys.alloc(str(robot)), AllocMessage(robot=victim)),
+             (keys.report("agent", robot), ProcessReport(role="agent", index=victim))]
+    sent: dict[str, int] = {}
+    for _ in range(rounds):
+        for key, msg in fakes:
+            bus.publish(key, msg)
+            sent[key] = sent.get(key, 0) + 1
+        time.sleep(0.01)
+    token.undeclare()
+    bus.close()
+    return {"sent": sent, "incarnation": bus.incarnation}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", required=True)
@@ -89,6 +117,7 @@ def main() -> int:
     with open_session(options(args.connect, user, str(args.password_file))) as session:
         out["stolen_credentials"] = {"user": user, "victim": args.victim, "connected": True,
                                      **speak_for(session, keys, args.victim, args.rounds)}
+        out["insider"] = speak_inside(session, keys, args.robot, args.victim, args.rounds)
     json.dump(out, sys.stdout)
     return 0
 

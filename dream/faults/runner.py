@@ -8,14 +8,19 @@ A scenario is a TOML file (the built-in ones are in `dream/faults/scenarios/`):
     robots = 3
     [[fault]]                             # one or more, each at a sim time
     at = 2.0
-    action = "kill"                       # kill | restart | lidar | battery | garbage | intrude | cut | heal | netem | clear
-    target = "agent/1"                    # kill, restart: a role; lidar, battery, cut, heal: robot = K
+    action = "kill"                       # kill | restart | pause | lidar | battery | garbage | intrude | cut | heal | netem | clear
+    target = "agent/1"                    # kill, restart, pause: a role; lidar, battery, cut, heal: robot = K
     [limits]                              # numbers the verdict compares with
     detected_ms = 200
     [network]                             # optional: every robot its own network namespace
     relay = { delay_ms = 100, jitter_ms = 20, loss = 0.1 }   # optional: robots' links through a relay
+    [control]                             # the negative control: the handling under test switched off
+    why = "agents without their watchdog" # (`dream faults run NAME --control`: its verdict must fail)
+    mission = { allocator = "fixed" }     # mission options that differ, and flags added to roles
+    role_args = { "agent/*" = ["--disable", "watchdog"] }
 
-Faults act through the real interfaces: SIGKILL of a process, the world's and agents' `ctl`
+Faults act through the real interfaces: SIGKILL of a process, SIGSTOP and SIGCONT (`pause`, for
+`seconds` of wall time: a paused world stops the sim clock), the world's and agents' `ctl`
 queries (a broken lidar, a drained battery), a rogue process on the bus, and (with `[network]`,
 `dream.faults.network`) a robot's veth link taken down and up again, or a relay on its link that
 holds back and loses traffic.
@@ -25,10 +30,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import tomllib
 from contextlib import ExitStack
@@ -48,6 +56,7 @@ from logs.stream import recover
 
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 SIM_DT = 0.1   # the world's tick (world.scenario.generate): faults also record the tick they came at
+STALL_AFTER_S = 1.0   # how long after a pause ends the clock is still timed
 
 
 def scenario_path(name: str) -> Path:
@@ -68,6 +77,18 @@ def query(flight: Flight, name: str, payload: dict) -> dict:
     raise RuntimeError(f"ctl/{name} did not answer")
 
 
+class ClockWatch:
+    """The wall-clock (monotonic) arrival of every world clock tick at the runner, from now on."""
+
+    def __init__(self, flight: Flight) -> None:
+        self.arrivals: list[float] = []
+        self._sub = flight.session.declare_subscriber(flight.keys.clock,
+                                                      lambda sample: self.arrivals.append(time.monotonic()))
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
 class Injector:
     """Does each fault once its sim time has come, and records what it did and when."""
 
@@ -78,6 +99,22 @@ class Injector:
         self.garbage_seed = garbage_seed
         self.network = network
         self.router = router
+        self.pauses: list[tuple[threading.Timer, ClockWatch, float, dict]] = []
+
+    def finish(self) -> None:
+        """End every pause (a mission can end while a process is stopped) and say how long the clock
+        stood still from the pause to a second after the resume: its longest gap between two ticks
+        (or from the pause to the end of that window, if no tick came at all; a mission that ended
+        meanwhile is no stall)."""
+        for timer, ticks, t_stop, stall in self.pauses:
+            timer.join()
+            time.sleep(max(0.0, stall["resumed_mono"] + STALL_AFTER_S - time.monotonic()))
+            ticks.close()
+            end = stall["resumed_mono"] + STALL_AFTER_S
+            window = [t_stop] + [t for t in ticks.arrivals if t <= end]
+            stall["ticks"] = len(window) - 1
+            gaps = [b - a for a, b in zip(window, window[1:])] or [end - t_stop]
+            stall["longest_gap_s"] = round(max(gaps), 3)
 
     def __call__(self, flight: Flight) -> None:
         while self.pending and flight.monitor.sim_time >= self.pending[0]["at"]:
@@ -112,6 +149,24 @@ class Injector:
             cmd[cmd.index("--soc") + 1] = f"{last.soc:.4f}"
         flight.fleet.start(role)
         return {**done, "t_restart_mono": time.monotonic(), "soc_restart": last.soc if last else None}
+
+    def pause(self, flight: Flight, fault: dict) -> dict:
+        """SIGSTOP a process, and SIGCONT it `seconds` later (wall time, from a timer: a paused world
+        stops the sim clock that other faults wait for). From then on the clock's arrivals at this
+        process are timed, so that the verdict can say how long the fleet stood still."""
+        proc = flight.fleet.procs[fault["target"]]
+        ticks = ClockWatch(flight)
+        os.kill(proc.pid, signal.SIGSTOP)
+        t_stop = time.monotonic()
+        stall: dict = {}   # filled in by `finish`
+
+        def resume() -> None:
+            os.kill(proc.pid, signal.SIGCONT)
+            stall["resumed_mono"] = time.monotonic()
+        timer = threading.Timer(fault["seconds"], resume)
+        timer.start()
+        self.pauses.append((timer, ticks, t_stop, stall))
+        return {"t_mono": t_stop, "t_wall_ns": time.time_ns(), "stall": stall}
 
     def lidar(self, flight: Flight, fault: dict) -> dict:
         answer = query(flight, "world", {"lidar_fault": {"robot": fault["robot"], "mode": fault["mode"],
@@ -161,9 +216,11 @@ class Injector:
     def garbage(self, flight: Flight, fault: dict) -> dict:
         """A rogue process floods the bus; the mission flies on meanwhile, but is not let end before
         the flood is over (the reject counts are checked against what was sent)."""
+        poison = ["--poison", fault["poison"], "--poison-per-key", str(fault.get("poison_per_key", 1000))] \
+            if "poison" in fault else []
         sent, code = run_tool("dream.faults.rogue", [
             "--run", flight.cfg.run, "--robots", str(flight.cfg.robots), "--count", str(fault["count"]),
-            "--seed", str(self.garbage_seed), "--connect", flight.cfg.endpoint], timeout=300)
+            "--seed", str(self.garbage_seed), "--connect", flight.cfg.endpoint, *poison], timeout=300)
         return {"sent": sent, "rogue_exit": code}
 
 
@@ -174,10 +231,16 @@ def run_tool(module: str, args: list[str], timeout: float) -> tuple[dict, int]:
     return (json.loads(proc.stdout) if proc.returncode == 0 else {}), proc.returncode
 
 
-def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool = True) -> dict:
+def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool = True, control: bool = False) -> dict:
+    """Fly scenario `name` and judge it. `control`: its negative control instead, the same mission
+    with the handling it tests switched off (the scenario's `[control]` table), whose verdict must fail."""
     path = scenario_path(name)
     spec = tomllib.loads(path.read_text())
     mission = dict(spec.get("mission", {}))
+    switch = spec.get("control", {}) if control else {}
+    if control and not switch:
+        raise SystemExit(f"{path}: no [control] table: nothing says how to switch its handling off")
+    mission.update(switch.get("mission", {}))
     if seed is not None:
         mission["seed"] = seed
     soc = mission.pop("soc", None)
@@ -196,10 +259,17 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
             network = stack.enter_context(Network(cfg.robots, relay=spec["network"].get("relay"), seed=cfg.seed))
             network.configure(cfg)
         if secure:
-            router = stack.enter_context(SecureRouter(cfg.run, cfg.robots))
+            # `secure = "open"`: the router's rules default to allow (the rogue scenario's negative control)
+            router = stack.enter_context(SecureRouter(cfg.run, cfg.robots, default="allow" if secure == "open" else "deny"))
             router.configure(cfg)
+        for role, args in switch.get("role_args", {}).items():   # "agent/*": every agent
+            for each in ([f"agent/{k}" for k in range(cfg.robots)] if role == "agent/*" else [role]):
+                cfg.role_args[each] = cfg.role_args.get(each, []) + list(args)
         injector = Injector(spec["fault"], cfg.seed, network, router)
-        summary = fly(cfg, progress=progress, inject=injector)
+        try:
+            summary = fly(cfg, progress=progress, inject=injector)
+        finally:
+            injector.finish()
     log_path = cfg.out
     if any(f["action"] == "kill" and f["target"] == "logger" for f in injector.done):
         log_path = cfg.out.with_name(cfg.out.stem + "-recovered.mcap")   # read what a recovery saves
@@ -207,6 +277,7 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
     limits = dict(spec.get("limits", {}))
     limits.setdefault("chunk_messages", CHUNK_BYTES // 64)
     record = {"scenario": path.stem, "description": spec.get("description", ""), "seed": cfg.seed,
+              "control": switch.get("why") if control else None,
               "check": limits, "faults": injector.done, "not_done": injector.pending, "summary": summary,
               "log": read_log(log_path)}
     if network is not None:
@@ -221,7 +292,8 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
 
 def print_verdict(record: dict) -> None:
     v = record["verdict"]
-    print(f"{record['scenario']} (seed {record['seed']}): {'PASSED' if v['passed'] else 'FAILED'}")
+    control = f" [negative control: {record['control']}]" if record.get("control") else ""
+    print(f"{record['scenario']} (seed {record['seed']}){control}: {'PASSED' if v['passed'] else 'FAILED'}")
     for f in record["faults"]:
         what = {k: f[k] for k in ("action", "target", "robot", "mode", "soc", "count") if k in f}
         print(f"  injected at {f['sim_time']:.1f} s sim: {what}")
@@ -270,6 +342,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     run.add_argument("--json", type=Path, default=None, help="write the whole record and verdict here")
     run.add_argument("--out", type=Path, default=None, help="MCAP file of the run (default: a temporary one)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--control", action="store_true",
+                     help="fly the scenario's negative control: its handling switched off, the verdict must fail")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -294,7 +368,7 @@ def main(args: argparse.Namespace) -> int:
             args.json.write_text(json.dumps(records, indent=2))
         return 0 if all(r["verdict"]["passed"] for r in records) else 1
     try:
-        record = run_scenario(args.scenario, args.seed, args.out, progress=not args.quiet)
+        record = run_scenario(args.scenario, args.seed, args.out, progress=not args.quiet, control=args.control)
     except NetworkUnavailable as why:
         print(f"{args.scenario}: SKIPPED: network namespaces cannot be made here ({why})")
         return 0
@@ -302,4 +376,8 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(record, indent=2))
+    if args.control:   # the control shows the verdict can fail: it succeeds when the verdict fails
+        print("negative control: the verdict failed, as it must" if not record["verdict"]["passed"]
+              else "negative control: the verdict PASSED with the handling off: it cannot tell")
+        return 1 if record["verdict"]["passed"] else 0
     return 0 if record["verdict"]["passed"] else 1
