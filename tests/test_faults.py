@@ -154,8 +154,9 @@ UNHANDLED = {
 }
 
 
-#: a minute or more each (a namespace per robot, a delaying relay): kept out of `make test`
-SLOW_SCENARIOS = ("netem", "partition")
+#: a minute or more each (a namespace per robot, a delaying relay), or alike enough to one in `make
+#: test` (pause-logger) to keep the suite under its 10 minutes: kept out of `make test`
+SLOW_SCENARIOS = ("netem", "partition", "pause-agent", "pause-world")
 
 
 @pytest.fixture(scope="module", params=[pytest.param(name, marks=pytest.mark.slow) if name in SLOW_SCENARIOS

@@ -234,6 +234,7 @@ def test_summary_counts_everything_after_a_clean_stop(tmp_path: Path) -> None:
     run.send_signal(signal.SIGINT)
     assert run.wait(60) == 1, "interrupted before the robots were home: the run reports failure"
     summary = json.loads(summary_path.read_text())
-    assert 0 < summary["sim_time_s"] and summary["robots_home"] < 2
+    # (home is where the truth puts a robot: at 2 s it may still stand on its dock, its goal not reached)
+    assert 0 < summary["sim_time_s"] and summary["goals_reached"] < 2 and summary["interrupted"]
     assert summary["reports"] == ["agent/0", "agent/1", "world"]
     assert summary["messages_logged"] == summary["messages_published"] > 0
