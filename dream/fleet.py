@@ -375,44 +375,47 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
                 monitor.changed.clear()
             fleet.wait(movers, GRACE_S)
             expected = sum(r.published for r in monitor.reports.values())
-            wait_logged(session, keys, expected, GRACE_S)
+            logger = wait_logged(session, keys, expected, GRACE_S)
             fleet.interrupt(["logger"])
             fleet.wait(["logger"], GRACE_S)
     wall = time.monotonic() - t0
     startup = [monitor.joined_at[k] - fleet.started_at[f"agent/{k}"] for k in monitor.joined_at]
-    summary = summarize(cfg, monitor, wall, rss, startup)
+    summary = summarize(cfg, monitor, wall, rss, startup, logger)
     summary["exit_codes"] = {role: proc.returncode for role, proc in fleet.procs.items()}
     summary["stalled"] = stalled
     summary["interrupted"] = stop.is_set()
     return summary
 
 
-def wait_logged(session, keys: Keys, expected: int, timeout: float) -> int:
-    """Ask the logger until it has written `expected` messages (or time is up)."""
+def wait_logged(session, keys: Keys, expected: int, timeout: float) -> dict:
+    """Ask the logger until it has handled `expected` messages, written or dropped for lack of room
+    on its disk (or time is up); its last answer (`logs.logger.Logger.stats`), {} if none came."""
     deadline = time.monotonic() + timeout
-    written = -1
+    stats: dict = {}
     while time.monotonic() < deadline:
         for reply in session.get(keys.ctl("logger"), timeout=1.0):
             if reply.ok is not None:
-                written = json.loads(reply.ok.payload.to_bytes())["written"]
-        if written >= expected:
+                stats = json.loads(reply.ok.payload.to_bytes())
+        if stats.get("written", -1) + stats.get("dropped", 0) >= expected:
             break
         time.sleep(0.05)
-    return written
+    return stats
 
 
-def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, float], startup: list[float]) -> dict:
+def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, float], startup: list[float],
+              logger: dict) -> dict:
+    """`logger`: what the logger last said it had written and dropped (`wait_logged`)."""
     world_report = monitor.reports.get("world")
     world = json.loads(world_report.extra) if world_report else {"per_robot": [], "sim_time_s": monitor.sim_time}
     by_id = {r["id"]: r for r in world["per_robot"]}
     # Goals, homes, collisions and strandings are the world's logged truth (`logs.truth`), never what
-    # the agents say. Only a log cut short (its logger killed) cannot show the rest of the run: there
-    # the agents' word is taken for what the log holds no trace of (goals claimed after its end, and
-    # being home), and `truth.taken_from_claims` lists it.
+    # the agents say. Only a log cut short (its logger killed, or out of room on its disk: it dropped
+    # messages) cannot show the rest of the run: there the agents' word is taken for what the log holds
+    # no trace of (goals claimed after its end, and being home), and `truth.taken_from_claims` lists it.
     reader = TruthReader()
     log_info = read_stream(cfg.out, reader.on_message) if cfg.out.exists() else None
     truth = reader.verdict()
-    cut = log_info is not None and not log_info.complete
+    cut = log_info is not None and (not log_info.complete or logger.get("dropped", 0) > 0)
     logged_claims = {k: {g for t in tasks for g in t.goals_reached} for k, tasks in reader.tasks.items()}
     later = {k: sorted(gs - logged_claims.get(k, set())) for k, gs in monitor.reached.items()} if cut else {}
     logged = log_info.wire_messages if log_info else 0  # raw channels: what was published
@@ -461,6 +464,7 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         "messages_published": sum(r.published for r in monitor.reports.values()),
         "messages_logged": logged,
         "mcap": str(cfg.out),
+        "logger": logger,
         "truth": {**truth.coverage(), "log_cut": cut,
                   "taken_from_claims": {"goals": {str(k): gs for k, gs in sorted(later.items()) if gs},
                                         "home": [r["id"] for r in per_robot if r["home"]] if cut else []}},
@@ -520,6 +524,9 @@ def print_summary(summary: dict) -> None:
     print(f"energy drawn: {summary['energy_wh']:.3f} Wh in all, {summary['stranded']} robots stranded")
     print(f"messages: {summary['messages_published']} published, {summary['messages_logged']} logged "
           f"in {summary['channels']} channels -> {summary['mcap']}")
+    if summary["logger"].get("disk_full"):
+        print(f"logger: its disk was full: {summary['logger']['written']} messages written, "
+              f"{summary['logger']['dropped']} dropped for lack of room (the log is cut short)")
 
 
 def parse_soc(text: str | None, robots: int, seed: int) -> list[float]:

@@ -8,14 +8,23 @@ Chunks are small, so a logger killed mid-mission loses little. The Zenoh callbac
 writer thread does the file work, decoding and converting included. A `ctl/logger` query answers
 how much has been received and written (raw messages only: they are what the processes published),
 so that `dream run` can stop the logger only once everything has arrived.
+
+A full disk ends the file, not the logger (`--on-disk-full close`): a write that finds no room is
+cut off the file again, so the file ends on a whole record; the messages that write held and every
+later one are counted as dropped, and at the end the logger gives back the room it took at its start
+(a ballast) and writes a footer (with no summary section) in it. The fleet never notices: the logger goes on
+receiving and answering its query, which says how much was written and how much dropped.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import functools
 import json
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -24,12 +33,14 @@ from pathlib import Path
 from typing import NamedTuple
 
 import zenoh
-from mcap.writer import CompressionType, Writer
+from mcap.data_stream import RecordBuilder
+from mcap.records import DataEnd, Footer
+from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from dream.runtime import stop_event
 from logs.foxglove import SIM_TIME_METADATA, FoxgloveView, JsonRecord, Out, derives_from
-from logs.stream import WIRE_ENCODING
+from logs.stream import WIRE_ENCODING, read_stream
 from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.identity import decode_from
@@ -43,6 +54,11 @@ STOP_CHECK_S = 0.5     # the longest a stop request waits while messages keep co
 FINAL_DRAIN_S = 2.0    # the longest the in-flight tail may take once asked to stop
 RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024   # the kernel caps it at net.core.rmem_max (4 MiB here)
 WATCHED_ROLES = ("world", "agent")
+#: The room kept for a footer once the disk is full: DataEnd, Footer and the magic take 50 bytes,
+#: which may need a page (or a block) of their own after the last whole chunk.
+BALLAST_BYTES = 64 * 1024
+NO_ROOM = (errno.ENOSPC, errno.EDQUOT)
+ON_DISK_FULL = ("close", "crash")
 
 
 class Record(NamedTuple):
@@ -68,22 +84,105 @@ def publish_ns(sample: zenoh.Sample, fallback: int) -> int:
     return int(ts.get_time().timestamp() * 1e9)
 
 
-class McapLog:
-    """An MCAP file: one schemaless msgpack channel per key, and the derived Foxglove channels."""
+class WholeRecords:
+    """The MCAP file, unbuffered: the writer hands it whole records, and a write that fails (a full
+    disk) is cut off the file again, so that the file always ends on a whole record."""
 
-    def __init__(self, path: Path, chunk_bytes: int = CHUNK_BYTES) -> None:
+    def __init__(self, path: Path) -> None:
+        self._file = path.open("wb", buffering=0)
+        self.offset = 0
+
+    def write(self, data: bytes) -> int:
+        rest = memoryview(data)
+        try:
+            while rest:   # a nearly full disk takes only part of a write
+                rest = rest[self._file.write(rest):]
+        except OSError:
+            self.truncate(self.offset)
+            raise
+        self.offset += len(data)
+        return len(data)
+
+    def truncate(self, offset: int) -> None:
+        self._file.truncate(offset)
+        self._file.seek(offset)
+        self.offset = offset
+
+    def tell(self) -> int:
+        return self.offset
+
+    def flush(self) -> None:
+        """Unbuffered: every write is already the file's."""
+
+    def close(self) -> None:
+        self._file.close()
+
+
+class Ballast:
+    """Room taken on the log's disk at its start, given back when the disk is full: the room the
+    footer is then written in. An unnamed file (unlinked as soon as made) with its blocks allocated
+    (not a sparse one): closing it gives them back, and a logger that dies gives them back with its
+    descriptors, so no file is ever left behind."""
+
+    def __init__(self, beside: Path, size: int = BALLAST_BYTES) -> None:
+        path = beside.with_name(beside.name + ".ballast")
+        self._fd: int | None = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        os.unlink(path)
+        os.posix_fallocate(self._fd, 0, size)
+
+    def free(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+def unless_full(method: Callable[..., None]) -> Callable[..., None]:
+    """A McapLog write that does nothing once the disk is full, and whose running out of room ends
+    the file's writing (`McapLog.out_of_room`) instead of the logger."""
+    @functools.wraps(method)
+    def guarded(self: McapLog, *args) -> None:
+        if self.full:
+            return
+        try:
+            method(self, *args)
+        except OSError as err:
+            if not self.out_of_room(err):
+                raise
+    return guarded
+
+
+class McapLog:
+    """An MCAP file: one schemaless msgpack channel per key, and the derived Foxglove channels.
+
+    `on_disk_full`: `close` ends the file readable when the disk is full (the module docstring);
+    `crash` lets the error end the logger (no ballast, no footer: `--on-disk-full crash`)."""
+
+    def __init__(self, path: Path, chunk_bytes: int = CHUNK_BYTES, on_disk_full: str = "close") -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self._file = path.open("wb")
+        self._file = WholeRecords(path)
+        self._ballast = Ballast(path) if on_disk_full == "close" else None
         self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="dream")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._derived_seq: dict[str, int] = {}
-        self.written = 0   # raw messages: what the processes published
+        self.offered = 0   # raw messages handed to `write`
+        self.written = 0   # ... of them in the file: what the processes published
         self.derived = 0
+        self.full = False  # the disk is full: nothing more is written
+
+    @property
+    def dropped(self) -> int:
+        """Raw messages that found no room on the disk."""
+        return self.offered - self.written
 
     def write(self, rec: Record) -> None:
+        self.offered += 1
+        self._add(rec)
+
+    @unless_full
+    def _add(self, rec: Record) -> None:
         channel = self._channels.get(rec.key)
         if channel is None:
             channel = self._writer.register_channel(topic=rec.key, message_encoding=WIRE_ENCODING, schema_id=0)
@@ -92,6 +191,7 @@ class McapLog:
                                  sequence=self.written)
         self.written += 1
 
+    @unless_full
     def write_derived(self, out: Out) -> None:
         """A Foxglove message; its publish time is its log time (sim time: it has no other)."""
         if isinstance(out.message, JsonRecord):
@@ -121,12 +221,54 @@ class McapLog:
         self._channels[out.topic] = channel
         return channel
 
+    @unless_full
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._writer.add_metadata(name, data)
 
-    def close(self) -> None:
+    def out_of_room(self, err: OSError) -> bool:
+        """Whether `err` is a full disk this log handles: then it writes no more. The failed write
+        left no part of itself in the file (`WholeRecords`); what the file holds is counted from the
+        file itself, since the writer had counted the chunk that found no room."""
+        if self._ballast is None or err.errno not in NO_ROOM:
+            return False
+        self.full = True
+        kept = read_stream(self.path)
+        self.written, self.derived = kept.wire_messages, kept.messages - kept.wire_messages
+        log.error("%s: %s: writing no more; it keeps %d messages, every other one is dropped",
+                  self.path, err.strerror, self.written)
+        return True
+
+    @unless_full
+    def _last_chunk(self) -> None:
+        self._writer.flush()
+
+    @unless_full
+    def _summary(self) -> None:
         self._writer.finish()
-        self._file.close()
+
+    def close(self) -> None:
+        """The summary and footer; out of room, a footer alone after the last whole chunk. The file
+        is closed and the ballast given back whatever happens."""
+        try:
+            self._last_chunk()
+            end = self._file.offset   # after the last chunk: finish() writes DataEnd and the summary
+            self._summary()
+            if self.full:
+                self._footer(end)
+        finally:
+            self._file.close()
+            if self._ballast is not None:
+                self._ballast.free()
+
+    def _footer(self, end: int) -> None:
+        """Out of room: what finish() may have begun cut off, the ballast given back, and a footer
+        with no summary (stream readers read every record; indexed ones fall back to a scan)."""
+        self._file.truncate(end)
+        self._ballast.free()
+        records = RecordBuilder()
+        DataEnd(data_section_crc=0).write(records)
+        Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(records)
+        self._file.write(records.end() + MCAP0_MAGIC)
 
 
 class Logger:
@@ -162,7 +304,8 @@ class Logger:
 
     def stats(self) -> dict:
         return {"received": self.received, "written": self.out.written, "derived": self.out.derived,
-                "rejected": self.rejected, "path": str(self.out.path)}
+                "dropped": self.out.dropped, "disk_full": self.out.full, "rejected": self.rejected,
+                "path": str(self.out.path)}
 
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():  # a steady stream never leaves the inbox idle: look at `stop` anyway
@@ -248,13 +391,17 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--receive-buffer", type=int, default=RECEIVE_BUFFER_BYTES, metavar="BYTES",
                         help="socket receive buffer: what the fleet may send while the logger cannot read "
                              "(0: the system's default)")
+    parser.add_argument("--on-disk-full", choices=ON_DISK_FULL, default="close",
+                        help="close: stop writing, count what does not fit as dropped and close the file "
+                             f"readable (a ballast of {BALLAST_BYTES // 1024} KiB taken on its disk keeps the room for "
+                             "its footer); crash: let the error end the logger")
     add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     stop = stop_event()
     keys = Keys(args.run)
-    out = McapLog(args.out or default_path(), args.chunk_bytes)
+    out = McapLog(args.out or default_path(), args.chunk_bytes, args.on_disk_full)
     try:   # whatever happens, the file gets its footer
         with open_session(receiving(options_from_args(args), args.receive_buffer)) as session:
             logger = Logger(out, mission_fetcher(session, keys))
@@ -273,4 +420,7 @@ def main(args: argparse.Namespace) -> int:
     finally:
         out.close()
     log.info("wrote %d messages and %d for Foxglove to %s", out.written, out.derived, out.path)
+    if out.full:
+        log.warning("the disk was full: %d messages dropped for lack of room; %s holds what fitted",
+                    out.dropped, out.path)
     return 0
