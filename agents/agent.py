@@ -118,6 +118,7 @@ class Agent:
             self.tasks.give_up_s = GIVE_UP_S
         self.mapped = -1
         self.watchdog = Watchdog(watchdog)
+        self.watchdog_trips: list[float] = []   # when (monotonic) it stopped the robot: its status may not get out
         # a Queue, not a SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout) can block until the next
         # put when a signal handler runs past the timeout, and after a Ctrl-C nothing more may come
         self.inbox: queue.Queue[Message | Liveness | BatteryFault] = queue.Queue()
@@ -312,12 +313,13 @@ class Agent:
     def report(self) -> dict:
         """What the final report adds: the allocation rounds (the first and the latest ones: an
         exploration has many, and the report must fit one message), how many there were, and when
-        (monotonic clock) peers were seen to go."""
+        (monotonic clock) peers were seen to go and the watchdog stopped the robot."""
         if self.allocation is None:
-            return {"allocation": [], "rounds_total": 0, "peers_lost": {}}
+            return {"allocation": [], "rounds_total": 0, "peers_lost": {}, "watchdog_trips": self.watchdog_trips}
         rounds = self.allocation.rounds
         kept = rounds if len(rounds) <= REPORT_ROUNDS else rounds[:10] + rounds[10 - REPORT_ROUNDS:]
-        return {"allocation": kept, "rounds_total": len(rounds), "peers_lost": self.allocation.lost_at}
+        return {"allocation": kept, "rounds_total": len(rounds), "peers_lost": self.allocation.lost_at,
+                "watchdog_trips": self.watchdog_trips}
 
     def run(self, stop: threading.Event) -> None:
         self.publish_task(0.0)
@@ -331,6 +333,7 @@ class Agent:
             self.answer()
             if self.watchdog.tripped and self.state == "ok":
                 stamp = self.scan.stamp if self.scan else 0.0
+                self.watchdog_trips.append(time.monotonic())
                 self.command(self.answered, stamp, 0.0, 0.0)
                 self.set_state("watchdog", stamp, f"no scan for {self.watchdog.timeout} s: stopping")
         self.finish_round()

@@ -60,14 +60,24 @@ class SecureRouter:
             self.dir = Path(tempfile.mkdtemp(prefix="dream-secure-"))
         self.passwords = write_credentials(self.dir, Keys(self.run), self.robots, self.default)
         self.port = free_port()
-        self.proc = subprocess.Popen([sys.executable, "-m", "dream.cli", *router_args(self.dir, self.endpoint)],
-                                     start_new_session=True, stdin=subprocess.DEVNULL)
         try:
-            wait_listening(self.port, {"router": self.proc})
+            self.start_router()
         except BaseException:
             self.__exit__(None, None, None)
             raise
         return self
+
+    def start_router(self) -> None:
+        """Start the router on this run's endpoint with its passwords and rules: at the start, and again
+        after `kill_router` (a fault scenario), when its clients reconnect to the same endpoint."""
+        self.proc = subprocess.Popen([sys.executable, "-m", "dream.cli", *router_args(self.dir, self.endpoint)],
+                                     start_new_session=True, stdin=subprocess.DEVNULL)
+        wait_listening(self.port, {"router": self.proc})
+
+    def kill_router(self) -> None:
+        """SIGKILL the router (the `kill_router` fault): every client loses its only link at once."""
+        self.proc.kill()
+        self.proc.wait()
 
     def configure(self, cfg) -> None:
         """Make the fleet of `cfg` (a FleetConfig) clients of this router, each with its credentials."""

@@ -4,8 +4,8 @@ Each tick it publishes the clock, every robot's odometry and scan and, last (no 
 it), its truth (`WorldTruth`, what the run is judged by: reliably, in realtime too, so that no
 verdict hangs on a dropped tick), then applies each robot's latest command. In `lockstep` it waits
 for every live agent's answer to the tick (with a timeout, so that a dead or slow agent cannot stall
-the others); in `realtime` it ticks on the wall clock at 10 Hz and counts the ticks it could not
-finish in time.
+the others), and holds the clock while none is live; in `realtime` it ticks on the wall clock at
+10 Hz and counts the ticks it could not finish in time.
 
 Tick 0 waits for the fleet to be up and, in a goals mission, for the agents' first allocation round:
 until every agent's task state has left "waiting" (at most `PLAN_WAIT_S`). The round then has the
@@ -132,6 +132,17 @@ class WorldNode:
                 self._cond.wait(0.05)
         log.warning("starting while agents %s still wait for a plan", sorted(self.live - self.following))
 
+    def hold_while_alone(self, stop: threading.Event) -> bool:
+        """Lockstep: hold the clock while no agent is live (every one is gone, or this world lost its
+        link to them: the router died), as tick 0 waits for the fleet. Ticking on would step robots
+        that nobody drives, as fast as the machine goes (a 2 s outage of the router: some 1500 ticks),
+        into a bus that may carry them nowhere; held, the clock goes on from where it stopped once an
+        agent is back. False once `stop` is set."""
+        with self._cond:
+            while not self.live and not stop.is_set():
+                self._cond.wait(0.1)
+        return not stop.is_set()
+
     def publish_tick(self) -> None:
         w, t, stamp = self.world, self.world.tick, self.world.sim_time
         self.bus.publish(self.keys.clock, ClockTick(stamp=stamp, tick=t, dt=w.dt, lockstep=self.lockstep),
@@ -179,6 +190,8 @@ class WorldNode:
         period = self.world.dt
         next_tick = t0 = time.monotonic()
         while not stop.is_set():
+            if self.lockstep and not self.hold_while_alone(stop):
+                break
             start = time.monotonic()
             self.publish_tick()
             if self.lockstep:
