@@ -34,9 +34,9 @@ test-slow: setup
 bench: setup
 	$(DREAM) bench system
 
-# Every fault scenario, one real mission each; writes docs/reliability.md.
+# Every fault scenario on 10 seeds and 20 nemesis missions (about two hours); writes docs/reliability.md.
 faults: setup
-	$(DREAM) faults all
+	$(DREAM) faults all --seeds 10 --nemesis 20
 
 clean:
 	rm -rf $(VENV) .pytest_cache

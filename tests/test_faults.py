@@ -13,6 +13,7 @@ import pytest
 from conftest import DREAM, ROOT
 from dream.faults.checks import CHECKS, REACTION_TICKS
 from dream.faults.network import NetworkUnavailable
+from dream.faults import nemesis
 from dream.faults.runner import SCENARIOS, run_scenario
 
 SCENARIO_NAMES = sorted(p.stem for p in SCENARIOS.glob("*.toml"))
@@ -61,6 +62,24 @@ def unhandled_stranded(record: dict) -> None:
     k = next(f for f in record["faults"] if f["action"] == "battery")["robot"]
     record["summary"]["per_robot"][k]["home"] = False
     record["summary"]["stranded"] = 1
+
+
+def unhandled_said_only_later(record: dict) -> None:
+    """Robot statuses about the broken lidar logged only a minute after the fault."""
+    for st in record["log"]["statuses"]:
+        st["log_ns"] += 60 * 10**9
+
+
+def unhandled_charge_kept(record: dict) -> None:
+    k = next(f for f in record["faults"] if f["action"] == "battery")["robot"]
+    record["log"]["charge"][str(k)] = [[ns, 0.9] for ns, _ in record["log"]["charge"][str(k)]]
+
+
+def unhandled_goal_done_by_the_drained_robot(record: dict) -> None:
+    f = next(f for f in record["faults"] if f["action"] == "battery")
+    goal = [g for ns, r, phase, g in sorted(record["log"]["tasks"]) if r == f["robot"] and phase == "to_goal"
+            and ns < f["t_wall_ns"]][-1]
+    record["summary"]["reached_by"][str(goal)] = [f["robot"]]
 
 
 def unhandled_never_rejoined(record: dict) -> None:
@@ -116,6 +135,18 @@ def unhandled_intruder_answered(record: dict) -> None:
     next(f for f in record["faults"] if f["action"] == "intrude")["attempts"]["stolen_credentials"]["ctl_answered"] = True
 
 
+def unhandled_no_footer(record: dict) -> None:
+    record["log"]["complete"] = False   # the logger died on the full disk before it could close the file
+
+
+def unhandled_logger_died(record: dict) -> None:
+    record["summary"]["exit_codes"]["logger"] = 1
+
+
+def unhandled_drop_uncounted(record: dict) -> None:
+    record["summary"]["logger"]["dropped"] -= 1   # one message that found no room went unsaid
+
+
 def unhandled_stalled(record: dict) -> None:
     next(f for f in record["faults"] if f["action"] == "pause")["stall"]["longest_gap_s"] = 2.0
 
@@ -132,6 +163,56 @@ def unhandled_insider_drove_victim(record: dict) -> None:
     record["log"]["odom"][victim].append([tick, 0.7, 1.0])   # a speed its own agent never asked for
 
 
+def _router_kill(record: dict) -> dict:
+    return next(f for f in record["faults"] if f["action"] == "kill_router")
+
+
+def unhandled_no_watchdog_stop(record: dict) -> None:
+    record["summary"]["agent_reports"]["agent/1"]["watchdog_trips"] = []   # robot 1 was never stopped
+
+
+def unhandled_clock_ran_on(record: dict) -> None:
+    f = _router_kill(record)
+    f["resumed_tick"] = f["tick"] + 1000   # the world stepped its robots on while the fleet was cut off
+
+
+def unhandled_left_out_after_restart(record: dict) -> None:
+    restart = _router_kill(record)["restart_mono"]
+    for rep in record["summary"]["agent_reports"].values():   # robot 2's liveliness never came back
+        rep["allocation"] = [r for r in rep["allocation"] if r["started_at"] <= restart or 2 not in r["members"]]
+
+
+def unhandled_lost_beyond_outage(record: dict) -> None:
+    record["log"]["lost"]["world"] = {"count": record["check"]["max_lost"] + 1, "first": [17], "reported": True}
+
+
+#: kill-router, secure and on many hosts alike
+ROUTER_KILLED_UNHANDLED = [unhandled_no_watchdog_stop, unhandled_clock_ran_on, unhandled_left_out_after_restart,
+                           unhandled_lost_beyond_outage, unhandled_goal_never, unhandled_collision]
+
+
+def unhandled_nothing_dropped(record: dict) -> None:
+    record["network"]["loss"][0]["dropped"]["to_robot"] = 0   # robot 0's rule never dropped a packet
+
+
+def unhandled_not_resent(record: dict) -> None:
+    record["network"]["loss"][-1]["retransmitted"]["from_robot"] = 0   # no TCP resend: the loss never hit data
+
+
+def unhandled_moved_on_lost_command(record: dict) -> None:
+    f = next(f for f in record["faults"] if f["action"] == "loss")
+    record["log"]["odom"]["0"].append([f["tick"] + 5, 0.4321, 0.0])   # matches no command robot 0 sent
+
+
+def unhandled_truth_gap(record: dict) -> None:
+    record["summary"]["truth"]["ticks"] = record["summary"]["truth"]["last_tick"]   # one tick's truth missing
+
+
+#: loss, on the lockstep clock (the realtime world may apply an earlier tick's command: no stale check)
+LOSS_UNHANDLED = [unhandled_nothing_dropped, unhandled_not_resent, unhandled_moved_on_lost_command,
+                  unhandled_lost_message, unhandled_collision, unhandled_goal_never]
+
+
 #: scenario -> ways the record of a run looks when the fault was not handled
 UNHANDLED = {
     "kill-agent": [unhandled_goal_twice, unhandled_goal_never, unhandled_lost_message, unhandled_slow_detection,
@@ -140,8 +221,9 @@ UNHANDLED = {
                    unhandled_no_truth],
     "kill-logger": [unhandled_lost_chunks, unhandled_goal_never],
     "garbage": [unhandled_uncounted_garbage, unhandled_lost_message],
-    "lidar-fault": [unhandled_drove_blind, unhandled_goal_twice],
-    "battery-fault": [unhandled_stranded, unhandled_goal_never],
+    "lidar-fault": [unhandled_drove_blind, unhandled_goal_twice, unhandled_said_only_later],
+    "battery-fault": [unhandled_stranded, unhandled_goal_never, unhandled_charge_kept,
+                      unhandled_goal_done_by_the_drained_robot],
     "restart-agent": [unhandled_never_rejoined, unhandled_goal_twice],
     "partition": [unhandled_drove_while_cut, unhandled_no_round_without_it, unhandled_not_back_after_heal,
                   unhandled_goal_twice, unhandled_lost_message],
@@ -149,14 +231,21 @@ UNHANDLED = {
     "rogue": [unhandled_intruder_logged, unhandled_intruder_joined, unhandled_intruder_answered, unhandled_goal_never,
               unhandled_insider_drove_victim],
     "pause-logger": [unhandled_stalled, unhandled_lost_message, unhandled_goal_never],
+    "disk-full": [unhandled_no_footer, unhandled_logger_died, unhandled_drop_uncounted, unhandled_goal_never],
     "pause-world": [unhandled_watchdog_silent, unhandled_goal_never],
     "pause-agent": [unhandled_stalled, unhandled_goal_held_twice, unhandled_goal_twice],
+    "kill-router": ROUTER_KILLED_UNHANDLED, "kill-router-hosts": ROUTER_KILLED_UNHANDLED,
+    "loss": LOSS_UNHANDLED, "loss-5": LOSS_UNHANDLED, "loss-20": LOSS_UNHANDLED,
+    "loss-realtime": [unhandled_nothing_dropped, unhandled_not_resent, unhandled_truth_gap, unhandled_lost_message,
+                      unhandled_collision, unhandled_goal_never],
 }
 
 
-#: a minute or more each (a namespace per robot, a delaying relay), or alike enough to one in `make
-#: test` (pause-logger) to keep the suite under its 10 minutes: kept out of `make test`
-SLOW_SCENARIOS = ("netem", "partition", "pause-agent", "pause-world")
+#: Flown by `make test-slow` only, so that `make test` stays under its 10 minutes on 2 cores (it took
+#: 544 s with all but the first seven): slow ones (netem, partition), ones alike enough to one in
+#: `make test` (pause-logger, loss, kill-world, kill-agent), and the kill-router pair (25 s each)
+SLOW_SCENARIOS = ("netem", "partition", "pause-agent", "pause-world", "loss-5", "loss-20", "loss-realtime",
+                  "kill-router-hosts", "kill-router", "restart-agent", "lidar-fault")
 
 
 @pytest.fixture(scope="module", params=[pytest.param(name, marks=pytest.mark.slow) if name in SLOW_SCENARIOS
@@ -206,3 +295,23 @@ def test_the_negative_control_fails_its_verdict(name: str) -> None:
     except NetworkUnavailable as why:
         pytest.skip(f"{name} needs Linux network namespaces, which cannot be made here: {why}")
     assert record["verdict"]["passed"] is False, json.dumps(record["verdict"], indent=1)[:3000]
+
+
+def test_the_nemesis_draws_each_fault_on_its_own_target_by_seed() -> None:
+    for seed in range(50):
+        faults = nemesis.draw(seed, 3)
+        assert faults == nemesis.draw(seed, 3) and len(faults) == 3
+        targets = [f.get("target", f"agent/{f['robot']}" if "robot" in f else f["action"]) for f in faults]
+        assert len(set(targets)) == 3, faults
+        assert all(nemesis.FIRST_S <= f["at"] <= nemesis.LAST_S for f in faults)
+    assert len({json.dumps(nemesis.draw(s, 3)) for s in range(50)}) == 50
+
+
+@pytest.mark.slow
+def test_nemesis_command_writes_its_json(tmp_path) -> None:
+    out = tmp_path / "nemesis.json"
+    proc = subprocess.run(DREAM + ["faults", "nemesis", "--seeds", "2", "--faults", "3", "--json", str(out), "--quiet"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    result = json.loads(out.read_text())
+    assert set(result) == {"missions", "passed", "total"} and result["total"] == 2
+    assert proc.returncode == (0 if result["passed"] == 2 else 1) and "nemesis: " in proc.stdout

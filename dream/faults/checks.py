@@ -10,6 +10,7 @@ where the fault was not handled and see `passed: false`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from world.robot import OMEGA_MAX, V_MAX
@@ -17,6 +18,7 @@ from world.robot import OMEGA_MAX, V_MAX
 #: How long after an injected fault a robot may still be moving, in ticks: its answer to the first
 #: bad tick takes effect in the step after it.
 REACTION_TICKS = 2
+FAULT_EFFECT_S = 2.0   # wall seconds within which an injected battery fault must show in the robot's readings
 
 
 def dead_robots(record: dict) -> set[int]:
@@ -180,7 +182,13 @@ def lidar_fault(record: dict) -> dict:
         k, first, last = f["robot"], f["first_tick"], f["last_tick"]
         moving = [t for t, speed, turn in log["odom"].get(str(k), [])
                   if first + REACTION_TICKS <= t <= last and (speed != 0.0 or turn != 0.0)]
-        said = sorted({st["state"] for st in log["statuses"] if st["robot"] == k and st["state"] in ("sensor", "watchdog")})
+        # said so while its lidar was broken: logged from the tick before the fault (the logger may have
+        # a robot's status before the world's clock of the tick it answers) to REACTION_TICKS after it
+        # (a NaN scan is rejected, so the robot goes on watchdog, stamped with its last good scan)
+        since = log["clock"].get(str(first - 1), math.inf)
+        until = log["clock"].get(str(last + REACTION_TICKS), math.inf)   # (the mission may end first)
+        said = sorted({st["state"] for st in log["statuses"] if st["robot"] == k and st["state"] in ("sensor", "watchdog")
+                       and since <= st["log_ns"] <= until})
         windows.append({"robot": k, "mode": f["mode"], "ticks": [first, last], "moving_ticks": moving[:20],
                         "reported": said})
     v["faults"] = windows
@@ -189,15 +197,27 @@ def lidar_fault(record: dict) -> dict:
 
 
 def battery_fault(record: dict) -> dict:
-    """After a sudden loss of charge the team re-plans, the robot gets home (it could), its goal is
-    done by someone, and nobody is stranded."""
+    """After a sudden loss of charge (its battery reports the charge fell to the fault's level) the
+    team re-plans, the robot gets home (it could), the goal it was bound for is reached by another
+    robot (by the truth), and nobody is stranded."""
     v = common(record)
+    log = record["log"]
     f = next(f for f in record["faults"] if f["action"] == "battery")
     k = f["robot"]
     rounds = record["summary"]["agent_reports"].get(f"agent/{k}", {}).get("allocation", [])
     v["replanned"] = any(r["started_at"] > f["t_mono"] for r in rounds)
     v["robot_home"] = record["summary"]["per_robot"][k]["home"]
-    v["passed"] = bool(v["passed"] and v["replanned"] and v["robot_home"])
+    # (a reading or two sent before the agent took the fault in may still arrive after it)
+    after = [soc for log_ns, soc in log["charge"].get(str(k), [])
+             if f["t_wall_ns"] < log_ns <= f["t_wall_ns"] + FAULT_EFFECT_S * 1e9]
+    v["charge_after"] = min(after, default=None)
+    v["charge_fell"] = bool(after) and min(after) <= f["soc"] + 1e-3
+    bound = [goal for log_ns, robot, phase, goal in sorted(log["tasks"])
+             if robot == k and phase == "to_goal" and log_ns < f["t_wall_ns"]]
+    v["goal_at_fault"] = bound[-1] if bound else None
+    v["goal_taken_by"] = record["summary"]["reached_by"].get(str(v["goal_at_fault"]))
+    v["passed"] = bool(v["passed"] and v["replanned"] and v["robot_home"] and v["charge_fell"]
+                       and v["goal_at_fault"] is not None and v["goal_taken_by"] and k not in v["goal_taken_by"])
     return v
 
 
@@ -272,6 +292,11 @@ def netem(record: dict) -> dict:
     stats = record.get("network", {}).get("relay_stats", {})
     v["relays"] = {name: {key: st[key] for key in ("impaired_chunks", "lost_chunks", "loss_fraction", "held_ms")}
                    for name, st in sorted(stats.items())}
+    # a relay's "lost" chunk is TCP's lost segment: it arrives a retransmission timeout late; what
+    # never arrived is a message published and not logged
+    v["arrived_late"] = {"chunks": sum(st["impaired_chunks"] for st in stats.values()),
+                         "of_them_a_timeout_later": sum(st["lost_chunks"] for st in stats.values())}
+    v["dropped_messages"] = sum(x["count"] for x in log["lost"].values())
     real = len(stats) == s["robots"] and all(st["impaired_chunks"] > 0 and st["held_ms"]["p50"] is not None
                                              and st["held_ms"]["p50"] >= limits["min_held_ms"] for st in stats.values())
     v["scan_to_command_ms"] = s["world"].get("scan_to_command_ms")
@@ -366,9 +391,115 @@ def pause_agent(record: dict) -> dict:
     return v
 
 
+def kill_router(record: dict) -> dict:
+    """The router every process is a client of is SIGKILLed, and started again `seconds` later. While
+    it is down, every agent's watchdog stops its robot within `watchdog_s` (+ `slack_s`) of the kill
+    (its stop and its status go into a dead link: the time is the agent's own report), and the
+    lockstep world holds its clock: it steps at most `max_ticks_down` ticks from the kill to the first
+    tick heard after the restart, so no robot moves while the fleet is cut off. After the restart
+    every agent agrees a round with every robot (liveliness is back: nobody is left out), and the
+    mission completes with no collision. What was published while the router was down, or before
+    the logger was back, is lost: counted per sender, at most `max_lost` in all."""
+    s, log, limits = record["summary"], record["log"], record["check"]
+    fault = next(f for f in record["faults"] if f["action"] == "kill_router")
+    v = common({**record, "log": {**log, "lost": {}}})
+    v["lost"] = log["lost"]
+    v["lost_in_all"] = sum(x["count"] for x in log["lost"].values())
+    reports = s["agent_reports"]
+    trips = {k: [t for t in reports.get(f"agent/{k}", {}).get("watchdog_trips", []) if t >= fault["t_mono"]]
+             for k in range(s["robots"])}
+    v["watchdog_ms"] = {str(k): round(1e3 * (ts[0] - fault["t_mono"]), 1) if ts else None for k, ts in trips.items()}
+    in_time = all(ms is not None and ms <= 1e3 * (limits["watchdog_s"] + limits["slack_s"])
+                  for ms in v["watchdog_ms"].values())
+    resumed = fault["resumed_tick"]
+    v["ticks_while_down"] = None if resumed is None else resumed - fault["tick"]
+    v["clock_resumed_s"] = None if resumed is None else round(fault["resumed_mono"] - fault["restart_mono"], 2)
+    v["round_with_every_robot_after_restart"] = {
+        role: any(r["started_at"] > fault["restart_mono"] and len(r["members"]) == s["robots"]
+                  for r in rep["allocation"]) for role, rep in reports.items()}
+    v["passed"] = bool(v["passed"] and in_time and resumed is not None
+                       and v["ticks_while_down"] <= limits["max_ticks_down"] and len(reports) == s["robots"]
+                       and all(v["round_with_every_robot_after_restart"].values())
+                       and v["lost_in_all"] <= limits["max_lost"])
+    return v
+
+
+def tick_rate(log: dict, first: int, last: int | None) -> float | None:
+    """Ticks per wall second from tick `first` to tick `last` (None: the last one), by when the log
+    got each tick's first command."""
+    seen: dict[int, int] = {}
+    for cmds in log["commands"].values():
+        for tick, _, _, log_ns in cmds:
+            if first <= tick and (last is None or tick <= last):
+                seen[tick] = min(log_ns, seen.get(tick, log_ns))
+    if len(seen) < 2:
+        return None
+    (t0, ns0), (t1, ns1) = min(seen.items()), max(seen.items())
+    return round((t1 - t0) / ((ns1 - ns0) / 1e9), 2) if ns1 > ns0 else None
+
+
+def loss(record: dict) -> dict:
+    """The robots' links drop packets (nftables rules, from `loss` to `loss_clear`). TCP resends what
+    was dropped, so the mission completes with no collision and nothing missing from the log, only
+    more slowly where the clock waits for the agents (lockstep), and there no robot ever moves on a
+    command that was not meant for its tick (the world stops it when the answer comes too late). The
+    loss is shown real: on every link it was put on, its rules dropped packets each way, and each way
+    TCP resent segments. (On the realtime clock the world publishes its clock, odometry and scans best
+    effort, dropping rather than waiting, and the log misses some of them with no loss at all: there
+    only the world's may be missing, counted, and its truth, sent reliably, must cover every tick.)"""
+    s, log = record["summary"], record["log"]
+    realtime = s["clock"] == "realtime"
+    v = common({**record, "log": {**log, "lost": {who: x for who, x in log["lost"].items()
+                                                  if not (realtime and who == "world")}}})
+    v["world_best_effort_missing"] = log["lost"].get("world", {}).get("count", 0) if realtime else None
+    truth_whole = not realtime or (s["truth"]["last_tick"] is not None
+                                   and s["truth"]["ticks"] >= s["truth"]["last_tick"] + 1)
+    start = next(f for f in record["faults"] if f["action"] == "loss")
+    end = next((f["tick"] for f in record["faults"] if f["action"] == "loss_clear"), None)
+    windows = record.get("network", {}).get("loss", [])
+    v["links"] = windows
+    v["dropped"] = sum(n for w in windows for n in w["dropped"].values())
+    v["retransmitted"] = sum(n for w in windows for n in w["retransmitted"].values())
+    every = bool(windows) and {w["robot"] for w in windows} == set(start["robots"])
+    v["loss_real"] = every and all(n > 0 for w in windows for n in w["dropped"].values())
+    v["resent_by_tcp"] = every and all(n > 0 for w in windows for n in w["retransmitted"].values())
+    v["ticks_per_wall_s"] = {"before": tick_rate(log, 0, start["tick"]), "lossy": tick_rate(log, start["tick"], end),
+                             "after": tick_rate(log, end, None) if end is not None else None}
+    v["lockstep_timeouts"], v["late_ticks"] = s["world"].get("lockstep_timeouts"), s["world"].get("late_ticks")
+    # (realtime: the world applies a robot's latest command, of whichever tick, for STALE_COMMAND_S)
+    v["moved_on_stale_command"] = ({str(k): ticks for k in range(s["robots"]) if (ticks := moved_unbidden(log, k))}
+                                   if not realtime else None)
+    v["passed"] = bool(v["passed"] and truth_whole and v["loss_real"] and v["resent_by_tcp"]
+                       and not v["moved_on_stale_command"])
+    return v
+
+
+def disk_full(record: dict) -> dict:
+    """The logger's disk filled up mid-run. The logger went on to the end (the fleet never noticed)
+    and exited cleanly; its file is readable (its footer is there) and holds what fitted; it said
+    how much that was and how much it dropped, and what it dropped is every message published and
+    not in the file. The mission completed, by the world's truth as far as the log goes and the
+    agents' word after it (`truth.taken_from_claims`), with no collision in what the log holds."""
+    v = common(record)
+    s, log = record["summary"], record["log"]
+    logger = s.get("logger", {})
+    v["log_readable"], v["disk_full"] = log["complete"], logger.get("disk_full")
+    v["written"], v["dropped"] = logger.get("written"), logger.get("dropped")
+    v["published_not_logged"] = s["messages_published"] - s["messages_logged"]
+    v["logger_exit"] = s["exit_codes"].get("logger")
+    v["passed"] = bool(v["mission_complete"] and not s["collisions"] and not v["stranded"] and not v["lost"]
+                       and s["truth"]["ticks"] > 0 and log["complete"] and v["disk_full"] and v["logger_exit"] == 0
+                       and v["written"] == s["messages_logged"] and v["dropped"] == v["published_not_logged"]
+                       and v["published_not_logged"] > 0)
+    return v
+
+
 CHECKS: dict[str, Callable[[dict], dict]] = {
+    "disk-full": disk_full,
     "common": common, "kill-agent": kill_agent, "kill-world": kill_world, "kill-logger": kill_logger,
     "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault, "restart-agent": restart_agent,
     "partition": partition, "netem": netem, "rogue": rogue,
     "pause-logger": pause_logger, "pause-world": pause_world, "pause-agent": pause_agent,
+    "kill-router": kill_router, "kill-router-hosts": kill_router,
+    "loss": loss, "loss-5": loss, "loss-20": loss, "loss-realtime": loss,
 }

@@ -24,6 +24,12 @@ Why this shape:
   (`dream.faults.relay`) listening on its host-side address, which holds back the bytes by
   100 +- 20 ms each way and "loses" a tenth of the chunks the way TCP loses a segment: it arrives
   one retransmission timeout late, in order.
+- For `loss` (real packet loss), nftables rules drop a share of the packets on robot k's link, each
+  way on arrival: an input-hooked chain in robot k's namespace drops what the base station sends,
+  one in the root namespace (matching the veth's host side) what robot k sends. (An output hook
+  would make the sender's `send` fail with EPERM: an error it sees, not a loss.) TCP retransmits
+  what was dropped; `transport = "udp"` (a scenario's negative control) links the robots over UDP,
+  where nothing does.
 
 `Network` is a context manager: namespaces, veths and processes are removed even when the run fails.
 """
@@ -59,17 +65,32 @@ def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     return subprocess.run(["ip", *args], capture_output=True, text=True, check=check, stdin=subprocess.DEVNULL)
 
 
-def unavailable() -> str | None:
-    """Why namespaces cannot be made here, or None when they can (tries to make one)."""
+def _nft(ns: str | None, *args: str, script: str | None = None) -> str:
+    """`nft ARGS` in namespace `ns` (None: the root namespace, the base station's); its output."""
+    prefix = ["ip", "netns", "exec", ns] if ns else []
+    return subprocess.run([*prefix, "nft", *args], input=script, capture_output=True, text=True, check=True).stdout
+
+
+def unavailable(nftables: bool = False) -> str | None:
+    """Why namespaces (with `nftables`: and nftables rules in them) cannot be made here, or None when
+    they can (tries to make one)."""
     if shutil.which("ip") is None:
         return "no `ip` command (iproute2) on this machine"
+    if nftables and shutil.which("nft") is None:
+        return "no `nft` command (the nftables package) on this machine"
     if sys.platform != "linux":
         return "network namespaces are Linux only"
     name = f"dream-probe-{secrets.token_hex(3)}"
     made = _ip("netns", "add", name, check=False)
     if made.returncode != 0:
         return f"`ip netns add` is not permitted here: {made.stderr.strip() or made.returncode}"
-    _ip("netns", "del", name, check=False)
+    try:
+        if nftables:
+            _nft(name, "add", "table", "inet", "probe")
+    except subprocess.CalledProcessError as e:
+        return f"nftables rules cannot be made in a namespace here: {e.stderr.strip() or e.returncode}"
+    finally:
+        _ip("netns", "del", name, check=False)
     return None
 
 
@@ -110,24 +131,35 @@ class Link:
 class Network:
     """`with Network(robots) as net: net.configure(cfg); fly(cfg)`: one namespace per robot agent, a
     router in the root namespace, every process a client of it; `net.cut(k)`, `net.heal(k)`,
-    `net.netem()` act on the real links."""
+    `net.netem()`, `net.loss(percent)` act on the real links. `transport`: what the robots' links
+    carry Zenoh over ("tcp", or "udp" for a negative control: datagrams, nothing retransmitted);
+    `nftables`: the run needs nft rules (`loss`), so say so up front when they cannot be made."""
 
-    def __init__(self, robots: int, relay: dict | None = None, lease_ms: int = LEASE_MS, seed: int = 0) -> None:
+    def __init__(self, robots: int, relay: dict | None = None, lease_ms: int = LEASE_MS, seed: int = 0,
+                 transport: str = "tcp", nftables: bool = False) -> None:
+        if transport not in ("tcp", "udp") or (relay is not None and transport != "tcp"):
+            raise ValueError(f"robots' links over {transport!r}: tcp, or udp without a relay (a TCP relay)")
         self.robots = robots
         self.relay = relay            # {delay_ms, jitter_ms, loss, rto_ms} for netem, else None
+        self.transport = transport
+        self.nftables = nftables
         self.lease_ms = lease_ms
         self.seed = seed
         self.tag = secrets.token_hex(3)
+        self.table = f"dream_{self.tag}"   # nftables table of this run, in the root and robots' namespaces
         self.links: list[Link] = []
         self.procs: dict[str, subprocess.Popen] = {}
         self.dir = Path(tempfile.mkdtemp(prefix=f"dream-net-{self.tag}-"))
         self.config = self.dir / "zenoh.json5"
         self.port = 0
+        self.router_cmd: list[str] = []   # `dream router` on every address the fleet connects to
         self.relay_stats: dict[str, dict] = {}
+        self.lossy: dict[int, dict] = {}    # robot -> its loss window under way
+        self.losses: list[dict] = []        # every ended window: what the rules dropped, what TCP resent
 
     # ------------------------------------------------------------ set up
     def __enter__(self) -> Network:
-        reason = unavailable()
+        reason = unavailable(self.nftables)
         if reason:
             raise NetworkUnavailable(reason)
         try:
@@ -158,11 +190,12 @@ class Network:
                 _ip("netns", "exec", link.ns, "ip", *cmd)
         listen = [f"tcp/127.0.0.1:{self.port}"]
         if self.relay is None:   # robots reach the router directly, on their own link's address
-            listen += [f"tcp/{link.host_ip}:{self.port}" for link in self.links]
+            listen += [f"{self.transport}/{link.host_ip}:{self.port}" for link in self.links]
             for link in self.links:
-                link.endpoint = f"tcp/{link.host_ip}:{self.port}"
-        args = [a for e in listen for a in ("--listen", e)]
-        self._start("router", [sys.executable, "-m", "dream.cli", "router", *args, "--zenoh-config", str(self.config)])
+                link.endpoint = f"{self.transport}/{link.host_ip}:{self.port}"
+        self.router_cmd = [sys.executable, "-m", "dream.cli", "router", *(a for e in listen for a in ("--listen", e)),
+                           "--zenoh-config", str(self.config)]
+        self.start_router()
         if self.relay is not None:
             for link in self.links:
                 rport = free_port()
@@ -178,6 +211,17 @@ class Network:
 
     def _start(self, name: str, cmd: list[str]) -> None:
         self.procs[name] = subprocess.Popen(cmd, start_new_session=True, stdin=subprocess.DEVNULL)
+
+    def start_router(self) -> None:
+        """Start the router on its endpoints: at the start, and again after `kill_router` (a fault
+        scenario), when every client reconnects to the same addresses within `RETRY_MAX_MS`."""
+        self._start("router", self.router_cmd)
+        wait_listening(self.port, {"router": self.procs["router"]})
+
+    def kill_router(self) -> None:
+        """SIGKILL the router (the `kill_router` fault): every process loses its only link at once."""
+        self.procs["router"].kill()
+        self.procs["router"].wait()
 
     def configure(self, cfg) -> None:
         """Spread the fleet of `cfg` (a FleetConfig) over this network."""
@@ -211,13 +255,73 @@ class Network:
         settings = {k: self.relay[k] for k in ("delay_ms", "jitter_ms", "loss") if k in self.relay} if on else {}
         return {"relays": relays, **settings, "t_wall_ns": time.time_ns(), "t_mono": time.monotonic()}
 
+    def loss(self, percent: int, robot: int | None = None) -> dict:
+        """Robot K's link (every robot's, by default) starts to drop `percent` % of its packets each
+        way, as they arrive (the module's docstring says where, and why not as they leave)."""
+        if type(percent) is not int or not 0 < percent <= 100:
+            raise ValueError(f"loss of {percent!r} %: a whole number from 1 to 100 (nft's numgen mod 100)")
+        links = self._targets(robot)
+        if busy := [link.robot for link in links if link.robot in self.lossy]:
+            raise RuntimeError(f"robots {busy} are losing packets already")
+        for link in links:
+            for ns, chain, arrives_on in self._ways(link).values():
+                _nft(ns, "-f", "-", script=f"table inet {self.table} {{ chain {chain} {{ type filter hook input priority 0; "
+                                           f'policy accept; iifname "{arrives_on}" numgen random mod 100 < {percent} '
+                                           "counter drop; }; }")
+            self.lossy[link.robot] = {"robot": link.robot, "percent": percent, "resent": self._resent(link)}
+        return {"robots": [link.robot for link in links], "nft_table": self.table,
+                "t_wall_ns": time.time_ns(), "t_mono": time.monotonic()}
+
+    def loss_clear(self, robot: int | None = None) -> dict:
+        """Robot K's link (every losing one, by default) stops dropping; what its rules dropped and
+        what TCP resent meanwhile is kept (`report`)."""
+        ended = [self._end_loss(link) for link in self._targets(robot) if link.robot in self.lossy]
+        return {"robots": [w["robot"] for w in ended], "windows": ended,
+                "t_wall_ns": time.time_ns(), "t_mono": time.monotonic()}
+
+    def _targets(self, robot: int | None) -> list[Link]:
+        return self.links if robot is None else [self.links[robot]]
+
+    def _ways(self, link: Link) -> dict[str, tuple[str | None, str, str]]:
+        """Where each way of robot k's link loses packets: (namespace, nft chain, interface they arrive on)."""
+        return {"to_robot": (link.ns, "loss", link.ns_if), "from_robot": (None, f"loss{link.robot}", link.host_if)}
+
+    def _resent(self, link: Link) -> dict[str, dict[str, int]]:
+        """Segments retransmitted so far on robot k's TCP connections, per way: to the robot by the
+        base station's sockets on the link's host-side address, from it by the robot's own."""
+        return {"to_robot": _tcp_resent(None, link.host_ip), "from_robot": _tcp_resent(link.ns)}
+
+    def _end_loss(self, link: Link) -> dict:
+        start = self.lossy.pop(link.robot)
+        resent = self._resent(link)
+        window = {"robot": link.robot, "percent": start["percent"], "dropped": {}, "retransmitted": {}}
+        for way, (ns, chain, _) in self._ways(link).items():
+            listing = json.loads(_nft(ns, "-j", "list", "chain", "inet", self.table, chain))["nftables"]
+            window["dropped"][way] = sum(e["counter"]["packets"] for item in listing if "rule" in item
+                                         for e in item["rule"]["expr"] if "counter" in e)
+            _nft(ns, "delete", "chain", "inet", self.table, chain)
+            # (a connection opened during the window counts whole; one closed during it is not seen)
+            window["retransmitted"][way] = sum(max(0, n - start["resent"][way].get(conn, 0))
+                                               for conn, n in resent[way].items())
+        self.losses.append(window)
+        return window
+
     # ------------------------------------------------------------ tear down
     def report(self) -> dict:
         return {"namespaces": [link.ns for link in self.links], "router_port": self.port,
                 "endpoints": {f"agent/{link.robot}": link.endpoint for link in self.links},
-                "lease_ms": self.lease_ms, "relay": self.relay, "relay_stats": self.relay_stats}
+                "lease_ms": self.lease_ms, "relay": self.relay, "relay_stats": self.relay_stats,
+                "transport": self.transport, "loss": self.losses}
 
     def close(self) -> None:
+        """Read every loss window still open (while the router's sockets are there), then remove it all."""
+        try:
+            for robot in list(self.lossy):
+                self._end_loss(self.links[robot])
+        finally:
+            self._teardown()
+
+    def _teardown(self) -> None:
         for proc in self.procs.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
@@ -235,8 +339,28 @@ class Network:
         for link in self.links:
             _ip("netns", "del", link.ns, check=False)       # takes the namespace's end of the veth with it
             _ip("link", "del", link.host_if, check=False)   # (gone already, unless the move had failed)
+        if self.losses or self.lossy:   # the robots' tables went with their namespaces; the root one:
+            subprocess.run(["nft", "delete", "table", "inet", self.table], capture_output=True, stdin=subprocess.DEVNULL)
         shutil.rmtree(self.dir, ignore_errors=True)
         self.procs.clear()
+
+
+def _tcp_resent(ns: str | None, local: str | None = None) -> dict[str, int]:
+    """Per TCP connection ("local peer") in namespace `ns` (None: the root one), only those on address
+    `local` if given: the segments it has retransmitted since it opened (`ss -ti`: retrans:now/total)."""
+    prefix = ["ip", "netns", "exec", ns] if ns else []
+    out = subprocess.run([*prefix, "ss", "-tinH", *(["src", local] if local else [])], capture_output=True,
+                         text=True, check=True, stdin=subprocess.DEVNULL).stdout
+    resent: dict[str, int] = {}
+    conn = None
+    for line in out.splitlines():
+        if not line[:1].isspace():   # a connection's line; its details follow, indented
+            cols = line.split()
+            conn = f"{cols[3]} {cols[4]}"
+            resent[conn] = 0
+        elif conn and (m := re.search(r"\bretrans:\d+/(\d+)", line)):
+            resent[conn] = int(m.group(1))
+    return resent
 
 
 def leftovers() -> list[str]:

@@ -16,7 +16,8 @@ import msgpack
 
 from logs.stream import read_stream
 from protocol.identity import decode_from
-from protocol.messages import DecodeError, Odometry, ProcessReport, RobotStatus, TaskState, VelocityCommand
+from protocol.messages import (BatteryState, ClockTick, DecodeError, Odometry, ProcessReport, RobotStatus, TaskState,
+                               VelocityCommand)
 
 MAX_LISTED = 20   # missing sequence numbers listed per sender (all are counted)
 
@@ -48,6 +49,8 @@ def read_log(path: Path) -> dict:
     odom: dict[int, list[tuple[int, float, float]]] = defaultdict(list)
     commands: dict[int, list[tuple[int, float, float, int]]] = defaultdict(list)
     tasks: list[tuple[int, int, str, int]] = []   # (log ns, robot, phase, goal), in log order
+    charge: dict[int, list[tuple[int, float]]] = defaultdict(list)   # robot -> (log ns, state of charge)
+    clock: dict[int, int] = {}   # tick -> when the logger had its clock message (ns)
     undecodable = 0
 
     def on_message(schema, channel, record) -> None:
@@ -79,6 +82,10 @@ def read_log(path: Path) -> dict:
             commands[msg.robot].append((msg.tick, msg.v, msg.omega, record.log_time))
         elif isinstance(msg, TaskState):
             tasks.append((record.log_time, msg.robot, msg.phase, msg.goal))
+        elif isinstance(msg, BatteryState):
+            charge[msg.robot].append((record.log_time, msg.soc))
+        elif isinstance(msg, ClockTick):
+            clock[msg.tick] = record.log_time
 
     info = read_stream(path, on_message)
     return {"path": str(path), "complete": info.complete, "messages": info.wire_messages,
@@ -86,7 +93,7 @@ def read_log(path: Path) -> dict:
             "rejected": by_sender(rejected),
             "logged_by": by_sender({who: len(seen) for who, seen in seqs.items()}), "statuses": statuses,
             "odom": {str(k): v for k, v in odom.items()}, "commands": {str(k): v for k, v in commands.items()},
-            "tasks": tasks}
+            "tasks": tasks, "charge": {str(k): v for k, v in charge.items()}, "clock": {str(t): ns for t, ns in clock.items()}}
 
 
 def by_sender(counts: dict[Publisher, int]) -> dict[str, int]:

@@ -8,22 +8,29 @@ A scenario is a TOML file (the built-in ones are in `dream/faults/scenarios/`):
     robots = 3
     [[fault]]                             # one or more, each at a sim time
     at = 2.0
-    action = "kill"                       # kill | restart | pause | lidar | battery | garbage | intrude | cut | heal | netem | clear
-    target = "agent/1"                    # kill, restart, pause: a role; lidar, battery, cut, heal: robot = K
+    action = "kill"                       # kill | restart | pause | lidar | battery | garbage | intrude | cut | heal | netem | clear | loss | loss_clear | fill | kill_router
+    target = "agent/1"                    # kill, restart, pause: a role; lidar, battery, cut, heal (loss: optional): robot = K
     [limits]                              # numbers the verdict compares with
     detected_ms = 200
     [network]                             # optional: every robot its own network namespace
     relay = { delay_ms = 100, jitter_ms = 20, loss = 0.1 }   # optional: robots' links through a relay
+    transport = "tcp"                     # what the robots' links carry Zenoh over: tcp (default) or udp
+    [disk]                                # optional: the logger writes on a tmpfs of this size (mount's size=)
+    size = "4m"
     [control]                             # the negative control: the handling under test switched off
     why = "agents without their watchdog" # (`dream faults run NAME --control`: its verdict must fail)
     mission = { allocator = "fixed" }     # mission options that differ, and flags added to roles
     role_args = { "agent/*" = ["--disable", "watchdog"] }
+    network = { transport = "udp" }       # and [network] settings that differ
 
-Faults act through the real interfaces: SIGKILL of a process, SIGSTOP and SIGCONT (`pause`, for
-`seconds` of wall time: a paused world stops the sim clock), the world's and agents' `ctl`
-queries (a broken lidar, a drained battery), a rogue process on the bus, and (with `[network]`,
-`dream.faults.network`) a robot's veth link taken down and up again, or a relay on its link that
-holds back and loses traffic.
+Faults act through the real interfaces: SIGKILL of a process (`kill_router`: the router every process
+of a secure or a [network] run is a client of, started again on the same endpoints `seconds` of
+wall time later), SIGSTOP and SIGCONT (`pause`, for `seconds` of wall time: a paused world stops
+the sim clock), the world's and agents' `ctl` queries (a broken lidar, a drained battery), a rogue
+process on the bus, and (with `[network]`, `dream.faults.network`) a robot's veth link taken down
+and up again, or a relay on its link that holds back and loses traffic, or nftables rules that drop
+a share of its packets (`loss`, with `percent`, until `loss_clear`), and (with `[disk]`,
+`dream.faults.disk`) the logger's disk filled up (`fill`).
 """
 
 from __future__ import annotations
@@ -43,8 +50,11 @@ from contextlib import ExitStack
 from dataclasses import fields
 from pathlib import Path
 
+from tqdm import tqdm
+
 from benchmarks.report import machine
 from dream.faults.checks import CHECKS
+from dream.faults.disk import SmallDisk
 from dream.faults.network import Network, NetworkUnavailable
 from dream.faults.record import read_log
 from dream.fleet import FleetConfig, Flight, fly, parse_soc
@@ -53,10 +63,11 @@ from dream.secure import SecureRouter
 from protocol.access import agent_user
 from logs.logger import CHUNK_BYTES
 from logs.stream import recover
+from world.robot import DT as SIM_DT   # the world's tick: faults also record the tick they came at
 
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
-SIM_DT = 0.1   # the world's tick (world.scenario.generate): faults also record the tick they came at
 STALL_AFTER_S = 1.0   # how long after a pause ends the clock is still timed
+RESUME_S = 30.0   # how long after a router's restart the clock may take to be heard again
 
 
 def scenario_path(name: str) -> Path:
@@ -93,12 +104,13 @@ class Injector:
     """Does each fault once its sim time has come, and records what it did and when."""
 
     def __init__(self, faults: list[dict], garbage_seed: int, network: Network | None = None,
-                 router: SecureRouter | None = None) -> None:
+                 router: SecureRouter | None = None, disk: SmallDisk | None = None) -> None:
         self.pending = sorted(faults, key=lambda f: f["at"])
         self.done: list[dict] = []
         self.garbage_seed = garbage_seed
         self.network = network
         self.router = router
+        self.disk = disk
         self.pauses: list[tuple[threading.Timer, ClockWatch, float, dict]] = []
 
     def finish(self) -> None:
@@ -150,6 +162,28 @@ class Injector:
         flight.fleet.start(role)
         return {**done, "t_restart_mono": time.monotonic(), "soc_restart": last.soc if last else None}
 
+    def kill_router(self, flight: Flight, fault: dict) -> dict:
+        """SIGKILL the router every process is a client of (a secure run's, or the [network]'s), and
+        start it again `seconds` later (wall time) on the same endpoints with the same passwords, rules
+        and config: the fleet is cut off from itself meanwhile, and its clients must reconnect."""
+        router = self.router or self.network
+        if router is None:
+            raise RuntimeError("the kill_router fault needs a secure mission (secure = true) or a [network] table")
+        t_wall, t_mono = time.time_ns(), time.monotonic()
+        router.kill_router()
+        time.sleep(fault["seconds"])
+        router.start_router()
+        done = {"t_wall_ns": t_wall, "t_mono": t_mono, "restart_wall_ns": time.time_ns(),
+                "restart_mono": time.monotonic()}
+        # The world's tick at the restart cannot be heard (this process was cut off too): the first one
+        # heard after it is, once the world and this process are back (none: the clock never resumed).
+        before, deadline = flight.monitor.sim_time, time.monotonic() + RESUME_S
+        while flight.monitor.sim_time == before and time.monotonic() < deadline:
+            time.sleep(0.01)
+        resumed = flight.monitor.sim_time != before
+        return {**done, "resumed_tick": round(flight.monitor.sim_time / SIM_DT) if resumed else None,
+                "resumed_mono": time.monotonic() if resumed else None}
+
     def pause(self, flight: Flight, fault: dict) -> dict:
         """SIGSTOP a process, and SIGCONT it `seconds` later (wall time, from a timer: a paused world
         stops the sim clock that other faults wait for). From then on the clock's arrivals at this
@@ -168,6 +202,12 @@ class Injector:
         self.pauses.append((timer, ticks, t_stop, stall))
         return {"t_mono": t_stop, "t_wall_ns": time.time_ns(), "stall": stall}
 
+    def fill(self, flight: Flight, fault: dict) -> dict:
+        """Take all the room left on the logger's disk (the scenario's `[disk]`): its next write fails."""
+        if self.disk is None:
+            raise RuntimeError("the fill fault needs the scenario's [disk] table: the small disk the logger writes on")
+        return self.disk.fill()
+
     def lidar(self, flight: Flight, fault: dict) -> dict:
         answer = query(flight, "world", {"lidar_fault": {"robot": fault["robot"], "mode": fault["mode"],
                                                          "ticks": fault["ticks"]}})
@@ -176,10 +216,11 @@ class Injector:
         return answer
 
     def battery(self, flight: Flight, fault: dict) -> dict:
+        t_wall = time.time_ns()
         answer = query(flight, f"agent/{fault['robot']}", {"battery_fault": {"soc": fault["soc"]}})
         if not answer.get("ok"):
             raise RuntimeError(f"agent {fault['robot']} refused the battery fault: {answer}")
-        return {}
+        return {"t_wall_ns": t_wall}
 
     def _net(self, fault: dict) -> Network:
         if self.network is None:
@@ -192,6 +233,14 @@ class Injector:
 
     def heal(self, flight: Flight, fault: dict) -> dict:
         return self._net(fault).heal(fault["robot"])
+
+    def loss(self, flight: Flight, fault: dict) -> dict:
+        """Every robot's link (or robot K's) starts to drop `percent` % of its packets each way (nftables)."""
+        return self._net(fault).loss(fault["percent"], fault.get("robot"))
+
+    def loss_clear(self, flight: Flight, fault: dict) -> dict:
+        """The links drop nothing again; what their rules dropped is recorded."""
+        return self._net(fault).loss_clear(fault.get("robot"))
 
     def netem(self, flight: Flight, fault: dict) -> dict:
         """Every robot's relay starts to delay and lose its traffic."""
@@ -235,7 +284,12 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
     """Fly scenario `name` and judge it. `control`: its negative control instead, the same mission
     with the handling it tests switched off (the scenario's `[control]` table), whose verdict must fail."""
     path = scenario_path(name)
-    spec = tomllib.loads(path.read_text())
+    return fly_scenario(tomllib.loads(path.read_text()), path, seed, out, progress, control)
+
+
+def fly_scenario(spec: dict, path: Path, seed: int | None, out: Path | None, progress: bool = True,
+                 control: bool = False) -> dict:
+    """`run_scenario` for a scenario already read (`path` names it: a file, or a made-up one)."""
     mission = dict(spec.get("mission", {}))
     switch = spec.get("control", {}) if control else {}
     if control and not switch:
@@ -253,19 +307,25 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
     cfg.soc = parse_soc(soc, cfg.robots, cfg.seed)
     cfg.out = out or Path(tempfile.mkdtemp(prefix="dream-faults-")) / f"{path.stem}.mcap"
     cfg.endpoint = f"tcp/127.0.0.1:{free_port()}"
-    network = router = None
+    network = router = disk = None
     with ExitStack() as stack:
         if "network" in spec:   # raises NetworkUnavailable where namespaces cannot be made
-            network = stack.enter_context(Network(cfg.robots, relay=spec["network"].get("relay"), seed=cfg.seed))
+            net = {**spec["network"], **switch.get("network", {})}
+            network = stack.enter_context(Network(cfg.robots, relay=net.get("relay"), seed=cfg.seed,
+                                                  transport=net.get("transport", "tcp"),
+                                                  nftables=any(f["action"] == "loss" for f in spec["fault"])))
             network.configure(cfg)
         if secure:
             # `secure = "open"`: the router's rules default to allow (the rogue scenario's negative control)
             router = stack.enter_context(SecureRouter(cfg.run, cfg.robots, default="allow" if secure == "open" else "deny"))
             router.configure(cfg)
+        if "disk" in spec:   # raises DiskUnavailable where a tmpfs cannot be mounted (it needs root)
+            disk = stack.enter_context(SmallDisk(spec["disk"]["size"]))
+            disk.configure(cfg)
         for role, args in switch.get("role_args", {}).items():   # "agent/*": every agent
             for each in ([f"agent/{k}" for k in range(cfg.robots)] if role == "agent/*" else [role]):
                 cfg.role_args[each] = cfg.role_args.get(each, []) + list(args)
-        injector = Injector(spec["fault"], cfg.seed, network, router)
+        injector = Injector(spec["fault"], cfg.seed, network, router, disk)
         try:
             summary = fly(cfg, progress=progress, inject=injector)
         finally:
@@ -295,7 +355,7 @@ def print_verdict(record: dict) -> None:
     control = f" [negative control: {record['control']}]" if record.get("control") else ""
     print(f"{record['scenario']} (seed {record['seed']}){control}: {'PASSED' if v['passed'] else 'FAILED'}")
     for f in record["faults"]:
-        what = {k: f[k] for k in ("action", "target", "robot", "mode", "soc", "count") if k in f}
+        what = {k: f[k] for k in ("action", "target", "robot", "mode", "soc", "count", "percent") if k in f}
         print(f"  injected at {f['sim_time']:.1f} s sim: {what}")
     for key, value in v.items():
         if key not in ("passed", "goals"):
@@ -303,31 +363,74 @@ def print_verdict(record: dict) -> None:
     print(f"  goals reached by: {json.dumps(v.get('goals', {}).get('reached_by', {}))}")
 
 
-def reliability_markdown(records: list[dict], command: str, skipped: dict[str, str] | None = None) -> str:
-    """The table of `docs/reliability.md`: scenario, what was injected, what was measured, the verdict."""
+#: verdict keys that, when not empty or not zero, say what went wrong (besides any `false`)
+BAD_WHEN_SET = ("collisions", "stranded", "lost", "crashed", "goals_held_twice", "victim_moved_by_others",
+                "moved_on_stale_command", "left_with_dead_robots", "error", "not_injected")
+NOTES_MARK = "<!-- notes below: kept when `dream faults all` writes this file again -->"
+
+
+def why_failed(verdict: dict) -> list[str]:
+    """The parts of a failed verdict that failed: every `false`, and every non-empty sign of trouble."""
+    out = [key for key, value in verdict.items() if value is False and key != "passed"]
+    out += [f"{key}={json.dumps(verdict[key])[:120]}" for key in BAD_WHEN_SET if verdict.get(key)]
+    goals = verdict.get("goals", {})
+    if goals and not goals.get("every_goal_once", True):
+        out.append(f"reached_by={json.dumps(goals['reached_by'])}")
+    return out
+
+
+def injected(record: dict) -> str:
+    return "; ".join(f"{f['action']} " + ", ".join(f"{k}={f[k]}" for k in ("target", "robot", "victim", "mode", "ticks",
+                                                                            "soc", "count", "seconds", "rounds",
+                                                                            "delay_ms", "jitter_ms", "loss", "percent")
+                                                     if k in f) + f" at {f['sim_time']:.1f} s sim"
+                     for f in record["faults"])
+
+
+def reliability_markdown(records: list[dict], nemesis: dict | None, command: str,
+                         skipped: dict[str, str] | None = None, notes: str = "") -> str:
+    """`docs/reliability.md`: pass counts per scenario over its seeds (and of the nemesis), the commit,
+    what failed in every failed run; then each run's measurements."""
+    by_name: dict[str, list[dict]] = {}
+    for r in records:
+        by_name.setdefault(r["scenario"], []).append(r)
     lines = ["# Reliability: fault-injection scenarios", "",
-             f"Written by `{command}` on {machine()}. Each row is one real mission (world, agents with PyBaMM "
-             "batteries, logger, all separate processes on loopback Zenoh) with the fault injected through a "
-             "real interface; the verdict is `dream.faults.checks`. Run one with `dream faults run NAME --json PATH`.", "",
-             "| scenario | injected | measured | verdict |", "|---|---|---|---|"]
+             f"Written by `{command}` at commit {commit()} on {machine()}. Each run is one real mission (world, "
+             "agents with PyBaMM batteries, logger, all separate processes on loopback Zenoh) with the fault injected "
+             "through a real interface; the verdict is `dream.faults.checks`, on the world's logged truth. Run one with "
+             "`dream faults run NAME --seed S --json PATH`; its negative control (the handling switched off, the "
+             "verdict must fail) with `--control`.", "",
+             "| scenario | passed | failed runs: what failed |", "|---|---|---|"]
+    for name, runs in by_name.items():
+        failed = [f"seed {r['seed']}: " + ", ".join(why_failed(r["verdict"])) for r in runs if not r["verdict"]["passed"]]
+        lines.append(f"| {name} | {sum(r['verdict']['passed'] for r in runs)}/{len(runs)} | {'; '.join(failed) or '-'} |")
+    for name, why in (skipped or {}).items():
+        lines.append(f"| {name} | skipped | {why} |")
+    if nemesis is not None:
+        failed = [f"seed {m['seed']} ({', '.join(f['action'] + ' ' + str(f.get('target', f.get('robot', ''))) for f in m['faults'])}): "
+                  + ", ".join(why_failed(m)) for m in nemesis["missions"] if not m["passed"]]
+        lines.append(f"| nemesis, {len(nemesis['missions'][0]['faults']) if nemesis['missions'] else 0} random faults "
+                     f"a mission | {nemesis['passed']}/{nemesis['total']} | {'; '.join(failed) or '-'} |")
+    lines += ["", "## Every run", "", "| scenario | injected | measured | verdict |", "|---|---|---|---|"]
     for r in records:
         v = r["verdict"]
-        injected = "; ".join(f"{f['action']} " + ", ".join(f"{k}={f[k]}" for k in ("target", "robot", "victim", "mode", "ticks",
-                                                                                   "soc", "count", "rounds", "delay_ms",
-                                                                                   "jitter_ms", "loss") if k in f)
-                             + f" at {f['sim_time']:.1f} s sim" for f in r["faults"])
         measured = {k: val for k, val in v.items() if k not in ("passed", "goals", "lost", "faults", "rejected")}
         if "rejected" in v:
             measured["rejected (counted/expected)"] = {p: f"{x['counted']}/{x['expected']}" for p, x in v["rejected"].items()}
         if "faults" in v:
             measured["faults"] = [{k: w[k] for k in ("robot", "mode", "ticks", "reported")} for w in v["faults"]]
         measured["lost"] = v.get("lost", {})
-        lines.append(f"| {r['scenario']} (seed {r['seed']}) | {injected} | `{json.dumps(measured)}` | "
+        lines.append(f"| {r['scenario']} (seed {r['seed']}) | {injected(r)} | `{json.dumps(measured)}` | "
                      f"{'passed' if v['passed'] else '**failed**'} |")
-    for name, why in (skipped or {}).items():
-        lines.append(f"| {name} | - | - | skipped: {why} |")
-    lines.append("")
-    return "\n".join(lines)
+    return "\n".join(lines + ["", NOTES_MARK, notes.strip(), ""])
+
+
+def commit() -> str:
+    """The commit this tree is at (with `+` if it has uncommitted changes), for the report."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=SCENARIOS).stdout.strip()
+    head = git("rev-parse", "--short", "HEAD") or "unknown"
+    return head + ("+" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
@@ -336,36 +439,54 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     every = sub.add_parser("all", help="run every built-in scenario and write the reliability report")
     every.add_argument("--out", type=Path, default=Path("docs/reliability.md"), help="markdown report")
     every.add_argument("--json", type=Path, default=None, help="write every record here")
+    every.add_argument("--seeds", type=int, default=1, help="fly each scenario on layout seeds 0 .. N-1 "
+                                                            "(1: once, on the scenario's own seed)")
+    every.add_argument("--nemesis", type=int, default=0, metavar="K", help="also fly K nemesis missions (3 faults each)")
+    every.add_argument("--scenarios", default=None, help="only these, comma-separated")
+    every.add_argument("--quiet", action="store_true", help="no progress bar")
     run = sub.add_parser("run", help="run one scenario and print its verdict")
     run.add_argument("scenario", help="a built-in scenario's name or a TOML file")
     run.add_argument("--seed", type=int, default=None, help="layout seed (default: the scenario's)")
     run.add_argument("--json", type=Path, default=None, help="write the whole record and verdict here")
     run.add_argument("--out", type=Path, default=None, help="MCAP file of the run (default: a temporary one)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    from dream.faults import nemesis   # here: it flies its missions with this module's fly_scenario
+    nemesis.build_parser(sub.add_parser("nemesis", help="missions with random faults from the library, judged by the truth"))
     run.add_argument("--control", action="store_true",
                      help="fly the scenario's negative control: its handling switched off, the verdict must fail")
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.verb == "list":
-        for path in sorted(SCENARIOS.glob("*.toml")):
+    if args.verb == "nemesis":
+        from dream.faults import nemesis
+        return nemesis.main(args)
+    if args.verb == "list":   # by name: a path sorts `kill-router-hosts.toml` before `kill-router.toml`
+        for path in sorted(SCENARIOS.glob("*.toml"), key=lambda p: p.stem):
             print(f"{path.stem:<14} {tomllib.loads(path.read_text()).get('description', '')}")
         return 0
     if args.verb == "all":
         records, skipped = [], {}
-        for path in sorted(SCENARIOS.glob("*.toml")):
-            print(f"{path.stem} ...", file=sys.stderr)
-            try:
-                records.append(run_scenario(path.stem, None, None, progress=False))
-            except NetworkUnavailable as why:
-                skipped[path.stem] = f"network namespaces cannot be made here ({why})"
-                print(f"{path.stem}: SKIPPED: {skipped[path.stem]}")
-                continue
-            print_verdict(records[-1])
+        names = args.scenarios.split(",") if args.scenarios else sorted(p.stem for p in SCENARIOS.glob("*.toml"))
+        for name in tqdm(names, unit="scenario", disable=args.quiet, file=sys.stderr, desc="scenarios"):
+            for seed in range(args.seeds) if args.seeds > 1 else [None]:   # one run: the scenario's own seed
+                try:
+                    records.append(run_scenario(name, seed, None, progress=False))
+                except NetworkUnavailable as why:
+                    skipped[name] = f"network namespaces cannot be made here ({why})"
+                    break
+                print_verdict(records[-1])
+        nemesis_out = None
+        if args.nemesis:
+            from dream.faults import nemesis
+            nemesis_out = nemesis.run(list(range(args.nemesis)), 3, progress=not args.quiet)
+        notes = args.out.read_text().split(NOTES_MARK, 1)[1] if args.out.exists() and NOTES_MARK in args.out.read_text() else ""
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(reliability_markdown(records, "dream faults all " + shlex.join(sys.argv[3:]), skipped))
+        args.out.write_text(reliability_markdown(records, nemesis_out, "dream faults all " + shlex.join(sys.argv[3:]),
+                                                 skipped, notes))
         if args.json:
-            args.json.write_text(json.dumps(records, indent=2))
+            args.json.write_text(json.dumps({"scenarios": records, "nemesis": nemesis_out}, indent=2))
+        if nemesis_out is not None and nemesis_out["passed"] < nemesis_out["total"]:
+            return 1
         return 0 if all(r["verdict"]["passed"] for r in records) else 1
     try:
         record = run_scenario(args.scenario, args.seed, args.out, progress=not args.quiet, control=args.control)
