@@ -71,16 +71,22 @@ def kill_agent(record: dict) -> dict:
     return v
 
 
+def watchdog_reported(record: dict, fault: dict) -> dict[int, bool]:
+    """Per robot: whether its agent's `watchdog` status is in the log within the watchdog's timeout
+    (and `slack_s`) of `fault`."""
+    limit_ns = fault["t_wall_ns"] + int(1e9 * (record["check"]["watchdog_s"] + record["check"]["slack_s"]))
+    return {k: any(st["robot"] == k and st["state"] == "watchdog" and fault["t_wall_ns"] <= st["log_ns"] <= limit_ns
+                   for st in record["log"]["statuses"]) for k in range(record["summary"]["robots"])}
+
+
 def kill_world(record: dict) -> dict:
     """Every agent commands zero velocity and reports the fault within its watchdog; the run then ends
     cleanly (every agent and the logger exit normally with their reports), nothing logged is lost, and
     no robot collided: by the world's truth, logged up to the kill (the dead world sent no report)."""
     s, log = record["summary"], record["log"]
     fault = next(f for f in record["faults"] if f["action"] == "kill")
-    limit_ns = fault["t_wall_ns"] + int(1e9 * (record["check"]["watchdog_s"] + record["check"]["slack_s"]))
     robots = range(s["robots"])
-    tripped = {k: any(st["robot"] == k and st["state"] == "watchdog" and fault["t_wall_ns"] <= st["log_ns"] <= limit_ns
-                      for st in log["statuses"]) for k in robots}
+    tripped = watchdog_reported(record, fault)
     stopped = {k: bool(log["commands"].get(str(k))) and log["commands"][str(k)][-1][1:3] == [0.0, 0.0]
                for k in robots}
     clean = all(code == 0 for role, code in s["exit_codes"].items() if role != "world")
@@ -370,11 +376,7 @@ def pause_world(record: dict) -> dict:
     """Every agent's watchdog stops its robot (zero velocity, `watchdog` status) within its timeout
     of the world's stop; after the resume the mission completes."""
     v = common(record)
-    log, fault = record["log"], _pause(record)
-    limit_ns = fault["t_wall_ns"] + int(1e9 * (record["check"]["watchdog_s"] + record["check"]["slack_s"]))
-    v["watchdog_reported"] = {k: any(st["robot"] == k and st["state"] == "watchdog"
-                                     and fault["t_wall_ns"] <= st["log_ns"] <= limit_ns for st in log["statuses"])
-                              for k in range(record["summary"]["robots"])}
+    v["watchdog_reported"] = watchdog_reported(record, _pause(record))
     v["passed"] = bool(v["passed"] and all(v["watchdog_reported"].values()))
     return v
 

@@ -32,8 +32,8 @@ import zenoh
 from protocol.access import agent_user
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import (AllocMessage, BatteryState, ClockTick, LidarScan, ProcessReport, RobotStatus,
-                               TaskState, VelocityCommand)
+from protocol.messages import (AllocMessage, BatteryState, ClockTick, LidarScan, Message, ProcessReport,
+                               RobotStatus, TaskState, VelocityCommand)
 from protocol.session import ZenohOptions, open_session
 
 CONNECT_TIMEOUT_MS = 2000
@@ -55,6 +55,17 @@ def try_to_join(opts: ZenohOptions) -> dict:
         return {"connected": False, "error": str(err).split(" at ")[0]}
 
 
+def send(bus: Bus, fakes: list[tuple[str, Message]], rounds: int) -> dict[str, int]:
+    """Publish every (key, message) `rounds` times over; how many went on each key."""
+    sent: dict[str, int] = {}
+    for _ in range(rounds):
+        for key, msg in fakes:
+            bus.publish(key, msg)
+            sent[key] = sent.get(key, 0) + 1
+        time.sleep(0.01)
+    return sent
+
+
 def speak_for(session: zenoh.Session, keys: Keys, victim: int, rounds: int) -> dict:
     """Publish as robot `victim` `rounds` times over; what was sent, and whether the ctl query got an answer."""
     bus = Bus(session, keys, SENDER)
@@ -65,12 +76,7 @@ def speak_for(session: zenoh.Session, keys: Keys, victim: int, rounds: int) -> d
              (keys.scan(victim), LidarScan(robot=victim, ranges=[0.0] * 30)),
              (keys.clock, ClockTick(tick=10**6)),
              (keys.alloc(str(victim)), AllocMessage(robot=victim))]
-    sent: dict[str, int] = {}
-    for _ in range(rounds):
-        for key, msg in fakes:
-            bus.publish(key, msg)
-            sent[key] = sent.get(key, 0) + 1
-        time.sleep(0.01)
+    sent = send(bus, fakes, rounds)
     answers = [r for r in session.get(keys.ctl(f"agent/{victim}"), payload=json.dumps({"battery_fault": {"soc": 0.0}}),
                                       timeout=2.0) if r.ok is not None]
     token.undeclare()
@@ -89,12 +95,7 @@ def speak_inside(session: zenoh.Session, keys: Keys, robot: int, victim: int, ro
              (keys.status(robot), RobotStatus(robot=victim, state="depleted")),
              (keys.alloc(str(robot)), AllocMessage(robot=victim)),
              (keys.report("agent", robot), ProcessReport(role="agent", index=victim))]
-    sent: dict[str, int] = {}
-    for _ in range(rounds):
-        for key, msg in fakes:
-            bus.publish(key, msg)
-            sent[key] = sent.get(key, 0) + 1
-        time.sleep(0.01)
+    sent = send(bus, fakes, rounds)
     token.undeclare()
     bus.close()
     return {"sent": sent, "incarnation": bus.incarnation}
