@@ -282,8 +282,8 @@ def test_faults_command_lists_the_scenarios() -> None:
 CONTROLLED = [name for name in SCENARIO_NAMES if "control" in tomllib.loads((SCENARIOS / f"{name}.toml").read_text())]
 
 
-def test_every_scenario_but_netem_has_a_negative_control() -> None:
-    assert set(SCENARIO_NAMES) - set(CONTROLLED) == {"netem"}
+def test_every_scenario_has_a_negative_control() -> None:
+    assert set(SCENARIO_NAMES) == set(CONTROLLED)
 
 
 @pytest.mark.slow

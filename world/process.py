@@ -44,10 +44,14 @@ PLAN_WAIT_S = 1.0      # at most this long (wall time) for the first plan before
 
 
 class WorldNode:
-    def __init__(self, bus: Bus, world: World, clock: str = "lockstep", lockstep_timeout: float = 0.5) -> None:
+    def __init__(self, bus: Bus, world: World, clock: str = "lockstep", lockstep_timeout: float = 0.5,
+                 fresh_only: bool = True) -> None:
+        """`fresh_only`: a lockstep tick applies only commands for that tick, and stops a robot whose
+        answer is late; off (a negative control only), it applies each robot's latest command."""
         self.bus, self.world, self.keys = bus, world, bus.keys
         self.lockstep = clock == "lockstep"
         self.lockstep_timeout = lockstep_timeout
+        self.fresh_only = fresh_only
         self.n = len(world.robots)
         self._cond = threading.Condition()
         self._commands: dict[int, VelocityCommand] = {}
@@ -179,7 +183,8 @@ class WorldNode:
                         self.timeouts += 1
                         break
                     self._cond.wait(left)
-                fresh = {k: c for k, c in self._commands.items() if c.tick >= tick and k in self.live}
+                fresh = {k: c for k, c in self._commands.items()
+                         if (c.tick >= tick or not self.fresh_only) and k in self.live}
             else:
                 now = time.monotonic()
                 fresh = {k: c for k, c in self._commands.items()
@@ -232,9 +237,10 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--startup-timeout", type=float, default=60.0,
                         help="seconds to wait for every agent before the first tick")
     parser.add_argument("--expect-logger", action="store_true", help="hold the first tick until the logger is up")
-    parser.add_argument("--disable", action="append", choices=("identity",), default=[],
+    parser.add_argument("--disable", action="append", choices=("identity", "freshness"), default=[],
                         help="for a fault scenario's negative control only: believe a command's robot field, "
-                             "not the key it came on")
+                             "not the key it came on (identity); apply a late answer to a lockstep tick "
+                             "instead of a stop (freshness)")
     add_arguments(parser)
 
 
@@ -247,7 +253,7 @@ def main(args: argparse.Namespace) -> int:
     keys = Keys(args.run)
     with open_session(options_from_args(args)) as session, World(spec) as world:
         bus = Bus(session, keys, "world", block_all=args.clock == "lockstep", trust_payload="identity" in args.disable)
-        node = WorldNode(bus, world, args.clock, args.lockstep_timeout)
+        node = WorldNode(bus, world, args.clock, args.lockstep_timeout, fresh_only="freshness" not in args.disable)
         queryable = session.declare_queryable(keys.mission, node.on_query)
         ctl = session.declare_queryable(keys.ctl("world"), node.on_ctl)
         bus.subscribe(keys.robots("cmd_vel"), VelocityCommand, node.on_command)
