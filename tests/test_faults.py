@@ -298,9 +298,10 @@ def test_the_negative_control_fails_its_verdict(name: str) -> None:
 
 
 def test_the_nemesis_draws_each_fault_on_its_own_target_by_seed() -> None:
-    for seed in range(50):
+    for seed in range(200):
         faults = nemesis.draw(seed, 3)
         assert faults == nemesis.draw(seed, 3) and len(faults) == 3
+        assert sum(f["action"] == "kill" for f in faults) < nemesis.ROBOTS, "a robot is left to finish"
         targets = [f.get("target", f"agent/{f['robot']}" if "robot" in f else f["action"]) for f in faults]
         assert len(set(targets)) == 3, faults
         assert all(nemesis.FIRST_S <= f["at"] <= nemesis.LAST_S for f in faults)

@@ -4,7 +4,8 @@ Each mission is a 3-robot goals mission on its own layout seed, with F faults dr
 seed) from the faults that a mission can fly on through: SIGKILL, restart or pause of an agent,
 pause of the logger or of the world, a broken lidar, a drained battery, a flood of garbage. Each
 fault strikes at a random sim time in the first part of the mission and targets its own process
-(no robot is hit twice: a fault on a killed agent would only ask a dead process). The verdict is
+(no robot is hit twice: a fault on a killed agent would only ask a dead process; and one robot at
+least is not killed: seed 17 once drew three kills, and no fleet can pass that). The verdict is
 the one every scenario starts from (`dream.faults.checks.common`): every goal reached exactly once
 and every survivor home by the world's logged truth, no collision, nobody stranded, nothing lost.
 """
@@ -56,8 +57,12 @@ def draw(seed: int, faults: int) -> list[dict]:
     robots = list(rng.permutation(ROBOTS))
     chosen: list[dict] = []
     fleet_used: set[str] = set()
+    kills = 0
     while len(chosen) < faults:
         where, name = kinds[int(rng.integers(len(kinds)))]
+        if name == "kill" and kills == ROBOTS - 1:
+            continue   # one robot is left to finish the mission: a fleet with none cannot pass
+        kills += name == "kill"
         if where == "robot" and robots:
             fault = ON_A_ROBOT[name](rng, int(robots.pop()))
         elif where == "fleet" and name not in fleet_used:
