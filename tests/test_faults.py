@@ -241,11 +241,13 @@ UNHANDLED = {
 }
 
 
-#: Flown by `make test-slow` only, so that `make test` stays under its 10 minutes on 2 cores (it took
-#: 544 s with all but the first seven): slow ones (netem, partition), ones alike enough to one in
-#: `make test` (pause-logger, loss, kill-world, kill-agent), and the kill-router pair (25 s each)
+#: Flown by `make test-slow` only, so that `make test` stays under its 10 minutes on 2 cores (544 s
+#: with all but the first seven, 521 s on a fresh clone without the next four): slow ones (netem,
+#: partition), ones alike enough to one in `make test` (pause-logger, loss, kill-agent), the
+#: kill-router pair (25 s each), and ones whose handling `tests/test_fleet.py` also shows (the
+#: watchdog when the world dies, a low battery's new plan)
 SLOW_SCENARIOS = ("netem", "partition", "pause-agent", "pause-world", "loss-5", "loss-20", "loss-realtime",
-                  "kill-router-hosts", "kill-router", "restart-agent", "lidar-fault")
+                  "kill-router-hosts", "kill-router", "restart-agent", "lidar-fault", "kill-world", "battery-fault")
 
 
 @pytest.fixture(scope="module", params=[pytest.param(name, marks=pytest.mark.slow) if name in SLOW_SCENARIOS
