@@ -59,6 +59,9 @@ TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 FIRST_PLAN_WAIT_S = 0.4
 ROUND_GRACE_S = 1.0  # how long a stopping agent lets a round under way end (as --alloc-timeout by default)
 DISABLE = ("watchdog", "sensor-check", "identity")   # handlings a negative control may switch off
+#: A loop that has not turned for this long (wall time; it turns every 5-50 ms) was stopped: its
+#: process was paused, and past the liveliness lease its peers have shared out its goal.
+WOKE_S = 2.0
 
 
 def make_policy(name: str, weights: str | None = None) -> Policy:
@@ -324,11 +327,14 @@ class Agent:
     def run(self, stop: threading.Event) -> None:
         self.publish_task(0.0)
         while not stop.is_set():
+            turned = time.monotonic()
             busy = self.allocation is not None and self.allocation.busy
             try:
                 self.handle(self.inbox.get(timeout=0.005 if busy else 0.05))
             except queue.Empty:
                 pass
+            if time.monotonic() - turned > WOKE_S:   # (where a stopped process most likely stood)
+                self.wake(time.monotonic() - turned)
             self.allocate()
             self.answer()
             if self.watchdog.tripped and self.state == "ok":
@@ -337,6 +343,17 @@ class Agent:
                 self.command(self.answered, stamp, 0.0, 0.0)
                 self.set_state("watchdog", stamp, f"no scan for {self.watchdog.timeout} s: stopping")
         self.finish_round()
+        self.publish_task(self.scan.stamp if self.scan else 0.0)
+
+    def wake(self, away_s: float) -> None:
+        """After a stop of `away_s` s: hold still, and ask for a new plan before driving on its old
+        one (`dream faults run pause-agent-long`: woken 12 s later, it drove for its old goal, which a
+        peer held by then)."""
+        if self.allocation is None or self.tasks.phase not in ("to_goal", "to_home"):
+            return
+        log.warning("robot %d: did not run for %.1f s: holding still until a new plan", self.robot, away_s)
+        self.tasks.wait()
+        self.allocation.woke()
         self.publish_task(self.scan.stamp if self.scan else 0.0)
 
     def finish_round(self) -> None:

@@ -119,6 +119,11 @@ class Allocation:
                 self.reached.update(set(range(self.n_goals)) - set(msg.open_goals))
         self.consensus.receive(msg, time.monotonic())
 
+    def woke(self) -> None:
+        """This agent could not run for a while (a stopped process): ask the team for a new round,
+        as a robot whose plan no longer holds does, since its peers may have shared out its goal."""
+        self.generation += 1
+
     def check_plan(self, x: float, y: float, yaw: float, soc: float, goal: int | None) -> None:
         """Ask for a new round if the charge left no longer covers this robot's journey: what is left
         of it (to `goal`, if not reached yet, then the dock) against all its usable energy, margin

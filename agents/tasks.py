@@ -61,6 +61,12 @@ class TaskFollower:
             return self.goals[0]
         return -1, *self.home  # waiting, heading home, home, or stopped: home is the point that matters
 
+    def wait(self) -> None:
+        """Hold still until the next allocation (`assign`): the plan this robot followed may have been
+        shared out again while it could not hear (its process was stopped). Home or stopped, it stays so."""
+        if self.phase in ("to_goal", "to_home"):
+            self.phase = "waiting"
+
     def stop(self) -> None:
         """Give up where the robot is (an empty battery); a stop short of home leaves it stranded."""
         if self.phase != "home":

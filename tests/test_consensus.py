@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from agents.allocation import Allocation, Liveness
+from agents.tasks import TaskFollower
 from allocator.consensus import MAX_ATTEMPTS, Assignment, Consensus, Mission, Problem, View, f32, make_method
 from allocator.energy import fitted_model, paper_model
 from allocator.methods import make_allocator
@@ -324,3 +325,24 @@ def test_the_benchmark_round_alone_agrees_across_real_processes(endpoint) -> Non
 
     result = one_round(3, 10.0, 0, "greedy", endpoint)
     assert result["agreed"] and result["n"] == 3 and 0 < result["p50"] <= result["p99"]
+
+
+def test_an_agent_that_woke_from_a_stop_holds_still_and_the_team_plans_again() -> None:
+    """Paused past its lease, a robot's goal may have been shared out: on waking it waits, and its
+    call for a round brings the whole team (same members) to a new one, whose plan it then follows."""
+    spec = generate(3, 2)
+    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
+    for a in allocations.values():
+        a.live = {0, 1, 2}
+    states = {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)}
+    first = agree(allocations, states)
+    view = allocations[1].view(time.monotonic())
+    assert not allocations[1].needs_round(view)
+    tasks = TaskFollower.for_robot(spec, 1, allocated=True)
+    tasks.assign([(first[1][0], 0.0, 0.0)], (spec.homes[first[1][1]].x, spec.homes[first[1][1]].y))
+    tasks.wait()
+    allocations[1].woke()
+    assert tasks.phase == "waiting" and tasks.target[0] == -1
+    assert allocations[1].needs_round(allocations[1].view(time.monotonic()))
+    again = agree(allocations, states)   # its peers follow the raised generation
+    assert set(again) == {0, 1, 2} and {a.plan_view.generation for a in allocations.values()} == {1}

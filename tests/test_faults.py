@@ -234,6 +234,7 @@ UNHANDLED = {
     "disk-full": [unhandled_no_footer, unhandled_logger_died, unhandled_drop_uncounted, unhandled_goal_never],
     "pause-world": [unhandled_watchdog_silent, unhandled_goal_never],
     "pause-agent": [unhandled_stalled, unhandled_goal_held_twice, unhandled_goal_twice],
+    "pause-agent-long": [unhandled_stalled, unhandled_goal_held_twice, unhandled_goal_twice],
     "kill-router": ROUTER_KILLED_UNHANDLED, "kill-router-hosts": ROUTER_KILLED_UNHANDLED,
     "loss": LOSS_UNHANDLED, "loss-5": LOSS_UNHANDLED, "loss-20": LOSS_UNHANDLED,
     "loss-realtime": [unhandled_nothing_dropped, unhandled_not_resent, unhandled_truth_gap, unhandled_lost_message,
@@ -247,7 +248,8 @@ UNHANDLED = {
 #: kill-router pair (25 s each), and ones whose handling `tests/test_fleet.py` also shows (the
 #: watchdog when the world dies, a low battery's new plan)
 SLOW_SCENARIOS = ("netem", "partition", "pause-agent", "pause-world", "loss-5", "loss-20", "loss-realtime",
-                  "kill-router-hosts", "kill-router", "restart-agent", "lidar-fault", "kill-world", "battery-fault")
+                  "kill-router-hosts", "kill-router", "restart-agent", "lidar-fault", "kill-world", "battery-fault",
+                  "pause-agent-long")
 
 
 @pytest.fixture(scope="module", params=[pytest.param(name, marks=pytest.mark.slow) if name in SLOW_SCENARIOS

@@ -339,11 +339,15 @@ def netem(record: dict) -> dict:
     return v
 
 
-def goals_held_twice(log: dict) -> list[dict]:
-    """Moments, from the robots' logged task states, at which two robots were bound for one goal."""
+def goals_held_twice(log: dict, frozen: tuple[int, int] | None = None) -> list[dict]:
+    """Moments, from the robots' logged task states, at which two robots were bound for one goal.
+    `frozen` = (robot, ns): from then on that robot's last word binds it to nothing until it speaks
+    again (a stopped process cannot drive, and once its liveliness lease ran out its peers rightly
+    shared out its goal)."""
     holding: dict[int, int] = {}
     twice = []
-    for log_ns, robot, phase, goal in sorted(log["tasks"]):
+    stop = [(frozen[1], frozen[0], "frozen", -1)] if frozen else []
+    for log_ns, robot, phase, goal in sorted([*map(tuple, log["tasks"]), *stop]):
         holding.pop(robot, None)
         if phase == "to_goal" and goal >= 0:
             others = [r for r, g in holding.items() if g == goal]
@@ -383,13 +387,18 @@ def pause_world(record: dict) -> dict:
 
 def pause_agent(record: dict) -> dict:
     """While agent K is stopped the others fly on (the clock stalls at most `max_stall_s`); K rejoins
-    after the resume, gets home, and no two robots are ever bound for one goal."""
-    v = common(record)
-    stall = _pause(record)["stall"]
-    v["stall_s"] = stall["longest_gap_s"]
-    v["goals_held_twice"] = goals_held_twice(record["log"])
-    v["passed"] = bool(v["passed"] and not v["goals_held_twice"]
-                       and stall["longest_gap_s"] <= record["check"]["max_stall_s"])
+    after the resume, gets home, and no two robots that can drive are ever bound for one goal. Only
+    K may have lost messages, at most `max_destroyed` (default none): paused past its liveliness
+    lease, its peers closed its links, and what it publishes on waking, before it has reconnected,
+    goes nowhere."""
+    fault, log, limits = _pause(record), record["log"], record["check"]
+    role = fault["target"]
+    v = common({**record, "log": {**log, "lost": {s: x for s, x in log["lost"].items() if s != role}}})
+    v["destroyed_on_waking"] = destroyed = log["lost"].get(role)
+    v["stall_s"] = fault["stall"]["longest_gap_s"]
+    v["goals_held_twice"] = goals_held_twice(log, frozen=(int(role.split("/")[1]), fault["t_wall_ns"]))
+    v["passed"] = bool(v["passed"] and not v["goals_held_twice"] and v["stall_s"] <= limits["max_stall_s"]
+                       and (destroyed is None or destroyed["count"] <= limits.get("max_destroyed", 0)))
     return v
 
 
@@ -501,7 +510,7 @@ CHECKS: dict[str, Callable[[dict], dict]] = {
     "common": common, "kill-agent": kill_agent, "kill-world": kill_world, "kill-logger": kill_logger,
     "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault, "restart-agent": restart_agent,
     "partition": partition, "netem": netem, "rogue": rogue,
-    "pause-logger": pause_logger, "pause-world": pause_world, "pause-agent": pause_agent,
+    "pause-logger": pause_logger, "pause-world": pause_world, "pause-agent": pause_agent, "pause-agent-long": pause_agent,
     "kill-router": kill_router, "kill-router-hosts": kill_router,
     "loss": loss, "loss-5": loss, "loss-20": loss, "loss-realtime": loss,
 }
