@@ -143,6 +143,14 @@ def test_a_silent_member_is_reported_missing_after_the_timeout() -> None:
     assert peers[0].missing(0.6) == {2} and peers[0].agreed is None
 
 
+def team(spec) -> dict[int, Allocation]:
+    """Three robots' greedy allocations, each seeing the whole team up."""
+    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
+    for a in allocations.values():
+        a.live = {0, 1, 2}
+    return allocations
+
+
 def agree(allocations: dict[int, Allocation], states: dict[int, tuple[float, ...]]) -> Assignment:
     """Poll the agents in turn, every message handed to the others, until each has agreed on the view
     it has now; the plan they agreed."""
@@ -168,9 +176,7 @@ def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None
     """An agent that has agreed holds its first tick until its peers' task states show that they
     follow the plan too: until then a peer may still be settling the round."""
     spec = generate(3, 2)
-    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
-    for a in allocations.values():
-        a.live = {0, 1, 2}
+    allocations = team(spec)
     agree(allocations, {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)})
     first = allocations[0]
     assert first.plan is not None and not first.team_follows
@@ -188,9 +194,7 @@ def test_a_round_leaves_out_the_docks_of_the_robots_it_leaves_out() -> None:
     1's, the start it died near)."""
     spec = generate(3, 2)
     goals = [(g.x, g.y) for g in spec.goals]
-    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
-    for a in allocations.values():
-        a.live = {0, 1, 2}
+    allocations = team(spec)
 
     def on_way(k: int, goal: int, frac: float) -> tuple[float, ...]:
         s, (gx, gy) = spec.starts[k], goals[goal]
@@ -224,9 +228,7 @@ def test_a_robot_left_out_keeps_the_dock_it_is_on_or_bound_for() -> None:
     left; dead on its way home or at home, dock 2, and so after it set out again from there. Stopped
     for good (an empty battery), it keeps the dock it was bound for."""
     spec = generate(3, 606)
-    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
-    for a in allocations.values():
-        a.live = {0, 1, 2}
+    allocations = team(spec)
     assert agree(allocations, {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)})[1] == (1, 2)
     a, dock2 = allocations[0], {"target_x": spec.homes[2].x, "target_y": spec.homes[2].y}
     goal1 = {"goal": 1, "target_x": spec.goals[1].x, "target_y": spec.goals[1].y}
@@ -253,9 +255,7 @@ def test_a_dock_heard_late_to_be_kept_by_a_robot_left_out_starts_a_new_round() -
     2: the round without it keeps robot 1's own dock out, and gives dock 2 to a member. The task state
     heard then starts a new round, which keeps dock 2 out."""
     spec = generate(3, 606)
-    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
-    for a in allocations.values():
-        a.live = {0, 1, 2}
+    allocations = team(spec)
     starts = {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)}
     first = agree(allocations, starts)
     assert first[1] == (1, 2)
@@ -331,9 +331,7 @@ def test_an_agent_that_woke_from_a_stop_holds_still_and_the_team_plans_again() -
     """Paused past its lease, a robot's goal may have been shared out: on waking it waits, and its
     call for a round brings the whole team (same members) to a new one, whose plan it then follows."""
     spec = generate(3, 2)
-    allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
-    for a in allocations.values():
-        a.live = {0, 1, 2}
+    allocations = team(spec)
     states = {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)}
     first = agree(allocations, states)
     view = allocations[1].view(time.monotonic())
