@@ -20,7 +20,7 @@ from allocator.problem import Costs
 from conftest import spawn
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import ProcessReport, TaskState, encode
+from protocol.messages import MissionSpec, ProcessReport, TaskState, encode
 from protocol.session import open_session
 from world.scenario import generate
 
@@ -143,7 +143,7 @@ def test_a_silent_member_is_reported_missing_after_the_timeout() -> None:
     assert peers[0].missing(0.6) == {2} and peers[0].agreed is None
 
 
-def team(spec) -> dict[int, Allocation]:
+def team(spec: MissionSpec) -> dict[int, Allocation]:
     """Three robots' greedy allocations, each seeing the whole team up."""
     allocations = {k: Allocation(k, spec, "greedy", fitted_model()) for k in range(3)}
     for a in allocations.values():
