@@ -38,8 +38,8 @@ from protocol.keys import Keys
 from allocator.energy import energy_model
 from mapping.grid import MapError
 from protocol.identity import decode_from
-from protocol.messages import (AllocMessage, BatteryState, DecodeError, LidarScan, LocalMap, Message, MissionSpec,
-                               Odometry, RobotStatus, TaskState, VelocityCommand)
+from protocol.messages import (AllocMessage, BatteryState, DecodeError, GoalBeacon, LidarScan, LocalMap, Message,
+                               MissionSpec, Odometry, RobotStatus, TaskState, VelocityCommand)
 from protocol.session import add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
@@ -58,7 +58,7 @@ TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 #: watchdog (0.5 s) and the world's lockstep timeout (0.5 s), so that neither trips over it.
 FIRST_PLAN_WAIT_S = 0.4
 ROUND_GRACE_S = 1.0  # how long a stopping agent lets a round under way end (as --alloc-timeout by default)
-DISABLE = ("watchdog", "sensor-check", "identity")   # handlings a negative control may switch off
+DISABLE = ("watchdog", "sensor-check", "identity", "claim-check")   # handlings a negative control may switch off
 #: A loop that has not turned for this long (wall time; it turns every 5-50 ms) was stopped: its
 #: process was paused, and past the liveliness lease its peers have shared out its goal.
 WOKE_S = 2.0
@@ -144,6 +144,8 @@ class Agent:
             self.bus.subscribe(self.keys.robots("map"), LocalMap, self.inbox.put)
         if self.allocation is not None:
             self.bus.subscribe(self.keys.alloc("*"), AllocMessage, self.inbox.put)
+            if not self.explore:
+                self.bus.subscribe(self.keys.beacon, GoalBeacon, self.inbox.put)
             self.bus.subscribe(self.keys.robots("task"), TaskState, self.inbox.put)
             self.bus.watch_alive("agent", lambda k, alive: self.inbox.put(Liveness(k, alive)))
 
@@ -276,6 +278,9 @@ class Agent:
         if isinstance(msg, TaskState):   # the peers' and this robot's own
             self.allocation.on_task(msg)
             return
+        if isinstance(msg, GoalBeacon):
+            self.allocation.on_beacon(msg)
+            return
         if isinstance(msg, LocalMap):
             try:
                 self.mapper.on_map(msg)
@@ -316,13 +321,15 @@ class Agent:
     def report(self) -> dict:
         """What the final report adds: the allocation rounds (the first and the latest ones: an
         exploration has many, and the report must fit one message), how many there were, and when
-        (monotonic clock) peers were seen to go and the watchdog stopped the robot."""
+        (monotonic clock) peers were seen to go and the watchdog stopped the robot, and which robots'
+        claims of goals no beacon bore out."""
         if self.allocation is None:
-            return {"allocation": [], "rounds_total": 0, "peers_lost": {}, "watchdog_trips": self.watchdog_trips}
+            return {"allocation": [], "rounds_total": 0, "peers_lost": {}, "watchdog_trips": self.watchdog_trips,
+                    "claims_unconfirmed": {}}
         rounds = self.allocation.rounds
         kept = rounds if len(rounds) <= REPORT_ROUNDS else rounds[:10] + rounds[10 - REPORT_ROUNDS:]
         return {"allocation": kept, "rounds_total": len(rounds), "peers_lost": self.allocation.lost_at,
-                "watchdog_trips": self.watchdog_trips}
+                "watchdog_trips": self.watchdog_trips, "claims_unconfirmed": self.allocation.claims.unconfirmed()}
 
     def run(self, stop: threading.Event) -> None:
         self.publish_task(0.0)
@@ -414,7 +421,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for the world")
     parser.add_argument("--disable", action="append", choices=DISABLE, default=[],
                         help="switch a fault handling off, for a fault scenario's negative control only: the "
-                             "watchdog, the blind-lidar check, or the check that a message speaks for its key")
+                             "watchdog, the blind-lidar check, the check that a message speaks for its key, or "
+                             "that a peer's claim of a goal is borne out by its beacon")
     add_arguments(parser)
 
 
@@ -439,7 +447,8 @@ def main(args: argparse.Namespace) -> int:
         if args.allocator != "fixed":
             goals, frontier = (mapper.lattice, mapper.open_goals) if explore else (None, None)
             allocation = Allocation(args.id, spec, args.allocator, energy_model(args.energy_model, spec.arena),
-                                    args.alloc_timeout, args.alloc_seed, goals, frontier)
+                                    args.alloc_timeout, args.alloc_seed, goals, frontier,
+                                    check_claims="claim-check" not in args.disable)
         watchdog = math.inf if "watchdog" in args.disable else args.watchdog
         agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), watchdog, allocation,
                       mapper, explore, sensor_check="sensor-check" not in args.disable)

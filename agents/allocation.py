@@ -1,7 +1,10 @@
 """An agent's part in goal allocation: its view of the team, and when a new round is needed.
 
 The view comes from what every agent sees on the bus: liveliness tokens (who is alive) and task
-states (who has stopped for good, which goals are reached or given up). The goals are the mission's,
+states (who has stopped for good, which goals are reached or given up). A goal counts as reached when
+the robot that claims it is borne out by the goal's beacon (`agents.claims`), or, for an agent that
+missed both (it restarted), when two peers' rounds leave it closed: one robot's word, which stolen
+credentials can forge, closes nothing. The goals are the mission's,
 or, exploring, the lattice points that the shared map's frontiers make worth a visit (`frontier`).
 A round is started at mission start, when the members change (a robot died, stopped, rejoined, or
 stopped answering), when a goal is left without a holder while some robot is free to take it, and
@@ -22,16 +25,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents.claims import GoalClaims
 from allocator.consensus import Assignment, Consensus, Mission, View, make_method
 from allocator.budget import usable_wh, wh_per_unit
 from allocator.energy import MODELS as ENERGY_MODELS
 from allocator.energy import EnergyModel
-from protocol.messages import AllocMessage, MissionSpec, TaskState
+from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, TaskState
 
 log = logging.getLogger(__name__)
 METHODS = ("gnn", "optimal", "greedy", "random", "auction")
 ENERGY_AWARE = ("gnn", "optimal", "auction")   # the methods that plan with the batteries
 MAX_BUMPS = 3   # new rounds one robot may ask for because its plan became infeasible
+QUORUM = 2      # peers whose rounds must leave a goal closed for an agent that saw no claim of it borne out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -55,9 +60,10 @@ class Liveness:
 class Allocation:
     def __init__(self, robot: int, spec: MissionSpec, method: str, model: EnergyModel, timeout: float = 1.0,
                  seed: int = 0, goals: np.ndarray | None = None,
-                 frontier: Callable[[], list[int] | None] | None = None) -> None:
+                 frontier: Callable[[], list[int] | None] | None = None, check_claims: bool = True) -> None:
         """`seed` (with the layout's) drives the random allocator's draws. `goals` (N, 2) replaces the
-        mission's goals; `frontier` then says which of them are open now (None: not known yet)."""
+        mission's goals; `frontier` then says which of them are open now (None: not known yet).
+        Without `check_claims` (a negative control) every peer's word that a goal is reached is believed."""
         if method not in METHODS:
             raise ValueError(f"unknown allocator {method!r}; choose from {METHODS}")
         self.robot, self.method = robot, method
@@ -72,6 +78,9 @@ class Allocation:
         self.live: set[int] = set()
         self.retired: set[int] = set()
         self.reached: set[int] = set()
+        self.claims = GoalClaims(beacons=check_claims and frontier is None)
+        self.quorum = QUORUM if check_claims else 1
+        self.closed_by: dict[int, set[int]] = {}   # goal -> peers whose rounds leave it closed
         self.dropped: set[int] = set()
         self.following: set[int] = set()       # robots whose task state shows they follow a plan
         self.tasks: dict[int, TaskState] = {}  # each robot's latest task state
@@ -102,21 +111,30 @@ class Allocation:
         self.tasks[msg.robot] = msg
         if msg.phase == "home":
             self.last_home[msg.robot] = self._dock_of(msg)
-        self.reached.update(msg.goals_reached)
+        self.reached |= self.claims.claim(msg.robot, msg.goals_reached)
         self.dropped.update(msg.goals_dropped)
         if msg.phase != "waiting":
             self.following.add(msg.robot)
         if msg.phase == "stopped":
             self.retired.add(msg.robot)
 
+    def on_beacon(self, msg: GoalBeacon) -> None:
+        self.reached |= self.claims.sighting(msg.robot, msg.goal)
+
     def on_message(self, msg: AllocMessage) -> None:
         if self.robot in msg.members:
             # What a peer knows that this agent may not (it restarted, or missed a task state): a
             # later generation, and goals it counts as reached (a mission's goal reached stays
-            # reached; a frontier point that is not open now may open later).
+            # reached; a frontier point that is not open now may open later), once QUORUM peers
+            # (all there are, if fewer) say so.
             self.generation = max(self.generation, msg.generation)
-            if self.frontier is None:
-                self.reached.update(set(range(self.n_goals)) - set(msg.open_goals))
+            if self.frontier is None and msg.robot != self.robot:
+                need = max(1, min(self.quorum, len(self.live - {self.robot})))
+                for g in set(range(self.n_goals)) - set(msg.open_goals):
+                    said = self.closed_by.setdefault(g, set())
+                    said.add(msg.robot)
+                    if len(said) >= need:
+                        self.reached.add(g)
         self.consensus.receive(msg, time.monotonic())
 
     def woke(self) -> None:

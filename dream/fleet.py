@@ -31,6 +31,7 @@ from tqdm import tqdm
 
 from agents.agent import DEFAULT_POLICY, MISSIONS, POLICIES
 from agents.allocation import add_arguments as add_allocation_arguments
+from agents.claims import GoalClaims
 from world.scenario import DOCKS, FLEET, LayoutError, generate
 from agents.battery import MODELS as BATTERY_MODELS
 from dream.runtime import free_port, stop_event
@@ -43,7 +44,7 @@ from mapping.grid import FleetMap, GridSpec, MapError
 from mapping.truth import score as score_map
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import BatteryState, ClockTick, LocalMap, MissionSpec, ProcessReport, TaskState
+from protocol.messages import BatteryState, ClockTick, GoalBeacon, LocalMap, MissionSpec, ProcessReport, TaskState
 from protocol.session import ZenohOptions, open_session
 
 log = logging.getLogger(__name__)
@@ -129,6 +130,7 @@ class Monitor:
         self.joined_at: dict[int, float] = {}
         self.live: set[int] = set()
         self.reached: dict[int, set[int]] = {}  # every goal each robot has reported reached
+        self.claims = GoalClaims(beacons=not explore)   # ... and those the goals' beacons bore out
         self.dropped: dict[int, set[int]] = {}  # ... and given up (exploring)
         self.idle_since: float | None = None   # since when every live robot has been parked
         self.changed = threading.Event()
@@ -140,6 +142,7 @@ class Monitor:
         bus.subscribe(bus.keys.mission, MissionSpec, self.on_mission)
         bus.subscribe(bus.keys.clock, ClockTick, self.on_clock)
         bus.subscribe(bus.keys.robots("task"), TaskState, self.on_task)
+        bus.subscribe(bus.keys.beacon, GoalBeacon, self.on_beacon)
         bus.subscribe(bus.keys.reports, ProcessReport, self.on_report)
         bus.subscribe(bus.keys.robots("battery"), BatteryState, self.on_battery)
 
@@ -155,9 +158,14 @@ class Monitor:
     def on_task(self, msg: TaskState) -> None:
         self.tasks[msg.robot] = msg
         self.reached.setdefault(msg.robot, set()).update(msg.goals_reached)
+        self.claims.claim(msg.robot, msg.goals_reached)
         self.dropped.setdefault(msg.robot, set()).update(msg.goals_dropped)
         if msg.phase == "home":
             self.arrived.setdefault(msg.robot, msg)
+        self.changed.set()
+
+    def on_beacon(self, msg: GoalBeacon) -> None:
+        self.claims.sighting(msg.robot, msg.goal)
         self.changed.set()
 
     def on_battery(self, msg: BatteryState) -> None:
@@ -186,7 +194,8 @@ class Monitor:
 
     @property
     def goals_reached(self) -> int:
-        return sum(len(g) for g in self.reached.values())
+        """Goals claimed and borne out by their beacons (all claimed, exploring)."""
+        return len(self.claims.confirmed)
 
     @property
     def reached_by(self) -> dict[int, list[int]]:
@@ -208,7 +217,7 @@ class Monitor:
         if not parked or not self.live:
             self.idle_since = None
             return False
-        if self.goals is not None and len(self.reached_by) >= self.goals:
+        if self.goals is not None and self.goals_reached >= self.goals:
             return True
         now = time.monotonic()
         self.idle_since = self.idle_since or now

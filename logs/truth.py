@@ -8,7 +8,8 @@ what each robot meant to do; they never decide what it did. Per robot:
   before the kill);
 - goals: goal g counts as reached by robot r when a truth shows r within reach of g while r was
   heading for g: from a task state of r's that names g its target up to and including r's next task
-  state (an agent claims a goal in the very tick it arrives, and moves on). A robot that drives
+  state from the same process run (an agent claims a goal in the very tick it arrives, and moves
+  on; each incarnation's task states are taken in their own order). A robot that drives
   through another goal's area on its way elsewhere has not reached that goal; a claim
   (`goals_reached`) that no such truth bears out never counts, and is listed as `unconfirmed`.
   Exploring, the goals are frontier points of the agents' own making, which the world does not know:
@@ -150,9 +151,8 @@ class TruthReader:
     def _reached(self, k: int, truths: list[WorldTruth], stamps: list[float], spec: MissionSpec) -> set[int]:
         """The goals robot `k` was truly within reach of while heading for them (the module's rule)."""
         fixed = bool(spec.goals)
-        tasks = self.tasks.get(k, [])
         out: set[int] = set()
-        for task, after in zip(tasks, [*tasks[1:], None]):
+        for task, after in self._in_turn(k):
             if task.phase != "to_goal" or task.goal < 0 or task.goal in out:
                 continue
             end = after.stamp if after is not None else math.inf
@@ -162,6 +162,15 @@ class TruthReader:
                     out.add(task.goal)
                     break
         return out
+
+    def _in_turn(self, k: int) -> list[tuple[TaskState, TaskState | None]]:
+        """Each of robot `k`'s task states with the next one from the same process run (incarnation):
+        a restarted agent's, or one that stolen credentials forge beside the real one, are separate
+        streams, and interleaved they would cut each other's windows short."""
+        runs: dict[int, list[TaskState]] = defaultdict(list)
+        for task in self.tasks.get(k, []):
+            runs[task.incarnation].append(task)
+        return [pair for run in runs.values() for pair in zip(run, [*run[1:], None])]
 
     def _why(self, k: int) -> str:
         battery, tasks = self.battery.get(k), self.tasks.get(k)

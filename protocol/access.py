@@ -54,7 +54,7 @@ def access_control(keys: Keys, robots: int, default: str = "deny") -> dict:
         _rule("receive", _EVERYTHING, k_all, flow="egress"),
         _rule("ask-mission", ["query"], [keys.mission]),
         _rule("world-says", ["put"], [keys.robots("scan"), keys.robots("odom"), keys.clock, keys.mission,
-                                      keys.truth, keys.report(WORLD)]),
+                                      keys.truth, keys.beacon, keys.report(WORLD)]),
         _rule("world-token", ["liveliness_token"], [keys.alive(WORLD)]),
         _rule("world-serves", _SERVE, [keys.mission, keys.ctl(WORLD)]),
         _rule("logger-says", ["put"], [keys.report(LOGGER)]),

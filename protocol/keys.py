@@ -77,6 +77,11 @@ class Keys:
         """The world's account of each tick (`WorldTruth`): what a run is judged by."""
         return f"{self.prefix}/world/truth"
 
+    @property
+    def beacon(self) -> str:
+        """The goals' beacons (`GoalBeacon`): which robot came within reach of which goal."""
+        return f"{self.prefix}/world/beacon"
+
     def report(self, role: str, k: int = 0) -> str:
         return f"{self.prefix}/report/{role}/{k}"
 

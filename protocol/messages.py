@@ -261,10 +261,23 @@ class WorldTruth(Message):
     dock: tuple[int, ...] = field(default=(), metadata=_lim(-1, 1024, max_len=1024))
 
 
+@dataclass(frozen=True, kw_only=True)
+class GoalBeacon(Message):
+    """A mission goal's beacon: robot `robot` came within `goal_radius` of goal `goal` at tick `tick`.
+    The world simulates the beacons as it simulates the lidar. Agents believe a robot's claim to have
+    reached a goal only with its beacon's word (`agents.allocation`): a robot's own keys, in hostile
+    hands, can claim anything."""
+
+    TYPE: ClassVar[str] = "beacon"
+    tick: int = field(default=0, metadata=_lim(0, 2**53))
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    goal: int = field(default=0, metadata=_lim(0, 10_000))
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
     for cls in (ClockTick, LidarScan, Odometry, VelocityCommand, BatteryState, TaskState, LocalMap,
-                RobotStatus, MissionSpec, AllocMessage, ProcessReport, WorldTruth)
+                RobotStatus, MissionSpec, AllocMessage, ProcessReport, WorldTruth, GoalBeacon)
 }
 _NESTED: dict[str, type] = {"Obstacle": Obstacle, "Pose2D": Pose2D, "AllocPart": AllocPart}
 

@@ -20,7 +20,7 @@ from allocator.problem import Costs
 from conftest import spawn
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import MissionSpec, ProcessReport, TaskState, encode
+from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, ProcessReport, TaskState, encode
 from protocol.session import open_session
 from world.scenario import generate
 
@@ -167,9 +167,30 @@ def agree(allocations: dict[int, Allocation], states: dict[int, tuple[float, ...
 
 
 def tell(allocations: dict[int, Allocation], **task) -> None:
-    """A task state, as every agent hears it (its sender too)."""
+    """A task state, as every agent hears it (its sender too), with the beacons' word that the robot
+    was at the goals it claims (as the world sends it)."""
     for a in allocations.values():
         a.on_task(TaskState(**task))
+        for g in task.get("goals_reached", ()):
+            a.on_beacon(GoalBeacon(robot=task["robot"], goal=g))
+
+
+def test_a_claim_of_a_goal_counts_only_once_its_beacon_saw_the_claimer_there() -> None:
+    """Robot 1 (stolen credentials) claims every goal: no goal closes on its word, nor on a round of
+    its that leaves them all closed. Its beacon's word for goal 0 closes goal 0 (in either order);
+    an agent that heard no claim borne out closes a goal when two peers' rounds leave it closed."""
+    spec = generate(3, 2)
+    allocations = team(spec)
+    a = allocations[0]
+    a.on_task(TaskState(robot=1, phase="to_goal", goals_reached=(0, 1, 2)))
+    a.on_message(AllocMessage(robot=1, members=(0, 1, 2), open_goals=()))
+    assert a.view(time.monotonic()).open_goals == (0, 1, 2)
+    assert a.claims.unconfirmed() == {"1": [0, 1, 2]}
+    a.on_beacon(GoalBeacon(robot=1, goal=0))
+    a.on_beacon(GoalBeacon(robot=2, goal=1))             # robot 2 drove through goal 1, claiming nothing
+    assert a.view(time.monotonic()).open_goals == (1, 2)
+    a.on_message(AllocMessage(robot=2, members=(0, 1, 2), open_goals=(1,)))
+    assert a.view(time.monotonic()).open_goals == (1,)   # goal 2: robots 1 and 2 say it is closed
 
 
 def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None:

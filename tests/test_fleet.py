@@ -78,6 +78,15 @@ def check_first_tick_waits_for_the_plan(path: Path, keys: Keys, robots: int) -> 
     raise AssertionError("no clock tick in the log")
 
 
+def check_beacons(path: Path, keys: Keys, summary: dict) -> None:
+    """Each goal's beacon saw the robot that truly reached it (the word agents take for a goal reached)."""
+    with path.open("rb") as f:
+        records = make_reader(f).iter_messages(topics=[keys.beacon])
+        seen = {(m.robot, m.goal) for m in (decode(r.data) for _, _, r in records)}
+    truly = {(r, int(g)) for g, rs in summary["reached_by"].items() for r in rs}
+    assert truly and truly <= seen
+
+
 @pytest.mark.parametrize("seed", [0, 17])
 def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int) -> None:
     summary = dream_run(tmp_path, "--robots", "3", "--seed", str(seed))
@@ -86,6 +95,7 @@ def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int) -> None:
     assert summary["world"]["lockstep_timeouts"] <= 2  # agents answered (a loaded CI machine may miss one)
     check_log(Path(summary["mcap"]), Keys(summary["run"]), 3, summary["messages_published"])
     check_first_tick_waits_for_the_plan(Path(summary["mcap"]), Keys(summary["run"]), 3)
+    check_beacons(Path(summary["mcap"]), Keys(summary["run"]), summary)
 
 
 def test_printed_commands_start_a_working_fleet(tmp_path: Path, endpoint: str) -> None:

@@ -13,7 +13,7 @@ from dream.faults.mutants import mutants
 from protocol.keys import Keys
 from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, AllocMessage, AllocPart,
                                BatteryState, ClockTick,
-                               DecodeError, LidarScan, LocalMap, MESSAGE_TYPES, MissionSpec, Obstacle, Odometry, Pose2D,
+                               DecodeError, GoalBeacon, LidarScan, LocalMap, MESSAGE_TYPES, MissionSpec, Obstacle, Odometry, Pose2D,
                                ProcessReport, RobotStatus, TaskState, VelocityCommand, WorldTruth, decode, encode)
 
 HEADER = dict(sender="agent/2", incarnation=1_797_000_000_123_456_789, seq=41, stamp=12.5)
@@ -37,6 +37,7 @@ SAMPLES = [
     ProcessReport(**HEADER, role="agent", index=2, published=1234, rejected=5, extra='{"a": 1}'),
     WorldTruth(**HEADER, tick=125, x=(1.25, -3.5), y=(0.5, 2.0), yaw=(0.75, -0.25), collisions=(0, 1),
                in_contact=(1,), goal=(2, -1), dock=(-1, 0)),
+    GoalBeacon(**HEADER, tick=125, robot=2, goal=1),
     LocalMap(**HEADER, robot=2, tick=125, resolution=0.05, origin_x=-5.25, origin_y=-5.25,
              width=210, height=210, row0=32, rows=32, cells=bytes(range(256)) * 3),
 ]

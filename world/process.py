@@ -2,7 +2,8 @@
 
 Each tick it publishes the clock, every robot's odometry and scan and, last (no agent waits for
 it), its truth (`WorldTruth`, what the run is judged by: reliably, in realtime too, so that no
-verdict hangs on a dropped tick), then applies each robot's latest command. In `lockstep` it waits
+verdict hangs on a dropped tick) and the goals' beacons (`GoalBeacon`: who has just come within reach
+of which goal, the only word agents take for a goal reached), then applies each robot's latest command. In `lockstep` it waits
 for every live agent's answer to the tick (with a timeout, so that a dead or slow agent cannot stall
 the others), and holds the clock while none is live; in `realtime` it ticks on the wall clock at
 10 Hz and counts the ticks it could not finish in time.
@@ -32,7 +33,8 @@ from dream.runtime import stop_event
 from dream.stats import percentiles
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import ClockTick, LidarScan, MissionSpec, Odometry, TaskState, VelocityCommand, encode
+from protocol.messages import (ClockTick, GoalBeacon, LidarScan, MissionSpec, Odometry, TaskState, VelocityCommand,
+                               encode)
 from protocol.session import add_arguments, open_session, options_from_args
 from world.core import World
 from world.scenario import DOCKS, FLEET, generate
@@ -66,6 +68,7 @@ class WorldNode:
         self._scan_sent: dict[int, float] = {}
         self.wall_s = 0.0
         self.lidar_faults: dict[int, tuple[float, int]] = {}   # robot -> (reading, last faulty tick)
+        self._at_goal: dict[int, int] = {}    # robot -> the goal it was within reach of at the last truth
 
     # ------------------------------------------------------------ inputs (Zenoh threads)
     def on_command(self, cmd: VelocityCommand) -> None:
@@ -170,7 +173,14 @@ class WorldNode:
         self.publish_truth()
 
     def publish_truth(self) -> None:
-        self.bus.publish(self.keys.truth, self.world.truth())
+        """The tick's truth, and a goal beacon's word for each robot that has just come within reach
+        of a goal (once per visit, reliably: an agent believes a claimed goal only on that word)."""
+        truth = self.world.truth()
+        self.bus.publish(self.keys.truth, truth)
+        for k, g in enumerate(truth.goal):
+            if g >= 0 and self._at_goal.get(k) != g:
+                self.bus.publish(self.keys.beacon, GoalBeacon(stamp=truth.stamp, tick=truth.tick, robot=k, goal=g))
+            self._at_goal[k] = g
 
     def commands_for_tick(self, tick: int, deadline: float) -> dict[int, tuple[float, float]]:
         with self._cond:
@@ -260,9 +270,9 @@ def main(args: argparse.Namespace) -> int:
         bus.subscribe(keys.robots("task"), TaskState, node.on_task)
         bus.watch_alive("agent", node.on_agent)
         bus.watch_alive("logger", node.on_logger)
-        for key in [keys.clock, keys.mission, keys.truth, *(keys.odom(k) for k in range(args.robots)),
+        for key in [keys.clock, keys.mission, keys.truth, keys.beacon, *(keys.odom(k) for k in range(args.robots)),
                     *(keys.scan(k) for k in range(args.robots))]:
-            bus.declare(key, reliable=key in (keys.mission, keys.truth))
+            bus.declare(key, reliable=key in (keys.mission, keys.truth, keys.beacon))
         bus.declare_alive("world")
         node.wait_for_fleet(args.expect_logger, args.startup_timeout, stop)
         if args.mission != "explore":

@@ -85,7 +85,8 @@ def speak_for(session: zenoh.Session, keys: Keys, victim: int, rounds: int) -> d
 
 
 def speak_inside(session: zenoh.Session, keys: Keys, robot: int, victim: int, rounds: int) -> dict:
-    """Publish as `agent/<robot>` on its own keys, naming `victim` inside, `rounds` times over."""
+    """Publish as `agent/<robot>` on its own keys, naming `victim` inside, and as itself claiming goals it
+    never reached, `rounds` times over."""
     bus = Bus(session, keys, f"agent/{robot}")
     token = session.liveliness().declare_token(f"{keys.prefix}/alive/agent/x")
     # a tick far ahead: a lockstep world takes the latest command whose tick is not behind its own
@@ -94,7 +95,10 @@ def speak_inside(session: zenoh.Session, keys: Keys, robot: int, victim: int, ro
              (keys.battery(robot), BatteryState(robot=victim, soc=0.0, depleted=True)),
              (keys.status(robot), RobotStatus(robot=victim, state="depleted")),
              (keys.alloc(str(robot)), AllocMessage(robot=victim)),
-             (keys.report("agent", robot), ProcessReport(role="agent", index=victim))]
+             (keys.report("agent", robot), ProcessReport(role="agent", index=victim)),
+             # robot 1 speaking for itself: goals it never reached, a view with none left open, a call for a new round
+             (keys.task(robot), TaskState(robot=robot, phase="to_goal", goals_reached=(0, 1, 2))),
+             (keys.alloc(str(robot)), AllocMessage(robot=robot, members=(0, 1, 2), open_goals=(), generation=7))]
     sent = send(bus, fakes, rounds)
     token.undeclare()
     bus.close()
@@ -113,12 +117,14 @@ def main() -> int:
     keys, user = Keys(args.run), agent_user(args.robot)
     wrong = args.password_file.with_name("wrong.password")
     wrong.write_text(args.password_file.read_text().strip() + "x")
-    out = {"no_credentials": try_to_join(options(args.connect)),
-           "wrong_password": try_to_join(options(args.connect, user, str(wrong)))}
+    out = {}
     with open_session(options(args.connect, user, str(args.password_file))) as session:
+        # the insider first: its claims of goals never reached must land before the goals are reached
+        out["insider"] = speak_inside(session, keys, args.robot, args.victim, args.rounds)
         out["stolen_credentials"] = {"user": user, "victim": args.victim, "connected": True,
                                      **speak_for(session, keys, args.victim, args.rounds)}
-        out["insider"] = speak_inside(session, keys, args.robot, args.victim, args.rounds)
+    out["no_credentials"] = try_to_join(options(args.connect))
+    out["wrong_password"] = try_to_join(options(args.connect, user, str(wrong)))
     json.dump(out, sys.stdout)
     return 0
 
