@@ -231,8 +231,10 @@ UNHANDLED = {
     "rogue": [unhandled_intruder_logged, unhandled_intruder_joined, unhandled_intruder_answered, unhandled_goal_never,
               unhandled_insider_drove_victim],
     "pause-logger": [unhandled_stalled, unhandled_lost_message, unhandled_goal_never],
+    "pause-logger-long": [unhandled_stalled, unhandled_lost_message, unhandled_goal_never],
     "disk-full": [unhandled_no_footer, unhandled_logger_died, unhandled_drop_uncounted, unhandled_goal_never],
     "pause-world": [unhandled_watchdog_silent, unhandled_goal_never],
+    "pause-world-long": [unhandled_watchdog_silent, unhandled_goal_never],
     "pause-agent": [unhandled_stalled, unhandled_goal_held_twice, unhandled_goal_twice],
     "pause-agent-long": [unhandled_stalled, unhandled_goal_held_twice, unhandled_goal_twice],
     "kill-router": ROUTER_KILLED_UNHANDLED, "kill-router-hosts": ROUTER_KILLED_UNHANDLED,
@@ -249,7 +251,7 @@ UNHANDLED = {
 #: watchdog when the world dies, a low battery's new plan)
 SLOW_SCENARIOS = ("netem", "partition", "pause-agent", "pause-world", "loss-5", "loss-20", "loss-realtime",
                   "kill-router-hosts", "kill-router", "restart-agent", "lidar-fault", "kill-world", "battery-fault",
-                  "pause-agent-long")
+                  "pause-agent-long", "pause-logger-long", "pause-world-long")
 
 
 @pytest.fixture(scope="module", params=[pytest.param(name, marks=pytest.mark.slow) if name in SLOW_SCENARIOS

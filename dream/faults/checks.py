@@ -376,10 +376,22 @@ def pause_logger(record: dict) -> dict:
     return v
 
 
+def _paused_common(record: dict) -> dict:
+    """`common`, except for what the paused process lost itself, at most `max_destroyed` (default
+    none): paused past its liveliness lease, its peers closed its links, and what it publishes on
+    waking, before it has reconnected, goes nowhere (`destroyed_on_waking`)."""
+    role, log = _pause(record)["target"], record["log"]
+    v = common({**record, "log": {**log, "lost": {s: x for s, x in log["lost"].items() if s != role}}})
+    v["destroyed_on_waking"] = destroyed = log["lost"].get(role)
+    v["passed"] = bool(v["passed"] and (destroyed is None
+                                        or destroyed["count"] <= record["check"].get("max_destroyed", 0)))
+    return v
+
+
 def pause_world(record: dict) -> dict:
     """Every agent's watchdog stops its robot (zero velocity, `watchdog` status) within its timeout
     of the world's stop; after the resume the mission completes."""
-    v = common(record)
+    v = _paused_common(record)
     v["watchdog_reported"] = watchdog_reported(record, _pause(record))
     v["passed"] = bool(v["passed"] and all(v["watchdog_reported"].values()))
     return v
@@ -388,17 +400,12 @@ def pause_world(record: dict) -> dict:
 def pause_agent(record: dict) -> dict:
     """While agent K is stopped the others fly on (the clock stalls at most `max_stall_s`); K rejoins
     after the resume, gets home, and no two robots that can drive are ever bound for one goal. Only
-    K may have lost messages, at most `max_destroyed` (default none): paused past its liveliness
-    lease, its peers closed its links, and what it publishes on waking, before it has reconnected,
-    goes nowhere."""
+    K may have lost messages (`_paused_common`)."""
     fault, log, limits = _pause(record), record["log"], record["check"]
-    role = fault["target"]
-    v = common({**record, "log": {**log, "lost": {s: x for s, x in log["lost"].items() if s != role}}})
-    v["destroyed_on_waking"] = destroyed = log["lost"].get(role)
+    v = _paused_common(record)
     v["stall_s"] = fault["stall"]["longest_gap_s"]
-    v["goals_held_twice"] = goals_held_twice(log, frozen=(int(role.split("/")[1]), fault["t_wall_ns"]))
-    v["passed"] = bool(v["passed"] and not v["goals_held_twice"] and v["stall_s"] <= limits["max_stall_s"]
-                       and (destroyed is None or destroyed["count"] <= limits.get("max_destroyed", 0)))
+    v["goals_held_twice"] = goals_held_twice(log, frozen=(int(fault["target"].split("/")[1]), fault["t_wall_ns"]))
+    v["passed"] = bool(v["passed"] and not v["goals_held_twice"] and v["stall_s"] <= limits["max_stall_s"])
     return v
 
 
@@ -511,6 +518,7 @@ CHECKS: dict[str, Callable[[dict], dict]] = {
     "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault, "restart-agent": restart_agent,
     "partition": partition, "netem": netem, "rogue": rogue,
     "pause-logger": pause_logger, "pause-world": pause_world, "pause-agent": pause_agent, "pause-agent-long": pause_agent,
+    "pause-logger-long": pause_logger, "pause-world-long": pause_world,
     "kill-router": kill_router, "kill-router-hosts": kill_router,
     "loss": loss, "loss-5": loss, "loss-20": loss, "loss-realtime": loss,
 }
