@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import logging
+import math
 import queue
 import threading
 import time
@@ -32,14 +32,26 @@ from agents.mapper import Mapper
 from agents.observation import Observation, blind, goal_polar
 from agents.power import power
 from agents.tasks import TaskFollower
-from dream.runtime import stop_event
-from protocol.bus import Bus
-from protocol.keys import Keys
 from allocator.energy import energy_model
+from base.runtime import stop_event
 from mapping.grid import MapError
+from protocol.bus import Bus
 from protocol.identity import decode_from
-from protocol.messages import (AllocMessage, BatteryState, DecodeError, GoalBeacon, LidarScan, LocalMap, Message,
-                               MissionSpec, Odometry, RobotStatus, TaskState, VelocityCommand)
+from protocol.keys import Keys
+from protocol.messages import (
+    AllocMessage,
+    BatteryState,
+    DecodeError,
+    GoalBeacon,
+    LidarScan,
+    LocalMap,
+    Message,
+    MissionSpec,
+    Odometry,
+    RobotStatus,
+    TaskState,
+    VelocityCommand,
+)
 from protocol.session import add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
@@ -58,7 +70,7 @@ TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 #: watchdog (0.5 s) and the world's lockstep timeout (0.5 s), so that neither trips over it.
 FIRST_PLAN_WAIT_S = 0.4
 ROUND_GRACE_S = 1.0  # how long a stopping agent lets a round under way end (as --alloc-timeout by default)
-DISABLE = ("watchdog", "sensor-check", "identity", "claim-check")   # handlings a negative control may switch off
+DISABLE = ("watchdog", "sensor-check", "identity", "claim-check")  # handlings a negative control may switch off
 #: A loop that has not turned for this long (wall time; it turns every 5-50 ms) was stopped: its
 #: process was paused, and past the liveliness lease its peers have shared out its goal.
 WOKE_S = 2.0
@@ -66,13 +78,15 @@ WOKE_S = 2.0
 
 def make_policy(name: str, weights: str | None = None) -> Policy:
     """The named policy behind the one interface that also serves users outside the fleet."""
-    if name == "rtd3":   # with the reactive controller as its recovery, both behind the safety shield
+    if name == "rtd3":  # with the reactive controller as its recovery, both behind the safety shield
         from agents.policy_api import load_policy
         from agents.recovery import Recovering
         from agents.shield import shielded
+
         return shielded(Recovering(load_policy(weights, shield=False), make_policy("reactive")))
     if name == "reactive":
         from agents.reactive import ReactivePolicy
+
         reactive = ReactivePolicy()
         return lambda ranges, d, a, v, w: reactive.act(Observation.from_raw(ranges, d, a, v, w))
     raise ValueError(f"unknown policy {name!r}; choose from {POLICIES}")
@@ -101,9 +115,19 @@ class BatteryFault:
 
 
 class Agent:
-    def __init__(self, bus: Bus, robot: int, spec: MissionSpec, policy: Policy, battery: Battery,
-                 watchdog: float = 0.5, allocation: Allocation | None = None, mapper: Mapper | None = None,
-                 explore: bool = False, sensor_check: bool = True) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        robot: int,
+        spec: MissionSpec,
+        policy: Policy,
+        battery: Battery,
+        watchdog: float = 0.5,
+        allocation: Allocation | None = None,
+        mapper: Mapper | None = None,
+        explore: bool = False,
+        sensor_check: bool = True,
+    ) -> None:
         """Without `allocation` the robot follows the mission's fixed assignment. `explore`: the goals
         are the frontiers of the shared map (`allocation` built on `mapper`'s). Without `sensor_check`
         a lidar that reads nothing plausible is driven on (a negative control)."""
@@ -121,7 +145,7 @@ class Agent:
             self.tasks.give_up_s = GIVE_UP_S
         self.mapped = -1
         self.watchdog = Watchdog(watchdog)
-        self.watchdog_trips: list[float] = []   # when (monotonic) it stopped the robot: its status may not get out
+        self.watchdog_trips: list[float] = []  # when (monotonic) it stopped the robot: its status may not get out
         # a Queue, not a SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout) can block until the next
         # put when a signal handler runs past the timeout, and after a Ctrl-C nothing more may come
         self.inbox: queue.Queue[Message | Liveness | BatteryFault] = queue.Queue()
@@ -158,30 +182,53 @@ class Agent:
 
     def publish_task(self, stamp: float) -> None:
         goal, tx, ty = self.tasks.target
-        self.bus.publish(self.keys.task(self.robot), TaskState(
-            stamp=stamp, robot=self.robot, phase=self.tasks.phase, goal=goal, target_x=tx, target_y=ty,
-            goals_reached=tuple(self.tasks.reached), goals_dropped=tuple(self.tasks.dropped),
-            distance_m=self.distance, turn_rad=self.turned,
-            energy_wh=self.battery.reading.energy_wh))
+        self.bus.publish(
+            self.keys.task(self.robot),
+            TaskState(
+                stamp=stamp,
+                robot=self.robot,
+                phase=self.tasks.phase,
+                goal=goal,
+                target_x=tx,
+                target_y=ty,
+                goals_reached=tuple(self.tasks.reached),
+                goals_dropped=tuple(self.tasks.dropped),
+                distance_m=self.distance,
+                turn_rad=self.turned,
+                energy_wh=self.battery.reading.energy_wh,
+            ),
+        )
 
     def set_state(self, state: str, stamp: float, detail: str = "") -> None:
         if state != self.state:
             self.state = state
-            self.bus.publish(self.keys.status(self.robot), RobotStatus(
-                stamp=stamp, robot=self.robot, state=state, rejected=self.bus.rejected, detail=detail))
+            self.bus.publish(
+                self.keys.status(self.robot),
+                RobotStatus(stamp=stamp, robot=self.robot, state=state, rejected=self.bus.rejected, detail=detail),
+            )
             log.log(logging.WARNING if state != "ok" else logging.INFO, "robot %d: %s %s", self.robot, state, detail)
 
     def command(self, tick: int, stamp: float, v: float, omega: float) -> None:
-        self.bus.publish(self.keys.cmd_vel(self.robot), VelocityCommand(
-            stamp=stamp, robot=self.robot, tick=tick, v=v, omega=omega))
+        self.bus.publish(
+            self.keys.cmd_vel(self.robot), VelocityCommand(stamp=stamp, robot=self.robot, tick=tick, v=v, omega=omega)
+        )
 
     def drain_battery(self, odom: Odometry) -> None:
         """Draw what the robot used over the last tick (the speeds the world applied), and report it."""
         was_depleted = self.battery.reading.depleted
         r = self.battery.draw(power(odom.v, odom.omega), self.dt)
-        self.bus.publish(self.keys.battery(self.robot), BatteryState(
-            stamp=odom.stamp, robot=self.robot, soc=r.soc, voltage=r.voltage, current=r.current,
-            energy_wh=r.energy_wh, depleted=r.depleted))
+        self.bus.publish(
+            self.keys.battery(self.robot),
+            BatteryState(
+                stamp=odom.stamp,
+                robot=self.robot,
+                soc=r.soc,
+                voltage=r.voltage,
+                current=r.current,
+                energy_wh=r.energy_wh,
+                depleted=r.depleted,
+            ),
+        )
         if r.depleted and not was_depleted:
             self.tasks.stop()
             self.publish_task(odom.stamp)
@@ -275,7 +322,7 @@ class Agent:
         if isinstance(msg, Liveness):
             self.allocation.on_alive(msg)
             return
-        if isinstance(msg, TaskState):   # the peers' and this robot's own
+        if isinstance(msg, TaskState):  # the peers' and this robot's own
             self.allocation.on_task(msg)
             return
         if isinstance(msg, GoalBeacon):
@@ -309,7 +356,7 @@ class Agent:
         if not (scan and odom and scan.tick == odom.tick and scan.tick > self.answered):
             return
         if scan.tick == 0 and self.allocation is not None and not self.allocation.team_follows:
-            if self.explore:   # the first plan needs the first map; otherwise it waits its turn in `step`
+            if self.explore:  # the first plan needs the first map; otherwise it waits its turn in `step`
                 self.update_map(scan, odom)
             self.first_tick_at = self.first_tick_at or time.monotonic()
             if time.monotonic() - self.first_tick_at < FIRST_PLAN_WAIT_S:
@@ -324,12 +371,22 @@ class Agent:
         (monotonic clock) peers were seen to go and the watchdog stopped the robot, and which robots'
         claims of goals no beacon bore out."""
         if self.allocation is None:
-            return {"allocation": [], "rounds_total": 0, "peers_lost": {}, "watchdog_trips": self.watchdog_trips,
-                    "claims_unconfirmed": {}}
+            return {
+                "allocation": [],
+                "rounds_total": 0,
+                "peers_lost": {},
+                "watchdog_trips": self.watchdog_trips,
+                "claims_unconfirmed": {},
+            }
         rounds = self.allocation.rounds
-        kept = rounds if len(rounds) <= REPORT_ROUNDS else rounds[:10] + rounds[10 - REPORT_ROUNDS:]
-        return {"allocation": kept, "rounds_total": len(rounds), "peers_lost": self.allocation.lost_at,
-                "watchdog_trips": self.watchdog_trips, "claims_unconfirmed": self.allocation.claims.unconfirmed()}
+        kept = rounds if len(rounds) <= REPORT_ROUNDS else rounds[:10] + rounds[10 - REPORT_ROUNDS :]
+        return {
+            "allocation": kept,
+            "rounds_total": len(rounds),
+            "peers_lost": self.allocation.lost_at,
+            "watchdog_trips": self.watchdog_trips,
+            "claims_unconfirmed": self.allocation.claims.unconfirmed(),
+        }
 
     def run(self, stop: threading.Event) -> None:
         self.publish_task(0.0)
@@ -340,7 +397,7 @@ class Agent:
                 self.handle(self.inbox.get(timeout=0.005 if busy else 0.05))
             except queue.Empty:
                 pass
-            if time.monotonic() - turned > WOKE_S:   # (where a stopped process most likely stood)
+            if time.monotonic() - turned > WOKE_S:  # (where a stopped process most likely stood)
                 self.wake(time.monotonic() - turned)
             self.allocate()
             self.answer()
@@ -374,9 +431,9 @@ class Agent:
                 msg = self.inbox.get(timeout=0.005)
             except queue.Empty:
                 msg = None
-            if isinstance(msg, AllocMessage):   # nothing else: the robot does not drive any more
+            if isinstance(msg, AllocMessage):  # nothing else: the robot does not drive any more
                 self.allocation.on_message(msg)
-            self.allocate(start=False)   # peers leaving now must not start rounds of their own
+            self.allocate(start=False)  # peers leaving now must not start rounds of their own
 
 
 def fetch_mission(bus: Bus, stop: threading.Event, timeout: float) -> MissionSpec | None:
@@ -412,17 +469,30 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
     parser.add_argument("--battery-model", choices=BATTERY_MODELS, default="dfn", help="PyBaMM battery model")
     parser.add_argument("--soc", type=float, default=1.0, help="initial state of charge, 0..1")
-    parser.add_argument("--mission", choices=MISSIONS, default="goals",
-                        help="goals: the mission's goals; explore: goals from the frontiers of the shared map")
+    parser.add_argument(
+        "--mission",
+        choices=MISSIONS,
+        default="goals",
+        help="goals: the mission's goals; explore: goals from the frontiers of the shared map",
+    )
     add_allocation_arguments(parser)
-    parser.add_argument("--alloc-timeout", type=float, default=1.0,
-                        help="seconds a peer may take to answer an allocation stage before it is left out")
+    parser.add_argument(
+        "--alloc-timeout",
+        type=float,
+        default=1.0,
+        help="seconds a peer may take to answer an allocation stage before it is left out",
+    )
     parser.add_argument("--expect-logger", action="store_true", help="wait for the logger before joining")
     parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for the world")
-    parser.add_argument("--disable", action="append", choices=DISABLE, default=[],
-                        help="switch a fault handling off, for a fault scenario's negative control only: the "
-                             "watchdog, the blind-lidar check, the check that a message speaks for its key, or "
-                             "that a peer's claim of a goal is borne out by its beacon")
+    parser.add_argument(
+        "--disable",
+        action="append",
+        choices=DISABLE,
+        default=[],
+        help="switch a fault handling off, for a fault scenario's negative control only: the "
+        "watchdog, the blind-lidar check, the check that a message speaks for its key, or "
+        "that a peer's claim of a goal is borne out by its beacon",
+    )
     add_arguments(parser)
 
 
@@ -446,12 +516,30 @@ def main(args: argparse.Namespace) -> int:
         allocation = None
         if args.allocator != "fixed":
             goals, frontier = (mapper.lattice, mapper.open_goals) if explore else (None, None)
-            allocation = Allocation(args.id, spec, args.allocator, energy_model(args.energy_model, spec.arena),
-                                    args.alloc_timeout, args.alloc_seed, goals, frontier,
-                                    check_claims="claim-check" not in args.disable)
+            allocation = Allocation(
+                args.id,
+                spec,
+                args.allocator,
+                energy_model(args.energy_model, spec.arena),
+                args.alloc_timeout,
+                args.alloc_seed,
+                goals,
+                frontier,
+                check_claims="claim-check" not in args.disable,
+            )
         watchdog = math.inf if "watchdog" in args.disable else args.watchdog
-        agent = Agent(bus, args.id, spec, policy, Battery(args.battery_model, args.soc), watchdog, allocation,
-                      mapper, explore, sensor_check="sensor-check" not in args.disable)
+        agent = Agent(
+            bus,
+            args.id,
+            spec,
+            policy,
+            Battery(args.battery_model, args.soc),
+            watchdog,
+            allocation,
+            mapper,
+            explore,
+            sensor_check="sensor-check" not in args.disable,
+        )
         agent.subscribe()
         if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):
             log.warning("robot %d: no logger seen; going on", args.id)

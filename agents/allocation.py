@@ -26,26 +26,31 @@ from dataclasses import dataclass
 import numpy as np
 
 from agents.claims import GoalClaims
-from allocator.consensus import Assignment, Consensus, Mission, View, make_method
 from allocator.budget import usable_wh, wh_per_unit
+from allocator.consensus import Assignment, Consensus, Mission, View, make_method
 from allocator.energy import MODELS as ENERGY_MODELS
 from allocator.energy import EnergyModel
 from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, TaskState
 
 log = logging.getLogger(__name__)
 METHODS = ("gnn", "optimal", "greedy", "random", "auction")
-ENERGY_AWARE = ("gnn", "optimal", "auction")   # the methods that plan with the batteries
-MAX_BUMPS = 3   # new rounds one robot may ask for because its plan became infeasible
-QUORUM = 2      # peers whose rounds must leave a goal closed for an agent that saw no claim of it borne out
+ENERGY_AWARE = ("gnn", "optimal", "auction")  # the methods that plan with the batteries
+MAX_BUMPS = 3  # new rounds one robot may ask for because its plan became infeasible
+QUORUM = 2  # peers whose rounds must leave a goal closed for an agent that saw no claim of it borne out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """`--allocator`, `--energy-model`, `--alloc-seed`: the same for one agent and for `dream run`."""
-    parser.add_argument("--allocator", choices=METHODS + ("fixed",), default="gnn",
-                        help="how the agents share out goals and docks among themselves over Zenoh "
-                             "(fixed: robot k to goal k, no allocation)")
-    parser.add_argument("--energy-model", choices=ENERGY_MODELS, default="fitted",
-                        help="energy model the allocation plans with")
+    parser.add_argument(
+        "--allocator",
+        choices=METHODS + ("fixed",),
+        default="gnn",
+        help="how the agents share out goals and docks among themselves over Zenoh "
+        "(fixed: robot k to goal k, no allocation)",
+    )
+    parser.add_argument(
+        "--energy-model", choices=ENERGY_MODELS, default="fitted", help="energy model the allocation plans with"
+    )
     parser.add_argument("--alloc-seed", type=int, default=0, help="seed of the random allocator's draws")
 
 
@@ -58,9 +63,18 @@ class Liveness:
 
 
 class Allocation:
-    def __init__(self, robot: int, spec: MissionSpec, method: str, model: EnergyModel, timeout: float = 1.0,
-                 seed: int = 0, goals: np.ndarray | None = None,
-                 frontier: Callable[[], list[int] | None] | None = None, check_claims: bool = True) -> None:
+    def __init__(
+        self,
+        robot: int,
+        spec: MissionSpec,
+        method: str,
+        model: EnergyModel,
+        timeout: float = 1.0,
+        seed: int = 0,
+        goals: np.ndarray | None = None,
+        frontier: Callable[[], list[int] | None] | None = None,
+        check_claims: bool = True,
+    ) -> None:
         """`seed` (with the layout's) drives the random allocator's draws. `goals` (N, 2) replaces the
         mission's goals; `frontier` then says which of them are open now (None: not known yet).
         Without `check_claims` (a negative control) every peer's word that a goal is reached is believed."""
@@ -80,24 +94,24 @@ class Allocation:
         self.reached: set[int] = set()
         self.claims = GoalClaims(beacons=check_claims and frontier is None)
         self.quorum = QUORUM if check_claims else 1
-        self.closed_by: dict[int, set[int]] = {}   # goal -> peers whose rounds leave it closed
+        self.closed_by: dict[int, set[int]] = {}  # goal -> peers whose rounds leave it closed
         self.dropped: set[int] = set()
-        self.following: set[int] = set()       # robots whose task state shows they follow a plan
+        self.following: set[int] = set()  # robots whose task state shows they follow a plan
         self.tasks: dict[int, TaskState] = {}  # each robot's latest task state
-        self.bound: dict[int, int] = {}        # robot -> its dock in the latest plan that included it
-        self.last_home: dict[int, int] = {}    # robot -> the dock it was last home on
-        self.suspects: dict[int, float] = {}   # robot -> until when it is left out
+        self.bound: dict[int, int] = {}  # robot -> its dock in the latest plan that included it
+        self.last_home: dict[int, int] = {}  # robot -> the dock it was last home on
+        self.suspects: dict[int, float] = {}  # robot -> until when it is left out
         self.suspect_for = 4 * timeout
         self.plan: Assignment | None = None
         self.plan_view: View | None = None
         self.generation = 0
-        self._bumped_for: View | None = None   # the plan this robot found infeasible last
+        self._bumped_for: View | None = None  # the plan this robot found infeasible last
         self.bumps = 0
         self.model = model
         self.spec = spec
-        self._taken: object | None = None      # the round whose agreement was handed out last
-        self.rounds: list[dict] = []           # what each agreed round took, for the report
-        self.lost_at: dict[str, float] = {}    # robot -> when (monotonic) its liveliness token vanished
+        self._taken: object | None = None  # the round whose agreement was handed out last
+        self.rounds: list[dict] = []  # what each agreed round took, for the report
+        self.lost_at: dict[str, float] = {}  # robot -> when (monotonic) its liveliness token vanished
 
     # ------------------------------------------------------------ what the bus tells
     def on_alive(self, item: Liveness) -> None:
@@ -147,17 +161,26 @@ class Allocation:
         of it (to `goal`, if not reached yet, then the dock) against all its usable energy, margin
         spent too. Once per plan."""
         if not self.energy_aware:
-            return   # random and greedy would ignore the battery again: the paper's baseline stays blind
-        if (self.plan is None or self.robot not in self.plan or self._bumped_for is self.plan_view
-                or self.plan[self.robot][0] is None or self.bumps >= MAX_BUMPS):
-            return   # (a robot without a goal already has the cheapest dock: a new round cannot help it)
+            return  # random and greedy would ignore the battery again: the paper's baseline stays blind
+        if (
+            self.plan is None
+            or self.robot not in self.plan
+            or self._bumped_for is self.plan_view
+            or self.plan[self.robot][0] is None
+            or self.bumps >= MAX_BUMPS
+        ):
+            return  # (a robot without a goal already has the cheapest dock: a new round cannot help it)
         _, dock = self.plan[self.robot]
         points = [] if goal is None else [tuple(self.goals[goal])]
         points.append((self.spec.homes[dock].x, self.spec.homes[dock].y))
         need = self.model.journey(x, y, yaw, points) * wh_per_unit(self.model)
         if need > usable_wh(soc):
-            log.warning("robot %d: %.3f Wh left cannot cover the %.3f Wh of its journey: asking for a new plan",
-                        self.robot, usable_wh(soc), need)
+            log.warning(
+                "robot %d: %.3f Wh left cannot cover the %.3f Wh of its journey: asking for a new plan",
+                self.robot,
+                usable_wh(soc),
+                need,
+            )
             self._bumped_for = self.plan_view
             self.generation += 1
             self.bumps += 1
@@ -169,8 +192,9 @@ class Allocation:
         candidates = range(self.n_goals) if frontier is None else frontier
         done = self.reached | self.dropped
         taken = {self.kept_dock(r) for r in range(len(self.spec.starts)) if r not in members}
-        return View(tuple(sorted(members)), tuple(g for g in candidates if g not in done), self.generation,
-                    tuple(sorted(taken)))
+        return View(
+            tuple(sorted(members)), tuple(g for g in candidates if g not in done), self.generation, tuple(sorted(taken))
+        )
 
     def kept_dock(self, robot: int) -> int:
         """The dock that `robot`, left out of a round, keeps from it, so that no member is sent where it
@@ -199,7 +223,7 @@ class Allocation:
         if view == self.plan_view:
             return False
         if any(k in view.taken for r, (_, k) in self.plan.items() if r in view.members):
-            return True   # a robot left out keeps a member's dock (its task state was heard late)
+            return True  # a robot left out keeps a member's dock (its task state was heard late)
         held = {g for r, (g, _) in self.plan.items() if r in view.members and g in view.open_goals}
         free = any(r not in self.plan or self.plan[r][0] not in view.open_goals for r in view.members)
         return free and bool(set(view.open_goals) - held)
@@ -210,7 +234,7 @@ class Allocation:
         now = time.monotonic()
         frontier = self.frontier() if self.frontier is not None else None
         if self.frontier is not None and frontier is None:
-            return None, None   # exploring, and the map is not in yet: there is nothing to share out
+            return None, None  # exploring, and the map is not in yet: there is nothing to share out
         view = self.view(now, frontier)
         rnd = self.consensus.round
         if start and self.robot in view.members and (rnd is None or rnd.view != view):
@@ -227,10 +251,17 @@ class Allocation:
             self._taken = rnd
             self.plan, self.plan_view, fresh = rnd.agreed, rnd.view, rnd.agreed
             self.bound.update({r: k for r, (_, k) in rnd.agreed.items()})
-            self.rounds.append({"members": list(rnd.view.members), "open_goals": len(rnd.view.open_goals),
-                                "attempts": rnd.attempt + 1, "agreed_ms": round((rnd.agreed_at - rnd.started) * 1e3, 2),
-                                "started_at": rnd.started, "agreed_at": rnd.agreed_at,
-                                "assignment": {str(r): list(a) for r, a in rnd.agreed.items()}})
+            self.rounds.append(
+                {
+                    "members": list(rnd.view.members),
+                    "open_goals": len(rnd.view.open_goals),
+                    "attempts": rnd.attempt + 1,
+                    "agreed_ms": round((rnd.agreed_at - rnd.started) * 1e3, 2),
+                    "started_at": rnd.started,
+                    "agreed_at": rnd.agreed_at,
+                    "assignment": {str(r): list(a) for r, a in rnd.agreed.items()},
+                }
+            )
         return msg, fresh
 
     @property

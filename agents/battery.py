@@ -50,11 +50,13 @@ _VOLTAGE, _CHARGE = "Voltage [V]", "Discharge capacity [A.h]"
 def cell_parameters() -> pybamm.ParameterValues:
     """The sized cell's parameters, with the current an input so that every step can set it."""
     values = pybamm.ParameterValues(PARAMETER_SET)
-    values.update({
-        "Electrode width [m]": values["Electrode width [m]"] * AREA_SCALE,
-        "Nominal cell capacity [A.h]": values["Nominal cell capacity [A.h]"] * AREA_SCALE,
-        _CURRENT: "[input]",
-    })
+    values.update(
+        {
+            "Electrode width [m]": values["Electrode width [m]"] * AREA_SCALE,
+            "Nominal cell capacity [A.h]": values["Nominal cell capacity [A.h]"] * AREA_SCALE,
+            _CURRENT: "[input]",
+        }
+    )
     return values
 
 
@@ -67,11 +69,11 @@ def nominal_current() -> float:
 class BatteryReading:
     """The pack's state after a step: what an agent publishes every tick."""
 
-    soc: float        # state of charge, 0..1, from the model's discharged charge
-    voltage: float    # terminal voltage of the pack, V
-    current: float    # pack current during the step, A (0 once depleted)
+    soc: float  # state of charge, 0..1, from the model's discharged charge
+    voltage: float  # terminal voltage of the pack, V
+    current: float  # pack current during the step, A (0 once depleted)
     energy_wh: float  # energy drawn from the pack since it was built, Wh (sum of I·V·dt over steps)
-    depleted: bool    # the terminal voltage has reached the cut-off
+    depleted: bool  # the terminal voltage has reached the cut-off
 
 
 class Battery:
@@ -105,14 +107,14 @@ class Battery:
         self.capacity_ah = float(values.evaluate(cell.param.n.Q_init) * (x_100 - x_0))
         u_n, u_p = esoh.get_initial_ocps(initial_soc, inputs=idle)
         self.cutoff_v = CELLS_SERIES * float(values["Lower voltage cut-off [V]"])
-        solver = pybamm.IDAKLUSolver(options={"num_threads": 1},
-                                     output_variables=[_VOLTAGE, _CHARGE])
+        solver = pybamm.IDAKLUSolver(options={"num_threads": 1}, output_variables=[_VOLTAGE, _CHARGE])
         domains = ("x_n", "x_s", "x_p", "r_n", "r_p")
         var_pts = None if mesh_points is None else dict.fromkeys(domains, mesh_points)
         self._sim = pybamm.Simulation(cell, parameter_values=values, solver=solver, var_pts=var_pts)
         self._sim.build(initial_soc=initial_soc, inputs=idle)
-        self.reading = BatteryReading(soc=initial_soc, voltage=CELLS_SERIES * float(u_p - u_n),
-                                      current=0.0, energy_wh=0.0, depleted=False)
+        self.reading = BatteryReading(
+            soc=initial_soc, voltage=CELLS_SERIES * float(u_p - u_n), current=0.0, energy_wh=0.0, depleted=False
+        )
         self.time_s = 0.0
         # The solver sets itself up on its first step (about 0.13 s): pay that here, with a step too
         # small to matter (1 ms at 0.1 A, counted like any other), and not in the first tick of a

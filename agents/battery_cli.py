@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from agents.battery import MODELS, Battery, nominal_current
-from world.robot import DT
+from base.platform import DT
 
 log = logging.getLogger(__name__)
 
@@ -53,18 +53,33 @@ def _soc(text: str) -> float:
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=sorted(MODELS), default="dfn", help="PyBaMM cell model")
-    parser.add_argument("--current", type=_current, default="nominal",
-                        help="'nominal' (the robot's nominal power over the pack's mean loaded voltage) or A")
+    parser.add_argument(
+        "--current",
+        type=_current,
+        default="nominal",
+        help="'nominal' (the robot's nominal power over the pack's mean loaded voltage) or A",
+    )
     parser.add_argument("--soc", type=_soc, default=1.0, help="initial state of charge, 0..1")
     parser.add_argument("--mesh-points", type=int, help="mesh points per domain (PyBaMM's default: 20)")
-    parser.add_argument("--max-time", type=float, default=7200.0,
-                        help="give up after this much simulated time (s) if cut-off is not reached")
+    parser.add_argument(
+        "--max-time",
+        type=float,
+        default=7200.0,
+        help="give up after this much simulated time (s) if cut-off is not reached",
+    )
     parser.add_argument("--json", metavar="PATH", help="write the result as JSON here")
     parser.add_argument("--plot", metavar="PATH.png", help="plot voltage and state of charge here")
 
 
-def discharge(model: str, current_a: float, soc: float = 1.0, dt: float = DT, max_time_s: float = 7200.0,
-              mesh_points: int | None = None, progress: bool = True) -> Discharge:
+def discharge(
+    model: str,
+    current_a: float,
+    soc: float = 1.0,
+    dt: float = DT,
+    max_time_s: float = 7200.0,
+    mesh_points: int | None = None,
+    progress: bool = True,
+) -> Discharge:
     """Draw `current_a` from a fresh pack in steps of `dt` until cut-off or `max_time_s`."""
     t0 = time.perf_counter()
     battery = Battery(model, initial_soc=soc, mesh_points=mesh_points)
@@ -72,8 +87,13 @@ def discharge(model: str, current_a: float, soc: float = 1.0, dt: float = DT, ma
     reading = battery.reading
     times, volts, socs, step_ms = [0.0], [reading.voltage], [reading.soc], []
     estimate = soc * battery.capacity_ah * 3600 / current_a
-    with tqdm(total=round(min(estimate, max_time_s)), unit="s", file=sys.stderr,
-              disable=not progress, desc=f"{model} discharge") as bar:
+    with tqdm(
+        total=round(min(estimate, max_time_s)),
+        unit="s",
+        file=sys.stderr,
+        disable=not progress,
+        desc=f"{model} discharge",
+    ) as bar:
         while not reading.depleted and battery.time_s < max_time_s:
             start = time.perf_counter()
             reading = battery.draw_current(current_a, dt)
@@ -106,6 +126,7 @@ def discharge(model: str, current_a: float, soc: float = 1.0, dt: float = DT, ma
 def plot(result: Discharge, path: str) -> None:
     """Terminal voltage and state of charge against time, the paper's battery figure."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -129,17 +150,20 @@ def plot(result: Discharge, path: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    result = discharge(args.model, args.current, args.soc, max_time_s=args.max_time,
-                       mesh_points=args.mesh_points)
+    result = discharge(args.model, args.current, args.soc, max_time_s=args.max_time, mesh_points=args.mesh_points)
     s = result.summary
     if s["time_to_cutoff_s"] is None:
         log.warning("no cut-off within %.0f s of simulated time", args.max_time)
     else:
-        print(f"{s['model']}: {s['current_a']:.3f} A from SoC {s['initial_soc']:.2f} reached cut-off "
-              f"({s['cutoff_v']:.2f} V) at {s['time_to_cutoff_s']:.1f} s: {s['capacity_ah']:.3f} Ah, "
-              f"{s['energy_wh']:.2f} Wh, SoC left {s['soc_at_cutoff']:.3f}")
-    print(f"step cost ({s['steps']} steps of {DT} s): p50 {s['step_ms_p50']:.2f} ms, "
-          f"p95 {s['step_ms_p95']:.2f} ms; setup {s['setup_s']:.2f} s")
+        print(
+            f"{s['model']}: {s['current_a']:.3f} A from SoC {s['initial_soc']:.2f} reached cut-off "
+            f"({s['cutoff_v']:.2f} V) at {s['time_to_cutoff_s']:.1f} s: {s['capacity_ah']:.3f} Ah, "
+            f"{s['energy_wh']:.2f} Wh, SoC left {s['soc_at_cutoff']:.3f}"
+        )
+    print(
+        f"step cost ({s['steps']} steps of {DT} s): p50 {s['step_ms_p50']:.2f} ms, "
+        f"p95 {s['step_ms_p95']:.2f} ms; setup {s['setup_s']:.2f} s"
+    )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(s, f, indent=2)

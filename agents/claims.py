@@ -20,7 +20,7 @@ class GoalClaims:
     def __init__(self, beacons: bool = True) -> None:
         self.beacons = beacons
         self.claimed: dict[int, set[int]] = defaultdict(set)
-        self.seen: dict[int, set[int]] = defaultdict(set)   # robot -> goals a beacon saw it at
+        self.seen: dict[int, set[int]] = defaultdict(set)  # robot -> goals a beacon saw it at
         self.confirmed: set[int] = set()
 
     def claim(self, robot: int, goals: Iterable[int]) -> set[int]:
@@ -41,5 +41,8 @@ class GoalClaims:
 
     def unconfirmed(self) -> dict[str, list[int]]:
         """Robot -> the goals it claimed that no beacon bore out (JSON-ready; empty when all hold)."""
-        return {str(r): sorted(gs - self.seen[r]) for r, gs in sorted(self.claimed.items())
-                if self.beacons and gs - self.seen[r]}
+        return {
+            str(r): sorted(gs - self.seen[r])
+            for r, gs in sorted(self.claimed.items())
+            if self.beacons and gs - self.seen[r]
+        }

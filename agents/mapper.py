@@ -17,8 +17,8 @@ from mapping.frontiers import interior, lattice, open_points
 from mapping.grid import FleetMap, GridSpec, LocalGrid
 from protocol.messages import LidarScan, LocalMap, MissionSpec, Odometry
 
-SCAN_EVERY = 2    # ticks between scans fused: the robot moves at most 10 cm in between
-MAP_EVERY = 10    # ticks between map messages: 1 Hz of sim time
+SCAN_EVERY = 2  # ticks between scans fused: the robot moves at most 10 cm in between
+MAP_EVERY = 10  # ticks between map messages: 1 Hz of sim time
 
 
 class Mapper:
@@ -41,8 +41,16 @@ class Mapper:
         if scan.tick % SCAN_EVERY:
             return
         others = [p for k, p in self.peers.items() if k != self.robot]
-        self.own.integrate(odom.x, odom.y, odom.yaw, np.asarray(scan.ranges), scan.angle_min, scan.angle_increment,
-                           scan.range_max, others)
+        self.own.integrate(
+            odom.x,
+            odom.y,
+            odom.yaw,
+            np.asarray(scan.ranges),
+            scan.angle_min,
+            scan.angle_increment,
+            scan.range_max,
+            others,
+        )
         self.scans += 1
 
     def messages(self, tick: int, stamp: float) -> list[LocalMap]:
@@ -52,10 +60,22 @@ class Mapper:
         g = self.grid
         out = []
         for row0, rows, cells in self.own.bands():
-            self.fleet.update(self.robot, row0, self.own.logodds[row0:row0 + rows])
-            out.append(LocalMap(stamp=stamp, robot=self.robot, tick=tick, resolution=g.resolution,
-                                origin_x=g.origin_x, origin_y=g.origin_y, width=g.width, height=g.height,
-                                row0=row0, rows=rows, cells=cells))
+            self.fleet.update(self.robot, row0, self.own.logodds[row0 : row0 + rows])
+            out.append(
+                LocalMap(
+                    stamp=stamp,
+                    robot=self.robot,
+                    tick=tick,
+                    resolution=g.resolution,
+                    origin_x=g.origin_x,
+                    origin_y=g.origin_y,
+                    width=g.width,
+                    height=g.height,
+                    row0=row0,
+                    rows=rows,
+                    cells=cells,
+                )
+            )
         return out
 
     def on_map(self, msg: LocalMap) -> None:

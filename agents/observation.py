@@ -11,10 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from world.robot import LIDAR_RANGE, OMEGA_MAX, V_MAX, wrap_angle
+from base.platform import LIDAR_RANGE, OMEGA_MAX, V_MAX, wrap_angle
 
 SECTORS = 30
-GOAL_SCALE = 10.0    # goal distances are divided by this (m): the default arena's side
+GOAL_SCALE = 10.0  # goal distances are divided by this (m): the default arena's side
 
 
 #: A reading this short is inside the robot's own body (its lidar sits at the centre of a 0.25 m
@@ -50,25 +50,32 @@ def sector_angles(sectors: int = SECTORS, fov: float = math.pi) -> np.ndarray:
 class Observation:
     """The policy input in SI units; `vector()` is the normalised 34-value array."""
 
-    sectors: np.ndarray          # (30,) metres
-    goal_distance: float         # metres
-    goal_angle: float            # radians, relative to the heading, positive to the left
-    v: float                     # m/s
-    omega: float                 # rad/s
-    ranges: np.ndarray | None = None   # the raw ranges it was reduced from (the safety shield's input)
+    sectors: np.ndarray  # (30,) metres
+    goal_distance: float  # metres
+    goal_angle: float  # radians, relative to the heading, positive to the left
+    v: float  # m/s
+    omega: float  # rad/s
+    ranges: np.ndarray | None = None  # the raw ranges it was reduced from (the safety shield's input)
 
     @classmethod
-    def from_raw(cls, ranges: np.ndarray, goal_distance: float, goal_angle: float,
-                 v: float, omega: float) -> Observation:
+    def from_raw(
+        cls, ranges: np.ndarray, goal_distance: float, goal_angle: float, v: float, omega: float
+    ) -> Observation:
         raw = np.asarray(ranges, dtype=np.float64)
         return cls(sector_minima(raw), float(goal_distance), float(goal_angle), float(v), float(omega), raw)
 
     def vector(self) -> np.ndarray:
-        return np.concatenate([
-            np.clip(self.sectors / LIDAR_RANGE, 0.0, 1.0),
-            [min(self.goal_distance / GOAL_SCALE, 1.0), self.goal_angle / math.pi,
-             self.v / V_MAX, self.omega / OMEGA_MAX],
-        ]).astype(np.float32)
+        return np.concatenate(
+            [
+                np.clip(self.sectors / LIDAR_RANGE, 0.0, 1.0),
+                [
+                    min(self.goal_distance / GOAL_SCALE, 1.0),
+                    self.goal_angle / math.pi,
+                    self.v / V_MAX,
+                    self.omega / OMEGA_MAX,
+                ],
+            ]
+        ).astype(np.float32)
 
 
 def goal_polar(x: float, y: float, yaw: float, gx: float, gy: float) -> tuple[float, float]:

@@ -42,8 +42,9 @@ def load_actor(weights_path: str | Path | None = None) -> torch.nn.Module:
     return actor.eval()
 
 
-def observation_policy(actor: torch.nn.Module, shield: bool = True, turn_first: bool = True
-                       ) -> Callable[[Observation], tuple[float, float]]:
+def observation_policy(
+    actor: torch.nn.Module, shield: bool = True, turn_first: bool = True
+) -> Callable[[Observation], tuple[float, float]]:
     """The actor as `command(obs) -> (v_cmd, omega_cmd)` on an SI `Observation`: the one path from an
     observation to a command. With `turn_first` a target well off the heading is turned to on the
     spot; with `shield` the command then passes the safety shield."""
@@ -74,8 +75,7 @@ def load_policy(weights_path: str | Path | None = None, shield: bool = True, tur
     """
     command = observation_policy(load_actor(weights_path), shield, turn_first)
 
-    def act(ranges: np.ndarray, goal_distance: float, goal_angle: float, v: float, omega: float
-            ) -> tuple[float, float]:
+    def act(ranges: np.ndarray, goal_distance: float, goal_angle: float, v: float, omega: float) -> tuple[float, float]:
         return command(Observation.from_raw(ranges, goal_distance, goal_angle, v, omega))
 
     return act

@@ -8,7 +8,7 @@ constants live here, each with the reason for its value.
 
 from __future__ import annotations
 
-from world.robot import OMEGA_MAX, V_MAX
+from base.platform import OMEGA_MAX, V_MAX
 
 #: W. Electronics that run whether or not the robot moves: a small PC (NUC or Jetson class) at
 #: about 15 W, a 2D lidar at about 8 W, the P3-DX microcontroller, motor drivers and encoders at

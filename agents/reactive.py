@@ -26,47 +26,56 @@ import math
 import numpy as np
 
 from agents.observation import Observation, sector_angles
-from world.robot import DT, OMEGA_MAX, ROBOT_RADIUS, V_MAX
+from base.platform import DT, OMEGA_MAX, ROBOT_RADIUS, V_MAX
 
 CANDIDATES = np.linspace(-math.pi / 2, math.pi / 2, 61)  # headings tried, rad, relative to the robot
-AHEAD = len(CANDIDATES) // 2                              # index of the current heading
-FRONT = math.radians(30)      # a heading further off than this is turned to in place
+AHEAD = len(CANDIDATES) // 2  # index of the current heading
+FRONT = math.radians(30)  # a heading further off than this is turned to in place
 
 
 class ReactivePolicy:
     """Deterministic reactive navigation; `act(obs) -> (v, omega)` in SI units."""
 
-    def __init__(self, margin: float = 0.08, lookahead: float = 1.0, short: float = 0.6,
-                 stop_distance: float = 0.45, gain: float = 1.5, keep_right: float = 0.5,
-                 stall_ticks: int = 40, leave_step: float = 1.5, follow_ticks: int = 300,
-                 follow_distance: float = 1.0) -> None:
+    def __init__(
+        self,
+        margin: float = 0.08,
+        lookahead: float = 1.0,
+        short: float = 0.6,
+        stop_distance: float = 0.45,
+        gain: float = 1.5,
+        keep_right: float = 0.5,
+        stall_ticks: int = 40,
+        leave_step: float = 1.5,
+        follow_ticks: int = 300,
+        follow_distance: float = 1.0,
+    ) -> None:
         # half the corridor a heading must leave free: the radius the robot sweeps turning in place,
         # plus a margin small enough that the 0.9 m gaps of the fleet arena (between obstacles,
         # between parked robots) stay passable
         self.half_width = ROBOT_RADIUS + margin
-        self.lookahead = lookahead                # how far ahead a heading should be clear (m)
-        self.short = short                        # ... and must be, where nothing clears lookahead
-        self.stop_distance = stop_distance        # slow to zero as the clear distance falls to this
-        self.gain = gain                          # heading error -> turn rate
-        self.keep_right = keep_right              # extra cost per radian of leftward detour
-        self.stall_ticks = stall_ticks            # ticks without progress before following a boundary
-        self.leave_step = leave_step              # progress the goal way must promise to leave it (m)
-        self.follow_ticks = follow_ticks          # ticks on one side before trying the other
-        self.follow_distance = follow_distance    # a return further than this is not the boundary (m)
+        self.lookahead = lookahead  # how far ahead a heading should be clear (m)
+        self.short = short  # ... and must be, where nothing clears lookahead
+        self.stop_distance = stop_distance  # slow to zero as the clear distance falls to this
+        self.gain = gain  # heading error -> turn rate
+        self.keep_right = keep_right  # extra cost per radian of leftward detour
+        self.stall_ticks = stall_ticks  # ticks without progress before following a boundary
+        self.leave_step = leave_step  # progress the goal way must promise to leave it (m)
+        self.follow_ticks = follow_ticks  # ticks on one side before trying the other
+        self.follow_distance = follow_distance  # a return further than this is not the boundary (m)
         self._angles = sector_angles()
         self._last_distance = math.inf
         self._reset()
 
     def _reset(self) -> None:
         """Forget everything about the current target (a new one has been set)."""
-        self._side = 0.0              # 0: goal mode; +1 / -1: following with the obstacle on the left / right
-        self._turning = 0.0           # committed turn-in-place direction (+1 left, -1 right), 0 if driving
-        self._best = math.inf         # closest to the target in goal mode so far
-        self._stall = 0               # ticks since `_best` last improved
-        self._closest = math.inf      # closest to the target while following this boundary
-        self._follow_time = 0         # ticks on the current side
+        self._side = 0.0  # 0: goal mode; +1 / -1: following with the obstacle on the left / right
+        self._turning = 0.0  # committed turn-in-place direction (+1 left, -1 right), 0 if driving
+        self._best = math.inf  # closest to the target in goal mode so far
+        self._stall = 0  # ticks since `_best` last improved
+        self._closest = math.inf  # closest to the target while following this boundary
+        self._follow_time = 0  # ticks on the current side
         self._follow_limit = self.follow_ticks
-        self._turned = 0.0            # net rotation while following (rad): a full turn means it went round
+        self._turned = 0.0  # net rotation while following (rad): a full turn means it went round
 
     def _follow_boundary(self, side: float, closest: float, limit: int) -> None:
         """Enter boundary mode, keeping the obstacle on `side`, for at most `limit` ticks."""
@@ -104,7 +113,7 @@ class ReactivePolicy:
     def act(self, obs: Observation) -> tuple[float, float]:
         """The command (v m/s, omega rad/s) for one tick."""
         d, goal = obs.goal_distance, obs.goal_angle
-        if abs(d - self._last_distance) > 0.3:          # no robot moves this far in a tick: a new target
+        if abs(d - self._last_distance) > 0.3:  # no robot moves this far in a tick: a new target
             self._reset()
         self._last_distance = d
         clear = self.clear_distance(obs.sectors)
@@ -118,7 +127,7 @@ class ReactivePolicy:
         cost = np.abs(detour) + self.keep_right * np.maximum(detour, 0.0)
         to_goal = float(CANDIDATES[np.where(ok, cost, np.inf).argmin()]) if ok.any() else aim
         if abs(goal) > math.pi / 2:
-            to_goal = goal                                  # behind: turn round in place first
+            to_goal = goal  # behind: turn round in place first
 
         if d < self._best - 0.05:
             self._best, self._stall = d, 0

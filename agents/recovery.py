@@ -23,18 +23,26 @@ Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, fl
 class Recovering:
     """`act(ranges, goal_distance, goal_angle, v, omega)` as `primary`, with `fallback` after a stall."""
 
-    def __init__(self, primary: Policy, fallback: Policy, stall_ticks: int = 100, handover_ticks: int = 100,
-                 progress: float = 0.2, new_target: float = 0.5) -> None:
+    def __init__(
+        self,
+        primary: Policy,
+        fallback: Policy,
+        stall_ticks: int = 100,
+        handover_ticks: int = 100,
+        progress: float = 0.2,
+        new_target: float = 0.5,
+    ) -> None:
         self.primary, self.fallback = primary, fallback
         self.stall_ticks, self.handover_ticks = stall_ticks, handover_ticks
         self.progress, self.new_target = progress, new_target
-        self._best = math.inf     # least distance to the target so far
-        self._stalled = 0         # ticks since the best improved by `progress`
-        self._left = 0            # ticks the fallback still drives
-        self.handovers = 0        # times the fallback took over
+        self._best = math.inf  # least distance to the target so far
+        self._stalled = 0  # ticks since the best improved by `progress`
+        self._left = 0  # ticks the fallback still drives
+        self.handovers = 0  # times the fallback took over
 
-    def __call__(self, ranges: Sequence[float], goal_distance: float, goal_angle: float, v: float,
-                 omega: float) -> tuple[float, float]:
+    def __call__(
+        self, ranges: Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float
+    ) -> tuple[float, float]:
         command = self.primary(ranges, goal_distance, goal_angle, v, omega)
         if goal_distance > self._best + self.new_target or goal_distance < self._best - self.progress:
             self._best, self._stalled = goal_distance, 0

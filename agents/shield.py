@@ -32,9 +32,9 @@ from functools import cache
 import numpy as np
 
 from agents.observation import BLIND_RANGE, Observation
-from world.robot import DT, LIDAR_RANGE, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX, LidarGeometry
+from base.platform import DT, LIDAR_RANGE, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX, LidarGeometry
 
-OMEGAS = tuple(np.linspace(-OMEGA_MAX, OMEGA_MAX, 9))   # turn rates tried when the policy's is not clear
+OMEGAS = tuple(np.linspace(-OMEGA_MAX, OMEGA_MAX, 9))  # turn rates tried when the policy's is not clear
 #: How much more losing speed weighs than changing the turn rate, in choosing a fallback: a robot
 #: that swerves round an obstacle keeps going, a robot that stops in front of it asks again.
 SPEED_WEIGHT = 3.0
@@ -44,7 +44,7 @@ TURN_SLACK = 0.04
 #: A turn in place, once begun, lasts this many ticks (1.6 rad at full rate) unless it gets blocked:
 #: a robot with a wall behind it that wants to turn round the blocked way then comes round the other.
 ESCAPE_TICKS = 16
-MEMORY_RANGE = 1.0    # m: returns further from the robot than this are forgotten
+MEMORY_RANGE = 1.0  # m: returns further from the robot than this are forgotten
 #: A robot that can turn neither way within half its margin may turn in place down to this clearance
 #: (m) rather than stand for good, and a turn in place once begun goes on down to it: two robots met
 #: in a passage 1.2 m wide (exploring, 3 robots, seed 0) each had the other's corner a centimetre
@@ -82,17 +82,22 @@ def clearance_to_turn(px: np.ndarray, py: np.ndarray) -> np.ndarray:
 class SafetyShield:
     """`filter(obs, v, omega) -> (v, omega)`: the policy's command, or the nearest clear fallback."""
 
-    def __init__(self, margin: float = 0.06, horizon: float = 0.3, substeps: int = 6,
-                 speeds: tuple[float, ...] = (1.0, 0.5, 0.25, 0.0)) -> None:
+    def __init__(
+        self,
+        margin: float = 0.06,
+        horizon: float = 0.3,
+        substeps: int = 6,
+        speeds: tuple[float, ...] = (1.0, 0.5, 0.25, 0.0),
+    ) -> None:
         # margin and horizon: 6 cm kept free over 0.3 s, chosen on the validation arenas (clutter,
         # alone and four robots); two robots closing head-on at full speed cover 0.1 m a tick
-        self.margin = margin        # m of free space the footprint keeps from every return
-        self.horizon = horizon      # s the command is assumed to be held for
+        self.margin = margin  # m of free space the footprint keeps from every return
+        self.horizon = horizon  # s the command is assumed to be held for
         self.times = np.linspace(horizon / substeps, horizon, substeps)
-        self.speeds = speeds        # fractions of the commanded speed tried, in order
-        self._memory = np.empty((2, 0))   # x, y of remembered returns, in this tick's frame
-        self._escape: tuple[float, int] | None = None   # the turn in place under way, and its ticks left
-        self.vetoes = 0             # commands changed so far
+        self.speeds = speeds  # fractions of the commanded speed tried, in order
+        self._memory = np.empty((2, 0))  # x, y of remembered returns, in this tick's frame
+        self._escape: tuple[float, int] | None = None  # the turn in place under way, and its ticks left
+        self.vetoes = 0  # commands changed so far
 
     @staticmethod
     def returns(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
@@ -176,15 +181,17 @@ class SafetyShield:
         return best
 
 
-def shielded(act: Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
-             ) -> Callable[[Sequence[float], float, float, float, float], tuple[float, float]]:
+def shielded(
+    act: Callable[[Sequence[float], float, float, float, float], tuple[float, float]],
+) -> Callable[[Sequence[float], float, float, float, float], tuple[float, float]]:
     """`act(ranges, goal_distance, goal_angle, v, omega)` behind a shield of its own, whatever inside
     it drives: in the agents a policy and its recovery both (`agents.recovery`), since the reactive
     controller alone turned corners into obstacles it had passed and no longer saw."""
     guard = SafetyShield()
 
-    def guarded(ranges: Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float
-                ) -> tuple[float, float]:
+    def guarded(
+        ranges: Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float
+    ) -> tuple[float, float]:
         obs = Observation.from_raw(ranges, goal_distance, goal_angle, v, omega)
         return guard.filter(obs, *act(ranges, goal_distance, goal_angle, v, omega))
 

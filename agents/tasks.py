@@ -18,14 +18,14 @@ from protocol.messages import MissionSpec
 class TaskFollower:
     """Which point the robot is heading for, and what it has done so far."""
 
-    goals: list[tuple[int, float, float]]        # (goal id, x, y), in visiting order
+    goals: list[tuple[int, float, float]]  # (goal id, x, y), in visiting order
     home: tuple[float, float]
     radius: float = 0.3
     reached: list[int] = field(default_factory=list)
     phase: str = "to_goal"
     give_up_s: float | None = None
     dropped: list[int] = field(default_factory=list)
-    _closest: tuple[float, float] = (math.inf, 0.0)   # (closest distance to the goal so far, since when)
+    _closest: tuple[float, float] = (math.inf, 0.0)  # (closest distance to the goal so far, since when)
 
     @classmethod
     def for_robot(cls, spec: MissionSpec, robot: int, allocated: bool = False) -> TaskFollower:
@@ -35,8 +35,12 @@ class TaskFollower:
         if allocated:
             return cls([], (home.x, home.y), spec.goal_radius, phase="waiting")
         ids = [g for g, r in enumerate(spec.assignment) if r == robot] if spec.assignment else []
-        return cls([(g, spec.goals[g].x, spec.goals[g].y) for g in ids], (home.x, home.y), spec.goal_radius,
-                   phase="to_goal" if ids else "to_home")
+        return cls(
+            [(g, spec.goals[g].x, spec.goals[g].y) for g in ids],
+            (home.x, home.y),
+            spec.goal_radius,
+            phase="to_goal" if ids else "to_home",
+        )
 
     def assign(self, goals: list[tuple[int, float, float]], home: tuple[float, float] | None = None) -> None:
         """Replace the goals still to visit and maybe the dock (a new allocation); reached goals stay

@@ -30,27 +30,27 @@ import math
 from dataclasses import dataclass, field
 
 from agents.observation import Observation
-from world.robot import OMEGA_MAX
+from base.platform import OMEGA_MAX
 
 
 @dataclass
 class TurnFirst:
     """`command(obs, policy_command) -> command`, one per robot (it keeps state)."""
 
-    start: float = 1.0        # rad: a target further off the heading is turned to first (57°)
-    stop: float = 0.3         # rad: ...until it lies within this; the gap keeps it from chattering
-    near: float = 0.75        # m: this close to the target, turn to it whenever it is off by `start`
-    rest: int = 30            # ticks the policy drives undisturbed after each turn, mid-leg
-    mid_leg: int = 1          # turns mid-leg (beyond `near`) at most, per leg
-    new_target: float = 0.5   # m: a target further than the last one by this much is a new leg
-    max_turn: int = 40        # ticks: a turn not done by then is given up (the largest takes 29)
+    start: float = 1.0  # rad: a target further off the heading is turned to first (57°)
+    stop: float = 0.3  # rad: ...until it lies within this; the gap keeps it from chattering
+    near: float = 0.75  # m: this close to the target, turn to it whenever it is off by `start`
+    rest: int = 30  # ticks the policy drives undisturbed after each turn, mid-leg
+    mid_leg: int = 1  # turns mid-leg (beyond `near`) at most, per leg
+    new_target: float = 0.5  # m: a target further than the last one by this much is a new leg
+    max_turn: int = 40  # ticks: a turn not done by then is given up (the largest takes 29)
     turning: bool = field(default=False, init=False)
-    leg_start: bool = field(default=True, init=False)    # no metre of this leg driven yet
-    since_turn: int = field(default=0, init=False)       # ticks since the last turn ended
-    mid_leg_left: int = field(default=0, init=False)     # mid-leg turns this leg may still make
-    turn_ticks: int = field(default=0, init=False)       # ticks the turn under way has lasted
-    hold: int = field(default=0, init=False)             # ticks the policy still drives after a turn given up
-    _last: float = field(default=math.inf, init=False)   # the target's distance a tick ago
+    leg_start: bool = field(default=True, init=False)  # no metre of this leg driven yet
+    since_turn: int = field(default=0, init=False)  # ticks since the last turn ended
+    mid_leg_left: int = field(default=0, init=False)  # mid-leg turns this leg may still make
+    turn_ticks: int = field(default=0, init=False)  # ticks the turn under way has lasted
+    hold: int = field(default=0, init=False)  # ticks the policy still drives after a turn given up
+    _last: float = field(default=math.inf, init=False)  # the target's distance a tick ago
 
     def __post_init__(self) -> None:
         self.mid_leg_left = self.mid_leg
@@ -63,7 +63,7 @@ class TurnFirst:
             self.turn_ticks += 1
             if abs(obs.goal_angle) < self.stop:
                 self.turning = False
-            elif self.turn_ticks > self.max_turn:   # vetoed all along: let the policy find a way
+            elif self.turn_ticks > self.max_turn:  # vetoed all along: let the policy find a way
                 self.turning, self.hold = False, self.rest
         elif self.hold > 0:
             self.hold -= 1

@@ -97,6 +97,7 @@ class AuctionAllocator:
     def allocate(self, instance: Instance, model: EnergyModel) -> Plan:
         costs = Costs.of(instance, model)
         table = options(costs)
-        claims = run_auction([values(table[i], costs.budget[i], costs.n_goals) for i in range(costs.n_robots)],
-                             costs.n_goals)
+        claims = run_auction(
+            [values(table[i], costs.budget[i], costs.n_goals) for i in range(costs.n_robots)], costs.n_goals
+        )
         return Plan(tuple(c.goal for c in claims), tuple(c.dock for c in claims))

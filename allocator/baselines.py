@@ -103,10 +103,10 @@ def brute_force(costs: Costs) -> Plan:
     """Every conflict-free plan tried: the one with fewest stranded robots, then least energy."""
     n, m, d = costs.n_robots, costs.n_goals, costs.n_docks
     table = options(costs)
-    goals = _goal_assignments(n, m)                                              # (P, n)
+    goals = _goal_assignments(n, m)  # (P, n)
     docks = np.array(list(itertools.permutations(range(d), n)), dtype=np.int64)  # (Q, n)
     robot = np.arange(n)
-    cell = table[robot, goals[:, None, :], docks[None, :, :]]                    # (P, Q, n)
+    cell = table[robot, goals[:, None, :], docks[None, :, :]]  # (P, Q, n)
     stranded = (cell > costs.budget).sum(axis=2)
     energy = np.where(stranded == stranded.min(), cell.sum(axis=2), np.inf)
     p, q = np.unravel_index(int(np.argmin(energy)), energy.shape)
@@ -130,15 +130,24 @@ def solve_milp(costs: Costs, table: np.ndarray | None = None, allowed: np.ndarra
     real_goal = j < m
     rows = [i, n + np.where(real_goal, j, 0), n + m + k]
     keep = [np.ones_like(var, bool), real_goal, np.ones_like(var, bool)]
-    a = coo_matrix((np.ones(int(sum(kp.sum() for kp in keep))),
-                    (np.concatenate([r[kp] for r, kp in zip(rows, keep)]),
-                     np.concatenate([var[kp] for kp in keep]))), shape=(n + m + d, table.size)).tocsr()
+    a = coo_matrix(
+        (
+            np.ones(int(sum(kp.sum() for kp in keep))),
+            (np.concatenate([r[kp] for r, kp in zip(rows, keep)]), np.concatenate([var[kp] for kp in keep])),
+        ),
+        shape=(n + m + d, table.size),
+    ).tocsr()
     goal_lb = 1.0 if m <= n else 0.0
     lb = np.r_[np.ones(n), np.full(m, goal_lb), np.zeros(d)]
     ub = np.r_[np.ones(n), np.ones(m), np.ones(d)]
     upper = np.ones(table.size) if allowed is None else allowed.ravel().astype(float)
-    res = milp(table.ravel(), constraints=LinearConstraint(a, lb, ub), integrality=np.ones(table.size),
-               bounds=Bounds(np.zeros(table.size), upper), options={"mip_rel_gap": 1e-9})
+    res = milp(
+        table.ravel(),
+        constraints=LinearConstraint(a, lb, ub),
+        integrality=np.ones(table.size),
+        bounds=Bounds(np.zeros(table.size), upper),
+        options={"mip_rel_gap": 1e-9},
+    )
     if res.x is None:
         return None
     chosen = np.flatnonzero(res.x > 0.5)

@@ -65,7 +65,7 @@ class View:
     generation: int = 0
     taken: tuple[int, ...] = ()
 
-    @cached_property   # asked for on every message received
+    @cached_property  # asked for on every message received
     def digest(self) -> str:
         """Names the round; it also seeds the random allocator, so a view that takes no dock keeps
         the digest it had before docks could be taken (the random plans measured stay as they were)."""
@@ -77,8 +77,8 @@ class View:
 class Mission:
     """The fixed part of every round: where the goals and docks are, and how energy is priced."""
 
-    goals: np.ndarray    # (M, 2) every goal of the mission, by goal id
-    docks: np.ndarray    # (D, 2) every dock, by dock id
+    goals: np.ndarray  # (M, 2) every goal of the mission, by goal id
+    docks: np.ndarray  # (D, 2) every dock, by dock id
     model: EnergyModel
     arena: float = 10.0
 
@@ -95,10 +95,10 @@ class Problem:
 
     view: View
     robots: tuple[int, ...]
-    parked: dict[int, int]          # robot -> dock id
+    parked: dict[int, int]  # robot -> dock id
     goal_ids: tuple[int, ...]
     dock_ids: tuple[int, ...]
-    instance: Instance | None       # None when no robot can take a goal
+    instance: Instance | None  # None when no robot can take a goal
 
     @classmethod
     def build(cls, view: View, states: dict[int, Payload], mission: Mission) -> Problem:
@@ -108,7 +108,7 @@ class Problem:
         in_play = [k for k in range(len(mission.docks)) if k not in view.taken]
         everyone = Instance(poses, goals, mission.docks[in_play], mission.arena)
         costs = Costs.of(everyone, mission.model)
-        can_go = (costs.journey.reshape(len(members), -1).min(axis=1, initial=np.inf) <= costs.budget)
+        can_go = costs.journey.reshape(len(members), -1).min(axis=1, initial=np.inf) <= costs.budget
         parked_rows = np.flatnonzero(~can_go)
         parked: dict[int, int] = {}
         if len(parked_rows):
@@ -134,8 +134,9 @@ class Problem:
 
 
 def encode_assignment(view: View, assignment: Assignment) -> Payload:
-    return f32([x for r in view.members for x in (-1 if assignment[r][0] is None else assignment[r][0],
-                                                   assignment[r][1])])
+    return f32(
+        [x for r in view.members for x in (-1 if assignment[r][0] is None else assignment[r][0], assignment[r][1])]
+    )
 
 
 def decode_assignment(view: View, payload: Payload) -> Assignment:
@@ -147,8 +148,9 @@ class Method(Protocol):
     """How a method contributes to stage `stage` >= 1, from every member's parts of the earlier stages
     (`parts[r][s]`): a payload to exchange, or, once it can decide, the assignment."""
 
-    def step(self, stage: int, me: int, problem: Problem, parts: dict[int, list[Payload]],
-             mission: Mission, seed: int) -> Payload | Assignment: ...
+    def step(
+        self, stage: int, me: int, problem: Problem, parts: dict[int, list[Payload]], mission: Mission, seed: int
+    ) -> Payload | Assignment: ...
 
 
 class Central:
@@ -157,8 +159,9 @@ class Central:
     def __init__(self, name: str) -> None:
         self.name = name
 
-    def step(self, stage: int, me: int, problem: Problem, parts: dict[int, list[Payload]],
-             mission: Mission, seed: int) -> Payload | Assignment:
+    def step(
+        self, stage: int, me: int, problem: Problem, parts: dict[int, list[Payload]], mission: Mission, seed: int
+    ) -> Payload | Assignment:
         if problem.instance is None:
             return problem.assignment(None)
         return problem.assignment(make_allocator(self.name, seed).allocate(problem.instance, mission.model))
@@ -175,6 +178,7 @@ class GNNMethod:
         import torch  # only where the GNN is asked for
 
         from allocator.gnn import WEIGHTS, AllocatorGNN
+
         if net is None:
             net = AllocatorGNN(pyg=False)
             net.load_state_dict(torch.load(WEIGHTS, map_location="cpu", weights_only=True))
@@ -183,20 +187,23 @@ class GNNMethod:
 
     def _graph(self, problem: Problem, mission: Mission):
         from allocator.gnn import LocalGraph, encode, with_virtual_goals
+
         if self._cache is None or self._cache[0] is not problem:
             full = with_virtual_goals(problem.instance)
             costs = Costs.of(full, mission.model)
             self._cache = (problem, LocalGraph(self.net, encode(full, mission.model, costs)), costs)
         return self._cache[1], self._cache[2]
 
-    def step(self, stage: int, me: int, problem: Problem, parts: dict[int, list[Payload]],
-             mission: Mission, seed: int) -> Payload | Assignment:
+    def step(
+        self, stage: int, me: int, problem: Problem, parts: dict[int, list[Payload]], mission: Mission, seed: int
+    ) -> Payload | Assignment:
         if problem.instance is None:
             return problem.assignment(None)
         graph, costs = self._graph(problem, mission)
-        if stage == 1:   # a parked robot has no node, but keeps the stages in step
+        if stage == 1:  # a parked robot has no node, but keeps the stages in step
             return f32(graph.robot_layer1(problem.robots.index(me))) if me in problem.robots else ()
         from allocator.gnn import decide
+
         s_rg, s_gd = graph.scores(np.array([parts[r][1] for r in problem.robots]))
         return problem.assignment(decide(costs, problem.instance.n_goals, s_rg, s_gd))
 
@@ -204,8 +211,9 @@ class GNNMethod:
 class AuctionMethod:
     """The consensus auction: each stage one bidding round, claims exchanged, until none changes."""
 
-    def step(self, stage: int, me: int, problem: Problem, parts: dict[int, list[Payload]],
-             mission: Mission, seed: int) -> Payload | Assignment:
+    def step(
+        self, stage: int, me: int, problem: Problem, parts: dict[int, list[Payload]], mission: Mission, seed: int
+    ) -> Payload | Assignment:
         if problem.instance is None:
             return problem.assignment(None)
         costs = Costs.of(problem.instance, mission.model)
@@ -253,7 +261,7 @@ class Round:
     started: float
     parts: dict[int, list[Payload]] = field(default_factory=dict)
     problem: Problem | None = None
-    final_stage: int | None = None      # the stage whose parts are the members' assignments
+    final_stage: int | None = None  # the stage whose parts are the members' assignments
     stage_started: float = 0.0
     agreed: Assignment | None = None
     agreed_at: float | None = None
@@ -267,22 +275,30 @@ class Round:
         return all(len(self.parts.get(r, ())) > stage for r in self.view.members)
 
     def message(self) -> AllocMessage:
-        return AllocMessage(robot=self.me, view=self.view.digest, attempt=self.attempt,
-                            generation=self.view.generation, members=self.view.members, open_goals=self.view.open_goals,
-                            parts=tuple(AllocPart(values=p) for p in self.parts[self.me]), agreed=self.agreed is not None)
+        return AllocMessage(
+            robot=self.me,
+            view=self.view.digest,
+            attempt=self.attempt,
+            generation=self.view.generation,
+            members=self.view.members,
+            open_goals=self.view.open_goals,
+            parts=tuple(AllocPart(values=p) for p in self.parts[self.me]),
+            agreed=self.agreed is not None,
+        )
 
 
 class Consensus:
     """One agent's side of the allocation rounds."""
 
-    def __init__(self, me: int, method: Method, mission: Mission, timeout: float = 1.0, resend: float = 0.2,
-                 seed: int = 0) -> None:
+    def __init__(
+        self, me: int, method: Method, mission: Mission, timeout: float = 1.0, resend: float = 0.2, seed: int = 0
+    ) -> None:
         self.me, self.method, self.mission = me, method, mission
         self.timeout, self.resend, self.seed = timeout, resend, seed
         self.round: Round | None = None
         self._sent_at = -1.0
-        self._sent_parts = 0     # how many parts the last message sent held
-        self._lagging = False    # a peer of this round is behind: send again soon
+        self._sent_parts = 0  # how many parts the last message sent held
+        self._lagging = False  # a peer of this round is behind: send again soon
         self._early: dict[tuple[str, int], dict[int, AllocMessage]] = {}  # messages of a round not begun here yet
 
     def rehearse(self, states: dict[int, Sequence[float]]) -> None:
@@ -299,12 +315,12 @@ class Consensus:
                 outs = []
                 for r in members:
                     out = self.method.step(stage, r, problem, parts, self.mission, self.seed)
-                    if isinstance(out, dict):   # one member's decision is enough: every code path has run
+                    if isinstance(out, dict):  # one member's decision is enough: every code path has run
                         return
                     outs.append(out)
                 for r, out in zip(members, outs):
                     parts[r].append(out)
-        except RuntimeError as err:   # a rehearsal that does not settle is no reason to stop the agent
+        except RuntimeError as err:  # a rehearsal that does not settle is no reason to stop the agent
             log.warning("robot %d: the allocation rehearsal failed (%s)", self.me, err)
 
     # ------------------------------------------------------------ inputs
@@ -334,7 +350,7 @@ class Consensus:
                 self._advance(now)
                 self._lagging |= behind
                 return
-            if msg.attempt > rnd.attempt:   # the peer retried first: follow it
+            if msg.attempt > rnd.attempt:  # the peer retried first: follow it
                 self._early.setdefault((msg.view, msg.attempt), {})[msg.robot] = msg
                 self.start(rnd.view, rnd.parts[self.me][0], now, msg.attempt)
                 return
@@ -390,7 +406,7 @@ class Consensus:
             seed = int(rnd.view.digest[:8], 16) ^ rnd.attempt ^ self.seed
             try:
                 out = self.method.step(rnd.stage + 1, self.me, rnd.problem, rnd.parts, self.mission, seed)
-            except RuntimeError as err:   # e.g. an auction that did not settle: try again
+            except RuntimeError as err:  # e.g. an auction that did not settle: try again
                 log.warning("robot %d: allocation failed (%s); retrying", self.me, err)
                 self._retry(rnd, now)
                 return
@@ -404,8 +420,12 @@ class Consensus:
         plans = [tuple(rnd.parts[r][rnd.final_stage]) for r in rnd.view.members]
         if len(set(plans)) == 1 or rnd.attempt + 1 >= MAX_ATTEMPTS:
             if len(set(plans)) > 1:
-                log.warning("robot %d: members still disagree after %d attempts: taking robot %d's plan",
-                            self.me, rnd.attempt + 1, rnd.view.members[0])
+                log.warning(
+                    "robot %d: members still disagree after %d attempts: taking robot %d's plan",
+                    self.me,
+                    rnd.attempt + 1,
+                    rnd.view.members[0],
+                )
             rnd.agreed = decode_assignment(rnd.view, plans[0])
             rnd.agreed_at = now
             return

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from world.robot import wrap_angle
+from base.platform import wrap_angle
 
 PAPER_STRAIGHT = 10.0
 PAPER_TURN = 1.25 * PAPER_STRAIGHT

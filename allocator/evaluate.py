@@ -25,8 +25,16 @@ from allocator.methods import METHODS, make_allocator
 from allocator.problem import DOCK_MODES, Costs, random_instance
 
 
-def evaluate(robots: int, goals: int, instances: int, seed: int, model_name: str, docks: str,
-             weights: Path | None, progress: bool) -> dict[str, dict[str, float]]:
+def evaluate(
+    robots: int,
+    goals: int,
+    instances: int,
+    seed: int,
+    model_name: str,
+    docks: str,
+    weights: Path | None,
+    progress: bool,
+) -> dict[str, dict[str, float]]:
     """One entry per method: mean_energy, stranded, mean_decision_ms, reduction_vs_random, gap_vs_optimal."""
     model = energy_model(model_name)
     allocators = {name: make_allocator(name, seed, weights) for name in METHODS}
@@ -45,18 +53,30 @@ def evaluate(robots: int, goals: int, instances: int, seed: int, model_name: str
             energy[name].append(costs.energy(plan))
             stranded[name] += bool(costs.stranded(plan).any())
     e_random, e_opt = np.mean(energy["random"]), np.mean(energy["optimal"])
-    return {name: {"mean_energy": float(np.mean(energy[name])), "unit": model.unit, "stranded": stranded[name],
-                   "mean_decision_ms": 1e3 * float(np.mean(seconds[name])),
-                   "reduction_vs_random": float((e_random - np.mean(energy[name])) / e_random),
-                   "gap_vs_optimal": float((np.mean(energy[name]) - e_opt) / e_opt)} for name in METHODS}
+    return {
+        name: {
+            "mean_energy": float(np.mean(energy[name])),
+            "unit": model.unit,
+            "stranded": stranded[name],
+            "mean_decision_ms": 1e3 * float(np.mean(seconds[name])),
+            "reduction_vs_random": float((e_random - np.mean(energy[name])) / e_random),
+            "gap_vs_optimal": float((np.mean(energy[name]) - e_opt) / e_opt),
+        }
+        for name in METHODS
+    }
 
 
 def table(results: dict[str, dict[str, float]], instances: int) -> str:
-    rows = [f"| method | mean energy ({results['random']['unit']}) | stranded / {instances} | decision ms "
-            "| reduction vs random | gap to optimum |", "|---|---|---|---|---|---|"]
+    rows = [
+        f"| method | mean energy ({results['random']['unit']}) | stranded / {instances} | decision ms "
+        "| reduction vs random | gap to optimum |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, r in results.items():
-        rows.append(f"| {name} | {r['mean_energy']:.4f} | {r['stranded']} | {r['mean_decision_ms']:.2f} | "
-                    f"{100 * r['reduction_vs_random']:.1f} % | {100 * r['gap_vs_optimal']:.2f} % |")
+        rows.append(
+            f"| {name} | {r['mean_energy']:.4f} | {r['stranded']} | {r['mean_decision_ms']:.2f} | "
+            f"{100 * r['reduction_vs_random']:.1f} % | {100 * r['gap_vs_optimal']:.2f} % |"
+        )
     share = results["gnn"]["reduction_vs_random"] / results["optimal"]["reduction_vs_random"]
     rows.append(f"\nGNN reduction vs random is {100 * share:.1f} % of the optimum's.")
     return "\n".join(rows)
@@ -77,10 +97,13 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     goals = args.robots if args.goals is None else args.goals
-    results = evaluate(args.robots, goals, args.instances, args.seed, args.energy_model, args.docks, args.weights,
-                       not args.quiet)
-    print(f"`dream eval allocator {shlex.join(sys.argv[3:])}`: {args.robots} robots, {goals} goals, "
-          f"{args.instances} instances, docks {args.docks}, {args.energy_model} energy model\n")
+    results = evaluate(
+        args.robots, goals, args.instances, args.seed, args.energy_model, args.docks, args.weights, not args.quiet
+    )
+    print(
+        f"`dream eval allocator {shlex.join(sys.argv[3:])}`: {args.robots} robots, {goals} goals, "
+        f"{args.instances} instances, docks {args.docks}, {args.energy_model} energy model\n"
+    )
     print(table(results, args.instances))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

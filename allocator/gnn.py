@@ -44,13 +44,13 @@ from allocator.energy import EnergyModel, Leg
 from allocator.problem import Costs, Instance, Plan
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "gnn.pt"
-NODE_FEATURES = 9   # x, y, cos yaw, sin yaw, budget, soc, is_robot, is_goal, is_dock
-RG_FEATURES = 4     # first leg, best journey, slack after it, stranded by every journey
-GD_FEATURES = 3     # second leg, slack after the journey, stranded
+NODE_FEATURES = 9  # x, y, cos yaw, sin yaw, budget, soc, is_robot, is_goal, is_dock
+RG_FEATURES = 4  # first leg, best journey, slack after it, stranded by every journey
+GD_FEATURES = 3  # second leg, slack after the journey, stranded
 HIDDEN = (128, 64)
-BUDGET_CLIP = 4.0   # budgets above 4 reference journeys all read as "plenty"
+BUDGET_CLIP = 4.0  # budgets above 4 reference journeys all read as "plenty"
 SLACK_CLIP = 2.0
-NO_GOAL = 1e6       # score penalty of a virtual goal: real goals are taken first
+NO_GOAL = 1e6  # score penalty of a virtual goal: real goals are taken first
 
 
 def energy_scale(model: EnergyModel, arena: float) -> float:
@@ -63,24 +63,24 @@ class Graph:
     """A batch of B same-size instances: node features of all B graphs stacked, their edges, and the
     pair features the heads read. N robots, M goals (virtual ones included), D docks per instance."""
 
-    x: Tensor             # (B * (N + M + D), NODE_FEATURES)
-    edge_index: Tensor    # (2, E)
-    edge_weight: Tensor   # (E,)
-    rg: Tensor            # (B, N, M, RG_FEATURES)
-    gd: Tensor            # (B, N, M, D, GD_FEATURES)
-    sizes: tuple[int, int, int, int]   # B, N, M, D
+    x: Tensor  # (B * (N + M + D), NODE_FEATURES)
+    edge_index: Tensor  # (2, E)
+    edge_weight: Tensor  # (E,)
+    rg: Tensor  # (B, N, M, RG_FEATURES)
+    gd: Tensor  # (B, N, M, D, GD_FEATURES)
+    sizes: tuple[int, int, int, int]  # B, N, M, D
 
 
 @dataclass(frozen=True)
 class Encoded:
     """One instance's arrays for a `Graph`, with its (normalised) journey energies and budgets."""
 
-    x: np.ndarray         # (N + M + D, NODE_FEATURES)
-    weights: np.ndarray   # edge weights in `template_edges` order (one direction)
+    x: np.ndarray  # (N + M + D, NODE_FEATURES)
+    weights: np.ndarray  # edge weights in `template_edges` order (one direction)
     rg: np.ndarray
     gd: np.ndarray
-    journey: np.ndarray   # (N, M, D) / scale
-    budget: np.ndarray    # (N,) / scale
+    journey: np.ndarray  # (N, M, D) / scale
+    budget: np.ndarray  # (N,) / scale
 
 
 def encode(instance: Instance, model: EnergyModel, costs: Costs) -> Encoded:
@@ -96,17 +96,25 @@ def encode(instance: Instance, model: EnergyModel, costs: Costs) -> Encoded:
     x[:n, 2], x[:n, 3] = np.cos(instance.robots[:, 2]), np.sin(instance.robots[:, 2])
     x[:n, 4] = np.clip(budget, -1.0, BUDGET_CLIP) / BUDGET_CLIP
     x[:n, 5] = instance.robots[:, 3]
-    x[n:n + m, :2] = instance.goals / half
-    x[n + m:, :2] = instance.docks / half
-    x[:n, 6], x[n:n + m, 7], x[n + m:, 8] = 1.0, 1.0, 1.0
+    x[n : n + m, :2] = instance.goals / half
+    x[n + m :, :2] = instance.docks / half
+    x[:n, 6], x[n : n + m, 7], x[n + m :, 8] = 1.0, 1.0, 1.0
     gd_straight = model.per_m * np.hypot(*(instance.goals[:, None, :] - instance.docks[None, :, :]).transpose(2, 0, 1))
     gd_straight = gd_straight / model.distance_scale / scale
     weights = np.exp(-np.concatenate([first.ravel(), gd_straight.ravel(), direct.ravel()]))
     best = journey.min(axis=2)
-    rg = np.stack([first, best, np.clip(budget[:, None] - best, -SLACK_CLIP, SLACK_CLIP),
-                   (best > budget[:, None]).astype(float)], axis=-1)
-    gd = np.stack([journey - first[..., None], np.clip(budget[:, None, None] - journey, -SLACK_CLIP, SLACK_CLIP),
-                   (journey > budget[:, None, None]).astype(float)], axis=-1)
+    rg = np.stack(
+        [first, best, np.clip(budget[:, None] - best, -SLACK_CLIP, SLACK_CLIP), (best > budget[:, None]).astype(float)],
+        axis=-1,
+    )
+    gd = np.stack(
+        [
+            journey - first[..., None],
+            np.clip(budget[:, None, None] - journey, -SLACK_CLIP, SLACK_CLIP),
+            (journey > budget[:, None, None]).astype(float),
+        ],
+        axis=-1,
+    )
     return Encoded(x, weights, rg, gd, journey, budget)
 
 
@@ -128,10 +136,14 @@ def batch(items: list[Encoded]) -> Graph:
     edges = (both[None] + per * np.arange(b)[:, None, None]).transpose(1, 0, 2).reshape(2, -1)
     w = np.concatenate([np.r_[e.weights, e.weights] for e in items])
     f32 = torch.float32
-    return Graph(torch.as_tensor(np.concatenate([e.x for e in items]), dtype=f32),
-                 torch.as_tensor(edges, dtype=torch.long), torch.as_tensor(w, dtype=f32),
-                 torch.as_tensor(np.stack([e.rg for e in items]), dtype=f32),
-                 torch.as_tensor(np.stack([e.gd for e in items]), dtype=f32), (b, n, m, d))
+    return Graph(
+        torch.as_tensor(np.concatenate([e.x for e in items]), dtype=f32),
+        torch.as_tensor(edges, dtype=torch.long),
+        torch.as_tensor(w, dtype=f32),
+        torch.as_tensor(np.stack([e.rg for e in items]), dtype=f32),
+        torch.as_tensor(np.stack([e.gd for e in items]), dtype=f32),
+        (b, n, m, d),
+    )
 
 
 def _head(inputs: int) -> nn.Sequential:
@@ -159,6 +171,7 @@ class AllocatorGNN(nn.Module):
         super().__init__()
         if pyg:
             from torch_geometric.nn import GCNConv
+
             layer: type[nn.Module] = GCNConv
         else:
             layer = NodeLayer
@@ -180,8 +193,9 @@ class AllocatorGNN(nn.Module):
             h = torch.relu(conv(h, graph.edge_index, graph.edge_weight))
         return self.dropout(h)
 
-    def node_layer(self, layer: int, x_self: Tensor, x_neighbours: Tensor, w_neighbours: Tensor,
-                   deg_neighbours: Tensor) -> Tensor:
+    def node_layer(
+        self, layer: int, x_self: Tensor, x_neighbours: Tensor, w_neighbours: Tensor, deg_neighbours: Tensor
+    ) -> Tensor:
         """One node's features after graph layer `layer` (0 or 1), from its own and its neighbours'
         features before it: what an agent computes for its node in each exchange round. `w_neighbours`
         are the weights of the edges to the neighbours and `deg_neighbours` their `degree`s."""
@@ -196,16 +210,19 @@ class AllocatorGNN(nn.Module):
         each goal: higher is better."""
         b, n, m, d = graph.sizes
         h = h.view(b, n + m + d, -1)
-        return self.pair_scores(h[:, :n], h[:, n:n + m], h[:, n + m:], graph.rg, graph.gd)
+        return self.pair_scores(h[:, :n], h[:, n : n + m], h[:, n + m :], graph.rg, graph.gd)
 
-    def pair_scores(self, robots: Tensor, goals: Tensor, docks: Tensor, rg: Tensor,
-                    gd: Tensor) -> tuple[Tensor, Tensor]:
+    def pair_scores(
+        self, robots: Tensor, goals: Tensor, docks: Tensor, rg: Tensor, gd: Tensor
+    ) -> tuple[Tensor, Tensor]:
         """The heads on embeddings of robots (B, N, 64), goals (B, M, 64) and docks (B, D, 64) with
         their pair features: a robot scores its own row with N = 1."""
         n, m, d = robots.shape[1], goals.shape[1], docks.shape[1]
         pair_rg = torch.cat([robots[:, :, None].expand(-1, -1, m, -1), goals[:, None].expand(-1, n, -1, -1), rg], -1)
-        pair_gd = torch.cat([goals[:, None, :, None].expand(-1, n, -1, d, -1),
-                             docks[:, None, None].expand(-1, n, m, -1, -1), gd], dim=-1)
+        pair_gd = torch.cat(
+            [goals[:, None, :, None].expand(-1, n, -1, d, -1), docks[:, None, None].expand(-1, n, m, -1, -1), gd],
+            dim=-1,
+        )
         return self.rg_head(pair_rg).squeeze(-1), self.gd_head(pair_gd).squeeze(-1)
 
     def forward(self, graph: Graph) -> tuple[Tensor, Tensor]:
@@ -249,7 +266,7 @@ class LocalGraph:
         h2 = self._layer(1, h1, slice(None))[None]
         rg = torch.as_tensor(self.enc.rg[None], dtype=torch.float32)
         gd = torch.as_tensor(self.enc.gd[None], dtype=torch.float32)
-        s_rg, s_gd = self.net.pair_scores(h2[:, :n], h2[:, n:n + m], h2[:, n + m:], rg, gd)
+        s_rg, s_gd = self.net.pair_scores(h2[:, :n], h2[:, n : n + m], h2[:, n + m :], rg, gd)
         return s_rg[0].numpy(), s_gd[0].numpy()
 
 
@@ -298,8 +315,9 @@ def decode(s_rg: np.ndarray, s_gd: np.ndarray, n_goals: int, rounds: int = 20) -
     return goal, dock
 
 
-def repair(table: np.ndarray, budget: np.ndarray, goal: np.ndarray, dock: np.ndarray,
-           n_goals: int) -> tuple[np.ndarray, np.ndarray]:
+def repair(
+    table: np.ndarray, budget: np.ndarray, goal: np.ndarray, dock: np.ndarray, n_goals: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Move goals and docks (swap with another robot, or take a free one) while a move reduces the
     number of stranded robots; among such moves the one with least energy. `table` holds the journey
     energies (N, M, D), virtual goals included."""

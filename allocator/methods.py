@@ -22,5 +22,6 @@ def make_allocator(name: str, seed: int = 0, weights: Path | None = None) -> All
         return AuctionAllocator()
     if name == "gnn":
         from allocator.gnn import WEIGHTS, GNNAllocator  # torch is imported only when the GNN is asked for
+
         return GNNAllocator(weights or WEIGHTS)
     raise ValueError(f"unknown allocator {name!r}; choose from {METHODS}")

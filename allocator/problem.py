@@ -16,7 +16,7 @@ import numpy as np
 
 from allocator.budget import SAFETY_MARGIN_WH, budget_wh, wh_per_unit
 from allocator.energy import EnergyModel
-from world.scenario import WALL_MARGIN
+from base.platform import WALL_MARGIN
 
 ARENA = 10.0
 #: Random states of charge are drawn from this range: from just above what the smallest journeys
@@ -60,9 +60,14 @@ class Instance:
         return np.array([budget_wh(float(s), self.margin_wh) for s in self.robots[:, 3]])
 
 
-def random_instance(rng: np.random.Generator | int, robots: int, goals: int | None = None,
-                    docks: str = "apart", soc_range: tuple[float, float] = SOC_RANGE,
-                    arena: float = ARENA) -> Instance:
+def random_instance(
+    rng: np.random.Generator | int,
+    robots: int,
+    goals: int | None = None,
+    docks: str = "apart",
+    soc_range: tuple[float, float] = SOC_RANGE,
+    arena: float = ARENA,
+) -> Instance:
     """Uniform poses, goals and states of charge; docks `"start"` (at the robots' start positions,
     the fleet's default) or `"apart"` (one per robot, placed at random)."""
     if docks not in DOCK_MODES:
@@ -103,16 +108,18 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def _leg(model: EnergyModel, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, tx: np.ndarray,
-         ty: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _leg(
+    model: EnergyModel, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, tx: np.ndarray, ty: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Energy and final heading of turn-then-drive legs, broadcast like `allocator.energy.legs`."""
     d = np.hypot(tx - x, ty - y)
     heading = np.where(d > 1e-9, np.arctan2(ty - y, tx - x), yaw)
     return model.per_m * d / model.distance_scale + model.per_rad * np.abs(_wrap(heading - yaw)), heading
 
 
-def journey_costs(robots: np.ndarray, goals: np.ndarray, docks: np.ndarray,
-                  model: EnergyModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def journey_costs(
+    robots: np.ndarray, goals: np.ndarray, docks: np.ndarray, model: EnergyModel
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Energies (model units) of the first leg robot -> goal, (..., N, M), of whole journeys
     robot -> goal -> dock, (..., N, M, D), and of robot -> dock, (..., N, D).
 
@@ -120,10 +127,10 @@ def journey_costs(robots: np.ndarray, goals: np.ndarray, docks: np.ndarray,
     """
     x, y, yaw = robots[..., :, None, 0], robots[..., :, None, 1], robots[..., :, None, 2]
     gx, gy = goals[..., None, :, 0], goals[..., None, :, 1]
-    first, heading = _leg(model, x, y, yaw, gx, gy)                                          # (..., N, M)
+    first, heading = _leg(model, x, y, yaw, gx, gy)  # (..., N, M)
     dx, dy = docks[..., None, None, :, 0], docks[..., None, None, :, 1]
-    second, _ = _leg(model, gx[..., None], gy[..., None], heading[..., None], dx, dy)        # (..., N, M, D)
-    direct, _ = _leg(model, x, y, yaw, docks[..., None, :, 0], docks[..., None, :, 1])       # (..., N, D)
+    second, _ = _leg(model, gx[..., None], gy[..., None], heading[..., None], dx, dy)  # (..., N, M, D)
+    direct, _ = _leg(model, x, y, yaw, docks[..., None, :, 0], docks[..., None, :, 1])  # (..., N, D)
     return first, first[..., None] + second, direct
 
 
@@ -131,10 +138,10 @@ def journey_costs(robots: np.ndarray, goals: np.ndarray, docks: np.ndarray,
 class Costs:
     """Every journey's energy for one instance under one model, and each robot's budget, in model units."""
 
-    first: np.ndarray     # (N, M): robot -> goal
-    journey: np.ndarray   # (N, M, D): robot -> goal -> dock
-    direct: np.ndarray    # (N, D): robot -> dock, for a robot without a goal
-    budget: np.ndarray    # (N,)
+    first: np.ndarray  # (N, M): robot -> goal
+    journey: np.ndarray  # (N, M, D): robot -> goal -> dock
+    direct: np.ndarray  # (N, D): robot -> dock, for a robot without a goal
+    budget: np.ndarray  # (N,)
 
     @classmethod
     def of(cls, instance: Instance, model: EnergyModel) -> Costs:
@@ -155,8 +162,12 @@ class Costs:
 
     def robot_energy(self, plan: Plan) -> np.ndarray:
         """Energy of each robot's journey under `plan`."""
-        return np.array([self.direct[i, d] if g is None else self.journey[i, g, d]
-                         for i, (g, d) in enumerate(zip(plan.goals, plan.docks))])
+        return np.array(
+            [
+                self.direct[i, d] if g is None else self.journey[i, g, d]
+                for i, (g, d) in enumerate(zip(plan.goals, plan.docks))
+            ]
+        )
 
     def energy(self, plan: Plan) -> float:
         return float(self.robot_energy(plan).sum())

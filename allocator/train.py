@@ -57,8 +57,9 @@ def pick_model(rng: np.random.Generator, kinds: list[str], base: dict[str, Energ
     return random_model(rng, base["fitted"]) if kind == "random" else base[kind]
 
 
-def make_samples(rng: np.random.Generator, robots: int, goals: int, count: int, kinds: list[str],
-                 base: dict[str, EnergyModel]) -> list[Sample]:
+def make_samples(
+    rng: np.random.Generator, robots: int, goals: int, count: int, kinds: list[str], base: dict[str, EnergyModel]
+) -> list[Sample]:
     out = []
     optimal = OptimalAllocator()
     for _ in range(count):
@@ -99,9 +100,10 @@ def loss_terms(net: AllocatorGNN, samples: list[Sample]) -> dict[str, torch.Tens
     strand = (over > 0).float() * (1.0 + over.clamp(min=0))
     energy = torch.einsum("bij,bik,bijk->b", p, q, journey) / optimum
     stranding = torch.einsum("bij,bik,bijk->b", p, q, strand)
-    chosen_gd = s_gd[torch.arange(b)[:, None], torch.arange(n)[None], goal]          # (B, N, D)
+    chosen_gd = s_gd[torch.arange(b)[:, None], torch.arange(n)[None], goal]  # (B, N, D)
     ce = F.cross_entropy(s_rg.reshape(b * n, m), goal.reshape(-1)) + F.cross_entropy(
-        chosen_gd.reshape(b * n, d), dock.reshape(-1))
+        chosen_gd.reshape(b * n, d), dock.reshape(-1)
+    )
     return {"energy": energy.mean(), "stranding": stranding.mean(), "ce": ce}
 
 
@@ -125,13 +127,20 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", default="2,3,4,5", help="team sizes to train on")
     parser.add_argument("--extra-goals", default="0,1,2", help="goals beyond one per robot")
     parser.add_argument("--instances", type=int, default=300, help="training instances per (robots, goals) size")
-    parser.add_argument("--models", default="fitted,paper,random",
-                        help=f"energy models to draw instances from: {', '.join(MODELS)}, random")
+    parser.add_argument(
+        "--models",
+        default="fitted,paper,random",
+        help=f"energy models to draw instances from: {', '.join(MODELS)}, random",
+    )
     parser.add_argument("--strand-penalty", type=float, default=10.0, help="weight of the expected stranding")
     parser.add_argument("--supervised", type=float, default=0.0, help="weight of the cross-entropy to the optimum")
     parser.add_argument("--val-every", type=int, default=250, help="steps between validations")
-    parser.add_argument("--val-instances", type=int, default=40,
-                        help="validation instances per team size (3 and 5 robots) and model (fitted, paper)")
+    parser.add_argument(
+        "--val-instances",
+        type=int,
+        default=40,
+        help="validation instances per team size (3 and 5 robots) and model (fitted, paper)",
+    )
     parser.add_argument("--out", type=Path, default=WEIGHTS)
     parser.add_argument("--plot", type=Path, default=WEIGHTS.with_name("gnn_loss.png"))
     parser.add_argument("--quiet", action="store_true")
@@ -146,8 +155,10 @@ def main(args: argparse.Namespace) -> int:
     base = {name: energy_model(name) for name in MODELS}
     sizes = [(n, n + e) for n in map(int, args.robots.split(",")) for e in map(int, args.extra_goals.split(","))]
     t0 = time.perf_counter()
-    buckets = [make_samples(rng, n, m, args.instances, kinds, base)
-               for n, m in tqdm(sizes, desc="label", disable=args.quiet, file=sys.stderr)]
+    buckets = [
+        make_samples(rng, n, m, args.instances, kinds, base)
+        for n, m in tqdm(sizes, desc="label", disable=args.quiet, file=sys.stderr)
+    ]
     val_rng = np.random.default_rng(args.seed + 1)
     val_sets = []
     optimal = OptimalAllocator()
@@ -185,18 +196,27 @@ def main(args: argparse.Namespace) -> int:
                 torch.save(net.state_dict(), args.out)
             bar.set_postfix(loss=f"{np.mean(history['loss'][-50:]):.3f}", val_gap=f"{gap:.4f}")
     train_s = time.perf_counter() - t0 - label_s
-    meta = {"command": command, "seed": args.seed, "best_val_gap": best, "label_s": label_s, "train_s": train_s,
-            "args": {k: str(v) for k, v in vars(args).items()}}
+    meta = {
+        "command": command,
+        "seed": args.seed,
+        "best_val_gap": best,
+        "label_s": label_s,
+        "train_s": train_s,
+        "args": {k: str(v) for k, v in vars(args).items()},
+    }
     args.out.with_suffix(".json").write_text(json.dumps(meta, indent=2) + "\n")
     plot(history, val, args.plot)
-    print(f"weights: {args.out} (best validation gap to the optimum {best:.4f}); labels {label_s:.0f} s, "
-          f"training {train_s:.0f} s; loss curve: {args.plot}")
+    print(
+        f"weights: {args.out} (best validation gap to the optimum {best:.4f}); labels {label_s:.0f} s, "
+        f"training {train_s:.0f} s; loss curve: {args.plot}"
+    )
     return 0
 
 
 def plot(history: dict[str, list[float]], val: dict[str, list[float]], path: Path) -> None:
     """Training loss terms (smoothed) and the validation gap, one figure."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -206,7 +226,7 @@ def plot(history: dict[str, list[float]], val: dict[str, list[float]], path: Pat
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     for key in ("loss", "energy", "ce"):
         y = smooth(history[key])
-        a.plot(history["step"][len(history["step"]) - len(y):], y, label=key)
+        a.plot(history["step"][len(history["step"]) - len(y) :], y, label=key)
     a.set_yscale("log")
     a.set_xlabel("step")
     a.set_title("training loss (moving mean of 50)")

@@ -26,10 +26,29 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.report import DEFAULT, machine, write_section
+from base.runtime import machine
+from benchmarks.report import DEFAULT, write_section
 
-RECIPE = ["--batch-size", "64", "--utd", "1", "--tau", "0.01", "--shaping", "10", "--warmup", "reactive",
-          "--warmup-steps", "6000", "--learning-starts", "1000", "--promote", "0.8", "--expl-noise", "0.15"]
+RECIPE = [
+    "--batch-size",
+    "64",
+    "--utd",
+    "1",
+    "--tau",
+    "0.01",
+    "--shaping",
+    "10",
+    "--warmup",
+    "reactive",
+    "--warmup-steps",
+    "6000",
+    "--learning-starts",
+    "1000",
+    "--promote",
+    "0.8",
+    "--expl-noise",
+    "0.15",
+]
 VARIANTS = {
     "rtd3-categorized": ["--arch", "rtd3", "--buffer", "categorized"],
     "rtd3-uniform": ["--arch", "rtd3", "--buffer", "uniform"],
@@ -39,8 +58,23 @@ VARIANTS = {
 
 def train(variant: str, seed: int, steps: int, eval_every: int, root: Path) -> tuple[str, int, list[dict], float]:
     out = root / f"{variant}-seed{seed}"
-    cmd = [sys.executable, "-m", "dream.cli", "train", "policy", "--steps", str(steps), "--seed", str(seed),
-           "--out", str(out), "--eval-every", str(eval_every), *RECIPE, *VARIANTS[variant]]
+    cmd = [
+        sys.executable,
+        "-m",
+        "dream.cli",
+        "train",
+        "policy",
+        "--steps",
+        str(steps),
+        "--seed",
+        str(seed),
+        "--out",
+        str(out),
+        "--eval-every",
+        str(eval_every),
+        *RECIPE,
+        *VARIANTS[variant],
+    ]
     t0 = time.monotonic()
     with (root / f"{variant}-seed{seed}.log").open("w") as log:
         code = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT).returncode
@@ -56,6 +90,7 @@ def first_reaching(rows: list[dict], level: float) -> int | None:
 
 def plot(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -63,8 +98,13 @@ def plot(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:
     colours = dict(zip(VARIANTS, ("tab:blue", "tab:orange", "tab:grey")))
     for (variant, seed), rows in sorted(curves.items()):
         steps = [int(r["env_steps"]) for r in rows]
-        ax.plot(steps, [float(r["val_success_rate"]) for r in rows], color=colours[variant], alpha=0.8,
-                label=variant if seed == min(s for v, s in curves if v == variant) else None)
+        ax.plot(
+            steps,
+            [float(r["val_success_rate"]) for r in rows],
+            color=colours[variant],
+            alpha=0.8,
+            label=variant if seed == min(s for v, s in curves if v == variant) else None,
+        )
     for level in (0.8, 0.95):
         ax.axhline(level, color="k", lw=0.5, ls=":")
     ax.set_xlabel("environment steps")
@@ -83,7 +123,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated, of " + ", ".join(VARIANTS))
     parser.add_argument("--runs-dir", type=Path, default=Path("runs/ablation"))
     parser.add_argument("--plot", type=Path, default=Path("docs/ablation.png"))
-    parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'ablation' section gets the table")
+    parser.add_argument(
+        "--out", type=Path, default=DEFAULT, help="markdown file whose 'ablation' section gets the table"
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -99,8 +141,10 @@ def main(args: argparse.Namespace) -> int:
         for done in futures:
             variant, seed, rows, seconds = done.result()
             curves[variant, seed], wall[variant, seed] = rows, seconds
-            print(f"{variant} seed {seed}: final validation {rows[-1]['val_success_rate']} "
-                  f"in {seconds:.0f} s", file=sys.stderr)
+            print(
+                f"{variant} seed {seed}: final validation {rows[-1]['val_success_rate']} in {seconds:.0f} s",
+                file=sys.stderr,
+            )
     plot(curves, args.plot)
 
     def cell(variant: str, level: float) -> str:
@@ -108,21 +152,33 @@ def main(args: argparse.Namespace) -> int:
         text = ", ".join("-" if r is None else f"{r // 1000}k" for r in reached)
         return f"{text} ({sum(r is not None for r in reached)}/{len(seeds)})"
 
-    table = ["| variant | steps to 80 % (per seed) | steps to 95 % (per seed) | best validation success "
-             "(median [min-max]) | final | wall min per run |", "|---|---|---|---|---|---|"]
+    table = [
+        "| variant | steps to 80 % (per seed) | steps to 95 % (per seed) | best validation success "
+        "(median [min-max]) | final | wall min per run |",
+        "|---|---|---|---|---|---|",
+    ]
     for v in variants:
         best = [max(float(r["val_success_rate"]) for r in curves[v, s]) for s in seeds]
         final = [float(curves[v, s][-1]["val_success_rate"]) for s in seeds]
-        table.append(f"| {v} | {cell(v, 0.8)} | {cell(v, 0.95)} | {np.median(best):.2f} [{min(best):.2f}-{max(best):.2f}] "
-                     f"| {np.median(final):.2f} | {np.median([wall[v, s] for s in seeds]) / 60:.0f} |")
-    report = "\n".join([
-        "## RTD3 ablation: categorized vs uniform buffer vs plain TD3 800/600", "",
-        f"Command: `{command}`  ", f"Machine: {machine()}, {args.jobs} runs side by side, one torch thread each  ",
-        f"{args.steps} environment steps per run, seeds {args.seeds}; recipe `{' '.join(RECIPE)}` plus per variant: "
-        + "; ".join(f"{v}: `{' '.join(VARIANTS[v])}`" for v in variants) + ".", "",
-        *table, "",
-        f"Learning curves: `{args.plot}`. '-': not reached within the budget.",
-    ])
+        table.append(
+            f"| {v} | {cell(v, 0.8)} | {cell(v, 0.95)} | {np.median(best):.2f} [{min(best):.2f}-{max(best):.2f}] "
+            f"| {np.median(final):.2f} | {np.median([wall[v, s] for s in seeds]) / 60:.0f} |"
+        )
+    report = "\n".join(
+        [
+            "## RTD3 ablation: categorized vs uniform buffer vs plain TD3 800/600",
+            "",
+            f"Command: `{command}`  ",
+            f"Machine: {machine()}, {args.jobs} runs side by side, one torch thread each  ",
+            f"{args.steps} environment steps per run, seeds {args.seeds}; recipe `{' '.join(RECIPE)}` plus per variant: "
+            + "; ".join(f"{v}: `{' '.join(VARIANTS[v])}`" for v in variants)
+            + ".",
+            "",
+            *table,
+            "",
+            f"Learning curves: `{args.plot}`. '-': not reached within the budget.",
+        ]
+    )
     print(report)
     write_section("ablation", report, args.out)
     return 0

@@ -20,9 +20,10 @@ import numpy as np
 
 from agents.battery import Battery
 from agents.power import nominal_power
-from benchmarks.report import DEFAULT, machine, spread, write_section
+from base.platform import DT
+from base.runtime import machine
+from benchmarks.report import DEFAULT, spread, write_section
 from benchmarks.system import fleet
-from world.robot import DT
 
 
 def _loadavg() -> str:
@@ -53,8 +54,9 @@ def _cell(stats: dict[str, float], key: str) -> str:
     return f"{stats[key]:.2f} [{stats[key + '_min']:.2f}, {stats[key + '_max']:.2f}]"
 
 
-def run(out_md: str | None, steps: int = 400, repeats: int = 3, command: str | None = None,
-        fleet_runs: int = 3) -> dict:
+def run(
+    out_md: str | None, steps: int = 400, repeats: int = 3, command: str | None = None, fleet_runs: int = 3
+) -> dict:
     """Measure every case and the fleet's lockstep speed; print the markdown and write its section."""
     if command is None:
         command = " ".join(["dream", *sys.argv[1:]])
@@ -63,15 +65,17 @@ def run(out_md: str | None, steps: int = 400, repeats: int = 3, command: str | N
     for _ in range(repeats):
         for label, model, mesh_points in CASES:
             t = step_times_ms(model, steps, mesh_points)
-            per_case[label].append({f"{clock}_p{q}": float(np.percentile(t[clock], q))
-                                    for clock in ("wall", "cpu") for q in (50, 95)})
+            per_case[label].append(
+                {f"{clock}_p{q}": float(np.percentile(t[clock], q)) for clock in ("wall", "cpu") for q in (50, 95)}
+            )
     results = {}
     for label, runs in per_case.items():
         results[label] = {}
         for key in runs[0]:
             values = np.array([r[key] for r in runs])
-            results[label].update({key: float(np.median(values)), f"{key}_min": float(values.min()),
-                                   f"{key}_max": float(values.max())})
+            results[label].update(
+                {key: float(np.median(values)), f"{key}_min": float(values.min()), f"{key}_max": float(values.max())}
+            )
     lines = [
         f"`{command}`",
         "",
@@ -87,9 +91,14 @@ def run(out_md: str | None, steps: int = 400, repeats: int = 3, command: str | N
         lines.append(f"| {label} | {cells} |")
     speeds = fleet_speeds(runs=fleet_runs) if fleet_runs else {}
     if speeds:
-        lines += ["", "Lockstep speed of whole missions with each battery model (sim s per wall s, "
-                  f"median [min-max] over seeds 0-{fleet_runs - 1}):", "",
-                  "| model | 3 robots | 8 robots |", "|---|---|---|"]
+        lines += [
+            "",
+            "Lockstep speed of whole missions with each battery model (sim s per wall s, "
+            f"median [min-max] over seeds 0-{fleet_runs - 1}):",
+            "",
+            "| model | 3 robots | 8 robots |",
+            "|---|---|---|",
+        ]
         lines += [f"| {m} | {spread(v[3])} | {spread(v[8])} |" for m, v in speeds.items()]
     table = "## Battery models\n\n" + "\n".join(lines) + "\n"
     print(table)
@@ -104,15 +113,21 @@ def fleet_speeds(runs: int) -> dict[str, dict[int, list[float]]]:
     for model in ("dfn", "spme", "spm"):
         out[model] = {}
         for robots in (3, 8):
-            summaries = [fleet(tmp, "--robots", str(robots), "--seed", str(seed), "--battery-model", model)
-                         for seed in range(runs)]
+            summaries = [
+                fleet(tmp, "--robots", str(robots), "--seed", str(seed), "--battery-model", model)
+                for seed in range(runs)
+            ]
             out[model][robots] = [s["sim_time_s"] / s["world"]["wall_s"] for s in summaries]
     return out
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", metavar="PATH.md", default=None,
-                        help="markdown file whose 'battery' section gets the report (default docs/benchmarks.md)")
+    parser.add_argument(
+        "--out",
+        metavar="PATH.md",
+        default=None,
+        help="markdown file whose 'battery' section gets the report (default docs/benchmarks.md)",
+    )
     parser.add_argument("--fleet-runs", type=int, default=3, help="missions per model and fleet size (0: none)")
     parser.add_argument("--steps", type=int, default=400, help="steps per model and repeat (>= 300)")
     parser.add_argument("--repeats", type=int, default=3, help="fresh packs per model")

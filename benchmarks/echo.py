@@ -7,8 +7,8 @@ import threading
 
 import zenoh
 
+from base.runtime import stop_event
 from benchmarks.system import PING, PONG
-from dream.runtime import stop_event
 from protocol.session import ZenohOptions, open_session
 
 

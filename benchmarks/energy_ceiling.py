@@ -32,15 +32,16 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from allocator.energy import fitted_model
+from base.runtime import machine
 from benchmarks.energy_fit import Journey, score, stops
-from benchmarks.report import DEFAULT, machine, write_section
+from benchmarks.report import DEFAULT, write_section
 from mapping.grid import GridSpec
 from mapping.truth import truth
 from protocol.messages import MissionSpec
 from world.scenario import generate, obstacle_radius
 
 DATA = Path("benchmarks/results/energy-journeys-rtd3-turn-first.json")
-PLAN_CELL = 0.1          # m; the planning grid (the map's 0.05 m cells buy nothing here)
+PLAN_CELL = 0.1  # m; the planning grid (the map's 0.05 m cells buy nothing here)
 GROWS = (0.2, 0.3, 0.4)  # m the obstacles are grown by before planning round them
 FOLDS = 5
 
@@ -64,7 +65,7 @@ def fit_huber(a: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 def cross_validate(journeys: list[Journey], features: Callable[[Journey], list[float]], fitter: Fitter) -> dict:
     """Each fold's missions scored by a fit on the other folds' missions (folds by seed, round robin)."""
-    a = np.array([features(j) for j in journeys])   # once: a feature may plan paths
+    a = np.array([features(j) for j in journeys])  # once: a feature may plan paths
     w = np.array([j.drawn_wh for j in journeys])
     seed = np.array([j.seed for j in journeys])
     seeds = sorted(set(seed))
@@ -92,10 +93,10 @@ class RoundObstacles:
         h, w = self.grid.shape
         index = np.arange(h * w).reshape(h, w)
         rows, cols, costs = [], [], []
-        for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):   # each edge once: right, up and the two diagonals
+        for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):  # each edge once: right, up and the two diagonals
             j0, j1 = max(0, -dj), w - max(0, dj)
-            both = self.clear[:h - di, j0:j1] & self.clear[di:, j0 + dj:j1 + dj]
-            src = index[:h - di, j0:j1][both]
+            both = self.clear[: h - di, j0:j1] & self.clear[di:, j0 + dj : j1 + dj]
+            src = index[: h - di, j0:j1][both]
             rows.append(src)
             cols.append(src + di * w + dj)
             costs.append(np.full(src.size, math.hypot(di, dj) * PLAN_CELL))
@@ -155,16 +156,26 @@ def round_distance(j: Journey, robots: int, grow: float) -> float:
 def obstacles_passed(spec: MissionSpec, k: int, margin: float = 0.25) -> int:
     """How many obstacles robot k's straight legs pass closer than `margin` beyond their enclosing circle."""
     p = stops(spec, k)
-    return sum(1 for a, b in zip(p, p[1:]) for ob in spec.obstacles
-               if _point_segment((ob.x, ob.y), a, b) < obstacle_radius(ob) + margin)
+    return sum(
+        1
+        for a, b in zip(p, p[1:])
+        for ob in spec.obstacles
+        if _point_segment((ob.x, ob.y), a, b) < obstacle_radius(ob) + margin
+    )
 
 
 def crossings(spec: MissionSpec, k: int) -> int:
     """How many times robot k's straight legs cross a teammate's."""
     mine = stops(spec, k)
-    return sum(1 for m in range(len(spec.starts)) if m != k
-               for theirs in [stops(spec, m)]
-               for a, b in zip(mine, mine[1:]) for c, d in zip(theirs, theirs[1:]) if _cross(a, b, c, d))
+    return sum(
+        1
+        for m in range(len(spec.starts))
+        if m != k
+        for theirs in [stops(spec, m)]
+        for a, b in zip(mine, mine[1:])
+        for c, d in zip(theirs, theirs[1:])
+        if _cross(a, b, c, d)
+    )
 
 
 def _point_segment(p: Point, a: Point, b: Point) -> float:
@@ -176,13 +187,16 @@ def _point_segment(p: Point, a: Point, b: Point) -> float:
 def _cross(a: Point, b: Point, c: Point, d: Point) -> bool:
     def side(o: Point, p: Point, q: Point) -> float:
         return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
+
     return side(a, b, c) * side(a, b, d) < 0 and side(c, d, a) * side(c, d, b) < 0
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", type=Path, default=DATA, help="journeys written by `dream bench energy --data`")
     parser.add_argument("--robots", type=int, default=3, help="robots per mission when the journeys were flown")
-    parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'energy-ceiling' section gets the report")
+    parser.add_argument(
+        "--out", type=Path, default=DEFAULT, help="markdown file whose 'energy-ceiling' section gets the report"
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the scores as JSON here")
 
 
@@ -202,41 +216,87 @@ def main(args: argparse.Namespace) -> int:
 
     shipped = fitted_model()
     rows: list[tuple[str, str, dict]] = [
-        (f"the shipped model ({shipped.per_m:.4f} Wh/m, {shipped.per_rad:.4f} Wh/rad)", "all journeys",
-         score(np.array([shipped.leg(j.plan) for j in everyone]), np.array([j.drawn_wh for j in everyone]))),
-        ("straight legs: metres, radians (as `dream bench energy` fits)", "fit missions -> test missions", split(straight)),
+        (
+            f"the shipped model ({shipped.per_m:.4f} Wh/m, {shipped.per_rad:.4f} Wh/rad)",
+            "all journeys",
+            score(np.array([shipped.leg(j.plan) for j in everyone]), np.array([j.drawn_wh for j in everyone])),
+        ),
+        (
+            "straight legs: metres, radians (as `dream bench energy` fits)",
+            "fit missions -> test missions",
+            split(straight),
+        ),
         ("straight legs: metres, radians", f"{FOLDS}-fold CV by mission", cross_validate(everyone, straight, fit_l2)),
-        ("straight legs: metres, radians, Huber loss", f"{FOLDS}-fold CV by mission",
-         cross_validate(everyone, straight, fit_huber)),
+        (
+            "straight legs: metres, radians, Huber loss",
+            f"{FOLDS}-fold CV by mission",
+            cross_validate(everyone, straight, fit_huber),
+        ),
     ]
     for grow in GROWS:
-        rows.append((f"legs round obstacles grown by {grow} m: metres, radians", f"{FOLDS}-fold CV by mission",
-                     cross_validate(everyone, lambda j, g=grow: [round_distance(j, n, g), j.turn_rad], fit_l2)))
+        rows.append(
+            (
+                f"legs round obstacles grown by {grow} m: metres, radians",
+                f"{FOLDS}-fold CV by mission",
+                cross_validate(everyone, lambda j, g=grow: [round_distance(j, n, g), j.turn_rad], fit_l2),
+            )
+        )
     rows += [
-        ("straight legs + obstacles passed + crossings with teammates (outside the form)",
-         "fitted and scored on all (upper bound)",
-         in_sample(everyone, lambda j: [j.distance_m, j.turn_rad, obstacles_passed(mission(j.seed, n), j.robot),
-                                        crossings(mission(j.seed, n), j.robot)])),
-        ("odometry: metres, radians driven (not a plan)", f"{FOLDS}-fold CV by mission",
-         cross_validate(everyone, lambda j: [j.flown_distance_m, j.flown_turn_rad], fit_l2)),
-        ("journey time (not a plan)", f"{FOLDS}-fold CV by mission",
-         cross_validate(everyone, lambda j: [j.time_s], fit_l2)),
+        (
+            "straight legs + obstacles passed + crossings with teammates (outside the form)",
+            "fitted and scored on all (upper bound)",
+            in_sample(
+                everyone,
+                lambda j: [
+                    j.distance_m,
+                    j.turn_rad,
+                    obstacles_passed(mission(j.seed, n), j.robot),
+                    crossings(mission(j.seed, n), j.robot),
+                ],
+            ),
+        ),
+        (
+            "odometry: metres, radians driven (not a plan)",
+            f"{FOLDS}-fold CV by mission",
+            cross_validate(everyone, lambda j: [j.flown_distance_m, j.flown_turn_rad], fit_l2),
+        ),
+        (
+            "journey time (not a plan)",
+            f"{FOLDS}-fold CV by mission",
+            cross_validate(everyone, lambda j: [j.time_s], fit_l2),
+        ),
     ]
     per_metre = np.array([j.time_s / j.distance_m for j in everyone])
     p10, p50, p90 = np.percentile(per_metre, [10, 50, 90])
-    report = "\n".join([
-        "## Planning energy model: how far a plan made before driving can get", "",
-        f"Command: `{command}`  ", f"Machine: {machine()}  ",
-        f"Journeys: {len(everyone)} ({len(fit_set)} fitting, {len(test_set)} test) from `{args.data}`, "
-        "as `dream bench energy --data` recorded them. Target for the planning model: R^2 >= 0.9.", "",
-        "| planning features | scored by | R^2 | MAE Wh |", "|---|---|---|---|",
-        *(f"| {name} | {how} | {s['r2']:.3f} | {s['mae_wh']:.4f} |" for name, how, s in rows), "",
-        f"Time per planned metre: {p50:.2f} s median, {p10:.2f}-{p90:.2f} s (10th-90th percentile).",
-    ])
+    report = "\n".join(
+        [
+            "## Planning energy model: how far a plan made before driving can get",
+            "",
+            f"Command: `{command}`  ",
+            f"Machine: {machine()}  ",
+            f"Journeys: {len(everyone)} ({len(fit_set)} fitting, {len(test_set)} test) from `{args.data}`, "
+            "as `dream bench energy --data` recorded them. Target for the planning model: R^2 >= 0.9.",
+            "",
+            "| planning features | scored by | R^2 | MAE Wh |",
+            "|---|---|---|---|",
+            *(f"| {name} | {how} | {s['r2']:.3f} | {s['mae_wh']:.4f} |" for name, how, s in rows),
+            "",
+            f"Time per planned metre: {p50:.2f} s median, {p10:.2f}-{p90:.2f} s (10th-90th percentile).",
+        ]
+    )
     print(report)
     write_section("energy-ceiling", report, args.out)
     if args.json:
-        args.json.write_text(json.dumps({"command": command, "journeys": len(everyone),
-                                         "rows": [{"features": a, "scored_by": b, **s} for a, b, s in rows],
-                                         "time_per_planned_m": {"p10": p10, "p50": p50, "p90": p90}}, indent=1) + "\n")
+        args.json.write_text(
+            json.dumps(
+                {
+                    "command": command,
+                    "journeys": len(everyone),
+                    "rows": [{"features": a, "scored_by": b, **s} for a, b, s in rows],
+                    "time_per_planned_m": {"p10": p10, "p50": p50, "p90": p90},
+                },
+                indent=1,
+            )
+            + "\n"
+        )
     return 0

@@ -42,11 +42,11 @@ from tqdm import tqdm
 
 from agents.agent import DEFAULT_POLICY, POLICIES
 from allocator.energy import FITTED_PATH, PAPER_STRAIGHT, PAPER_TURN, EnergyModel, Leg, legs, paper_model
-from benchmarks.report import DEFAULT, machine, write_section
+from base.runtime import machine
+from benchmarks.report import DEFAULT, write_section
 from benchmarks.system import fleet
 from protocol.messages import MissionSpec
 from world.scenario import generate
-
 
 #: A journey whose odometry turned more than this beyond the plan detoured (rad).
 DETOUR_RAD = 0.5
@@ -56,14 +56,14 @@ DETOUR_RAD = 0.5
 class Journey:
     seed: int
     robot: int
-    distance_m: float    # planned
-    turn_rad: float      # planned
-    drawn_wh: float      # what the battery drew until the robot was home
+    distance_m: float  # planned
+    turn_rad: float  # planned
+    drawn_wh: float  # what the battery drew until the robot was home
     idle_s: float
     idle_wh: float
-    flown_distance_m: float = 0.0   # odometry, for looking into what the plan misses
+    flown_distance_m: float = 0.0  # odometry, for looking into what the plan misses
     flown_turn_rad: float = 0.0
-    time_s: float = 0.0             # sim time at which the robot got home
+    time_s: float = 0.0  # sim time at which the robot got home
 
     @property
     def plan(self) -> Leg:
@@ -95,9 +95,18 @@ def journey(spec: MissionSpec, k: int, r: dict) -> Journey:
     entry in the summary's per_robot)."""
     plan = legs(spec.starts[k].x, spec.starts[k].y, spec.starts[k].yaw, stops(spec, k)[1:])
     j, idle = r["journey"], r["idle"]
-    return Journey(spec.seed, k, sum(leg.distance_m for leg in plan),
-                   sum(leg.turn_rad for leg in plan), j["energy_wh"], idle["time_s"], idle["energy_wh"],
-                   j["distance_m"], j["turn_rad"], j["time_s"])
+    return Journey(
+        spec.seed,
+        k,
+        sum(leg.distance_m for leg in plan),
+        sum(leg.turn_rad for leg in plan),
+        j["energy_wh"],
+        idle["time_s"],
+        idle["energy_wh"],
+        j["distance_m"],
+        j["turn_rad"],
+        j["time_s"],
+    )
 
 
 def fit(journeys: list[Journey]) -> EnergyModel:
@@ -110,8 +119,9 @@ def fit(journeys: list[Journey]) -> EnergyModel:
 
 def flown_fit(fit_set: list[Journey], test_set: list[Journey]) -> dict[str, float]:
     """The same form (Wh per metre and per radian) on the distance and turning the robots really drove."""
-    (per_m, per_rad), _ = nnls(np.array([[j.flown_distance_m, j.flown_turn_rad] for j in fit_set]),
-                               np.array([j.drawn_wh for j in fit_set]))
+    (per_m, per_rad), _ = nnls(
+        np.array([[j.flown_distance_m, j.flown_turn_rad] for j in fit_set]), np.array([j.drawn_wh for j in fit_set])
+    )
     pred = np.array([per_m * j.flown_distance_m + per_rad * j.flown_turn_rad for j in test_set])
     return {"per_m": float(per_m), "per_rad": float(per_rad), **score(pred, np.array([j.drawn_wh for j in test_set]))}
 
@@ -119,8 +129,11 @@ def flown_fit(fit_set: list[Journey], test_set: list[Journey]) -> dict[str, floa
 def score(pred: np.ndarray, drawn: np.ndarray) -> dict[str, float]:
     ss_res = float(((drawn - pred) ** 2).sum())
     ss_tot = float(((drawn - drawn.mean()) ** 2).sum())
-    return {"r2": 1 - ss_res / ss_tot, "mae_wh": float(np.abs(drawn - pred).mean()),
-            "mean_drawn_wh": float(drawn.mean())}
+    return {
+        "r2": 1 - ss_res / ss_tot,
+        "mae_wh": float(np.abs(drawn - pred).mean()),
+        "mean_drawn_wh": float(drawn.mean()),
+    }
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
@@ -129,7 +142,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", type=int, default=3)
     parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy the robots fly")
     parser.add_argument("--save", type=Path, default=FITTED_PATH, help="where to write the fitted model")
-    parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'energy' section gets the report")
+    parser.add_argument(
+        "--out", type=Path, default=DEFAULT, help="markdown file whose 'energy' section gets the report"
+    )
     parser.add_argument("--data", type=Path, default=None, help="also write every journey as JSON here")
     parser.add_argument("--quiet", action="store_true")
 
@@ -157,55 +172,90 @@ def analyse(fit_set: list[Journey], test_set: list[Journey], args: argparse.Name
     }
     pred = np.array([fitted.leg(j.plan) for j in test_set])
     drove = np.array([j.flown_turn_rad - j.turn_rad <= DETOUR_RAD for j in test_set])
-    split = {name: {"journeys": int(m.sum()), **(score(pred[m], drawn[m]) if m.sum() > 1 else {}),
-                    "extra_m": float(np.mean([j.flown_distance_m - j.distance_m for j, k in zip(test_set, m) if k]))
-                    if m.any() else 0.0,
-                    "extra_rad": float(np.mean([j.flown_turn_rad - j.turn_rad for j, k in zip(test_set, m) if k]))
-                    if m.any() else 0.0}
-             for name, m in (("drove_plan", drove), ("detoured", ~drove))}
+    split = {
+        name: {
+            "journeys": int(m.sum()),
+            **(score(pred[m], drawn[m]) if m.sum() > 1 else {}),
+            "extra_m": float(np.mean([j.flown_distance_m - j.distance_m for j, k in zip(test_set, m) if k]))
+            if m.any()
+            else 0.0,
+            "extra_rad": float(np.mean([j.flown_turn_rad - j.turn_rad for j, k in zip(test_set, m) if k]))
+            if m.any()
+            else 0.0,
+        }
+        for name, m in (("drove_plan", drove), ("detoured", ~drove))
+    }
     flown = flown_fit(fit_set, test_set)
     # the straight-leg fit again, on the fitting journeys that drove their plan only
     clean = fit([j for j in fit_set if j.flown_turn_rad - j.turn_rad <= DETOUR_RAD])
     clean_pred = np.array([clean.leg(j.plan) for j in test_set])
-    clean_fit = {"per_m": clean.per_m, "per_rad": clean.per_rad, "all": score(clean_pred, drawn),
-                 "drove_plan": score(clean_pred[drove], drawn[drove]) if drove.sum() > 1 else {}}
-    model = {"name": "fitted", "per_m": fitted.per_m, "per_rad": fitted.per_rad, "per_s": fitted.per_s,
-             "unit": "Wh", "command": command, "fit_journeys": len(fit_set), "test_journeys": len(test_set),
-             "paper_wh_per_unit": scale, "date": time.strftime("%Y-%m-%d"), "test": results,
-             "diagnosis": {"detour_rad": DETOUR_RAD, "split": split, "flown_fit": flown,
-                           "fit_on_drove_plan": clean_fit}}
+    clean_fit = {
+        "per_m": clean.per_m,
+        "per_rad": clean.per_rad,
+        "all": score(clean_pred, drawn),
+        "drove_plan": score(clean_pred[drove], drawn[drove]) if drove.sum() > 1 else {},
+    }
+    model = {
+        "name": "fitted",
+        "per_m": fitted.per_m,
+        "per_rad": fitted.per_rad,
+        "per_s": fitted.per_s,
+        "unit": "Wh",
+        "command": command,
+        "fit_journeys": len(fit_set),
+        "test_journeys": len(test_set),
+        "paper_wh_per_unit": scale,
+        "date": time.strftime("%Y-%m-%d"),
+        "test": results,
+        "diagnosis": {"detour_rad": DETOUR_RAD, "split": split, "flown_fit": flown, "fit_on_drove_plan": clean_fit},
+    }
     args.save.write_text(json.dumps(model, indent=2) + "\n")
     if args.data:
-        args.data.write_text(json.dumps({"fit": [j.__dict__ for j in fit_set],
-                                         "test": [j.__dict__ for j in test_set]}, indent=1))
-    report = "\n".join([
-        "## Planning energy model vs what the batteries drew", "",
-        f"Command: `{command}`  ", f"Machine: {machine()}  ",
-        f"Fitted on {len(fit_set)} journeys ({args.fit_missions} missions of {args.robots} robots, seeds "
-        f"1000-{999 + args.fit_missions}); tested on {len(test_set)} journeys of {args.test_missions} other missions "
-        f"(seeds 2000-{1999 + args.test_missions}), flown by the {args.policy} policy with `--allocator fixed`: a journey is start -> "
-        "goal k -> home k, planned as straight legs; drawn is the DFN battery's Wh until the robot was home "
-        "(journeys with a collision, or that never got home, are left out).", "",
-        "| model | coefficients | R^2 (test) | MAE Wh (test) |", "|---|---|---|---|",
-        f"| fitted (default for planning) | {fitted.per_m:.4f} Wh/m, {fitted.per_rad:.4f} Wh/rad, "
-        f"{fitted.per_s * 3600:.1f} W waiting | {results['fitted']['r2']:.3f} | {results['fitted']['mae_wh']:.4f} |",
-        f"| paper (10 d/diag + 12.5 theta, x {scale:.4f} Wh/unit) | one radian costs "
-        f"{PAPER_TURN / PAPER_STRAIGHT * paper.distance_scale:.1f} m of driving | {results['paper']['r2']:.3f} | "
-        f"{results['paper']['mae_wh']:.4f} |", "",
-        f"Mean drawn per journey: {results['fitted']['mean_drawn_wh']:.4f} Wh. Target for the fitted model: R^2 >= 0.9.", "",
-        "What the plan misses (these use what the robots did, so they explain the score; they are not a planning model):", "",
-        "| test journeys | n | odometry beyond plan | fitted R^2 | fitted MAE Wh |", "|---|---|---|---|---|",
-        *(f"| {label} | {split[name]['journeys']} | {split[name]['extra_m']:+.2f} m, {split[name]['extra_rad']:+.2f} rad | "
-          f"{split[name].get('r2', float('nan')):.3f} | {split[name].get('mae_wh', float('nan')):.4f} |"
-          for name, label in (("drove_plan", f"drove the plan (turned <= {DETOUR_RAD} rad more)"),
-                              ("detoured", f"detoured (turned > {DETOUR_RAD} rad more)"))), "",
-        f"Fitted on the fitting journeys that drove their plan only, the straight-leg model ({clean.per_m:.4f} Wh/m, "
-        f"{clean.per_rad:.4f} Wh/rad) scores R^2 {clean_fit['drove_plan'].get('r2', float('nan')):.3f} on the test journeys "
-        f"that drove theirs, but {clean_fit['all']['r2']:.3f} on all of them (it does not pay for detours).  ",
-        f"The same form fitted to the odometry's distance and turning ({flown['per_m']:.4f} Wh/m, "
-        f"{flown['per_rad']:.4f} Wh/rad) scores R^2 {flown['r2']:.3f} on the test journeys: the form holds, "
-        "the straight-leg plan does not foresee the detours.",
-    ])
+        args.data.write_text(
+            json.dumps({"fit": [j.__dict__ for j in fit_set], "test": [j.__dict__ for j in test_set]}, indent=1)
+        )
+    report = "\n".join(
+        [
+            "## Planning energy model vs what the batteries drew",
+            "",
+            f"Command: `{command}`  ",
+            f"Machine: {machine()}  ",
+            f"Fitted on {len(fit_set)} journeys ({args.fit_missions} missions of {args.robots} robots, seeds "
+            f"1000-{999 + args.fit_missions}); tested on {len(test_set)} journeys of {args.test_missions} other missions "
+            f"(seeds 2000-{1999 + args.test_missions}), flown by the {args.policy} policy with `--allocator fixed`: a journey is start -> "
+            "goal k -> home k, planned as straight legs; drawn is the DFN battery's Wh until the robot was home "
+            "(journeys with a collision, or that never got home, are left out).",
+            "",
+            "| model | coefficients | R^2 (test) | MAE Wh (test) |",
+            "|---|---|---|---|",
+            f"| fitted (default for planning) | {fitted.per_m:.4f} Wh/m, {fitted.per_rad:.4f} Wh/rad, "
+            f"{fitted.per_s * 3600:.1f} W waiting | {results['fitted']['r2']:.3f} | {results['fitted']['mae_wh']:.4f} |",
+            f"| paper (10 d/diag + 12.5 theta, x {scale:.4f} Wh/unit) | one radian costs "
+            f"{PAPER_TURN / PAPER_STRAIGHT * paper.distance_scale:.1f} m of driving | {results['paper']['r2']:.3f} | "
+            f"{results['paper']['mae_wh']:.4f} |",
+            "",
+            f"Mean drawn per journey: {results['fitted']['mean_drawn_wh']:.4f} Wh. Target for the fitted model: R^2 >= 0.9.",
+            "",
+            "What the plan misses (these use what the robots did, so they explain the score; they are not a planning model):",
+            "",
+            "| test journeys | n | odometry beyond plan | fitted R^2 | fitted MAE Wh |",
+            "|---|---|---|---|---|",
+            *(
+                f"| {label} | {split[name]['journeys']} | {split[name]['extra_m']:+.2f} m, {split[name]['extra_rad']:+.2f} rad | "
+                f"{split[name].get('r2', float('nan')):.3f} | {split[name].get('mae_wh', float('nan')):.4f} |"
+                for name, label in (
+                    ("drove_plan", f"drove the plan (turned <= {DETOUR_RAD} rad more)"),
+                    ("detoured", f"detoured (turned > {DETOUR_RAD} rad more)"),
+                )
+            ),
+            "",
+            f"Fitted on the fitting journeys that drove their plan only, the straight-leg model ({clean.per_m:.4f} Wh/m, "
+            f"{clean.per_rad:.4f} Wh/rad) scores R^2 {clean_fit['drove_plan'].get('r2', float('nan')):.3f} on the test journeys "
+            f"that drove theirs, but {clean_fit['all']['r2']:.3f} on all of them (it does not pay for detours).  ",
+            f"The same form fitted to the odometry's distance and turning ({flown['per_m']:.4f} Wh/m, "
+            f"{flown['per_rad']:.4f} Wh/rad) scores R^2 {flown['r2']:.3f} on the test journeys: the form holds, "
+            "the straight-leg plan does not foresee the detours.",
+        ]
+    )
     print(report)
     write_section("energy", report, args.out)
-

@@ -18,17 +18,23 @@ from pathlib import Path
 from tqdm import tqdm
 
 from agents.agent import DEFAULT_POLICY, POLICIES
-from benchmarks.report import DEFAULT, machine, spread, write_section
+from base.runtime import machine
+from benchmarks.report import DEFAULT, spread, write_section
 from benchmarks.system import fleet
 from logs.plot_map import Replayed, plot
 from logs.stream import read_stream
 
-TARGET = {"coverage": 0.90, "map_iou": 0.85}   # issue 6's must-show
+TARGET = {"coverage": 0.90, "map_iou": 0.85}  # issue 6's must-show
 
 
 def passed(s: dict) -> bool:
-    return (s["coverage"] >= TARGET["coverage"] and s["map_iou"] >= TARGET["map_iou"]
-            and s["robots_home"] == s["robots"] and s["collisions"] == 0 and s["stranded"] == 0)
+    return (
+        s["coverage"] >= TARGET["coverage"]
+        and s["map_iou"] >= TARGET["map_iou"]
+        and s["robots_home"] == s["robots"]
+        and s["collisions"] == 0
+        and s["stranded"] == 0
+    )
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
@@ -37,7 +43,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy of every agent")
     parser.add_argument("--allocator", default="gnn")
     parser.add_argument("--plot", type=Path, default=Path("docs/explore-map.png"), help="map of the first seed")
-    parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'explore' section gets the table")
+    parser.add_argument(
+        "--out", type=Path, default=DEFAULT, help="markdown file whose 'explore' section gets the table"
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write every summary's key figures here")
 
 
@@ -47,37 +55,78 @@ def main(args: argparse.Namespace) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="dream-explore-"))
     rows = []
     for i, seed in enumerate(tqdm(seeds, desc="missions", file=sys.stderr)):
-        s = fleet(tmp, "--mission", "explore", "--robots", str(args.robots), "--seed", str(seed),
-                  "--policy", args.policy, "--allocator", args.allocator)
+        s = fleet(
+            tmp,
+            "--mission",
+            "explore",
+            "--robots",
+            str(args.robots),
+            "--seed",
+            str(seed),
+            "--policy",
+            args.policy,
+            "--allocator",
+            args.allocator,
+        )
         if i == 0:
             run = Replayed()
             read_stream(Path(s["mcap"]), run.on_message)
             plot(run, args.plot, f"dream run --mission explore --robots {args.robots} --seed {seed}")
-        rows.append({"seed": seed, **{k: s[k] for k in ("coverage", "map_iou", "robots_home", "robots", "collisions",
-                                                       "stranded", "goals_reached", "goals_dropped", "sim_time_s",
-                                                       "wall_time_s", "energy_wh")},
-                     "rounds": s["allocation"]["rounds"], "passed": passed(s)})
+        rows.append(
+            {
+                "seed": seed,
+                **{
+                    k: s[k]
+                    for k in (
+                        "coverage",
+                        "map_iou",
+                        "robots_home",
+                        "robots",
+                        "collisions",
+                        "stranded",
+                        "goals_reached",
+                        "goals_dropped",
+                        "sim_time_s",
+                        "wall_time_s",
+                        "energy_wh",
+                    )
+                },
+                "rounds": s["allocation"]["rounds"],
+                "passed": passed(s),
+            }
+        )
     if args.json:
         args.json.write_text(json.dumps({"command": command, "machine": machine(), "runs": rows}, indent=1))
-    table = ["| seed | coverage | map IoU | home | collisions | stranded | goals reached (dropped) | "
-             "allocation rounds | sim s | wall s | Wh | passed |", "|---" * 12 + "|"]
+    table = [
+        "| seed | coverage | map IoU | home | collisions | stranded | goals reached (dropped) | "
+        "allocation rounds | sim s | wall s | Wh | passed |",
+        "|---" * 12 + "|",
+    ]
     for r in rows:
-        table.append(f"| {r['seed']} | {r['coverage']:.3f} | {r['map_iou']:.3f} | {r['robots_home']}/{r['robots']} | "
-                     f"{r['collisions']} | {r['stranded']} | {r['goals_reached']} ({r['goals_dropped']}) | "
-                     f"{r['rounds']} | {r['sim_time_s']:.0f} | {r['wall_time_s']:.0f} | {r['energy_wh']:.2f} | "
-                     f"{'yes' if r['passed'] else '**no**'} |")
-    report = "\n".join([
-        "## Exploration missions", "",
-        f"Command: `{command}`  ", f"Machine: {machine()}  ",
-        f"{args.robots} robots, policy {args.policy}, allocator {args.allocator}, the default arena (10 m, "
-        "6 obstacles), DFN batteries, full charge. Target (issue 6): coverage >= 0.90, map IoU >= 0.85, every "
-        "robot home, no collision, none stranded.", "",
-        *table, "",
-        f"Median [min-max] over {len(rows)} seeds: coverage {spread([r['coverage'] for r in rows])}, map IoU "
-        f"{spread([r['map_iou'] for r in rows])}, sim time {spread([r['sim_time_s'] for r in rows])} s, wall time "
-        f"{spread([r['wall_time_s'] for r in rows])} s. Passed: {sum(r['passed'] for r in rows)}/{len(rows)}. "
-        f"Map of seed {seeds[0]}: `{args.plot}`.",
-    ])
+        table.append(
+            f"| {r['seed']} | {r['coverage']:.3f} | {r['map_iou']:.3f} | {r['robots_home']}/{r['robots']} | "
+            f"{r['collisions']} | {r['stranded']} | {r['goals_reached']} ({r['goals_dropped']}) | "
+            f"{r['rounds']} | {r['sim_time_s']:.0f} | {r['wall_time_s']:.0f} | {r['energy_wh']:.2f} | "
+            f"{'yes' if r['passed'] else '**no**'} |"
+        )
+    report = "\n".join(
+        [
+            "## Exploration missions",
+            "",
+            f"Command: `{command}`  ",
+            f"Machine: {machine()}  ",
+            f"{args.robots} robots, policy {args.policy}, allocator {args.allocator}, the default arena (10 m, "
+            "6 obstacles), DFN batteries, full charge. Target (issue 6): coverage >= 0.90, map IoU >= 0.85, every "
+            "robot home, no collision, none stranded.",
+            "",
+            *table,
+            "",
+            f"Median [min-max] over {len(rows)} seeds: coverage {spread([r['coverage'] for r in rows])}, map IoU "
+            f"{spread([r['map_iou'] for r in rows])}, sim time {spread([r['sim_time_s'] for r in rows])} s, wall time "
+            f"{spread([r['wall_time_s'] for r in rows])} s. Passed: {sum(r['passed'] for r in rows)}/{len(rows)}. "
+            f"Map of seed {seeds[0]}: `{args.plot}`.",
+        ]
+    )
     print(report)
     write_section("explore", report, args.out)
     return 0 if all(r["passed"] for r in rows) else 1

@@ -22,7 +22,8 @@ import numpy as np
 from tqdm import tqdm
 
 from allocator.energy import EnergyModel, fitted_model, paper_model
-from benchmarks.report import DEFAULT, machine, write_section
+from base.runtime import machine
+from benchmarks.report import DEFAULT, write_section
 from benchmarks.system import fleet
 from world.scenario import generate
 
@@ -44,8 +45,10 @@ def planned_energy(summary: dict, model: EnergyModel) -> float:
 
 def drawn_energy(summary: dict) -> float:
     """Wh the batteries drew for the journeys: up to each robot's arrival home (or the end)."""
-    return sum((r["journey"] or {}).get("energy_wh", r["energy_wh"]) if r["home"] else r["energy_wh"]
-               for r in summary["per_robot"])
+    return sum(
+        (r["journey"] or {}).get("energy_wh", r["energy_wh"]) if r["home"] else r["energy_wh"]
+        for r in summary["per_robot"]
+    )
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -55,25 +58,55 @@ def run(args: argparse.Namespace) -> dict:
     jobs = [(env, r, m) for env in range(args.envs) for r in range(args.runs) for m in args.methods]
     for env, r, method in tqdm(jobs, desc="missions", unit="mission", file=sys.stderr):
         soc = np.random.default_rng([env, r, 0x6AE]).uniform(*SOC_RANGE, args.robots)
-        s = fleet(tmp, "--robots", str(args.robots), "--seed", str(env), "--docks", "apart", "--allocator", method,
-                  "--alloc-seed", str(r), "--soc", ",".join(f"{v:.3f}" for v in soc),
-                  "--battery-model", args.battery_model)
-        rows.append({"env": env, "run": r, "method": method, "complete": s["goals_reached"] == s["goals_total"]
-                     and s["robots_home"] == s["robots"], "stranded": s["stranded"], "collisions": s["collisions"],
-                     "planned_paper": planned_energy(s, paper), "planned_wh": planned_energy(s, fitted),
-                     "drawn_wh": drawn_energy(s), "sim_time_s": s["sim_time_s"],
-                     "agreed_ms": s["allocation"]["first_agreed_ms"]["p99"]})
-    return {"machine": machine(), "command": "dream bench gaem " + shlex.join(sys.argv[3:]),
-            "robots": args.robots, "battery_model": args.battery_model, "runs": rows}
+        s = fleet(
+            tmp,
+            "--robots",
+            str(args.robots),
+            "--seed",
+            str(env),
+            "--docks",
+            "apart",
+            "--allocator",
+            method,
+            "--alloc-seed",
+            str(r),
+            "--soc",
+            ",".join(f"{v:.3f}" for v in soc),
+            "--battery-model",
+            args.battery_model,
+        )
+        rows.append(
+            {
+                "env": env,
+                "run": r,
+                "method": method,
+                "complete": s["goals_reached"] == s["goals_total"] and s["robots_home"] == s["robots"],
+                "stranded": s["stranded"],
+                "collisions": s["collisions"],
+                "planned_paper": planned_energy(s, paper),
+                "planned_wh": planned_energy(s, fitted),
+                "drawn_wh": drawn_energy(s),
+                "sim_time_s": s["sim_time_s"],
+                "agreed_ms": s["allocation"]["first_agreed_ms"]["p99"],
+            }
+        )
+    return {
+        "machine": machine(),
+        "command": "dream bench gaem " + shlex.join(sys.argv[3:]),
+        "robots": args.robots,
+        "battery_model": args.battery_model,
+        "runs": rows,
+    }
 
 
 def table(result: dict) -> dict[int, dict[str, dict[str, float]]]:
     """env -> method -> mean energies (and counts) over the runs."""
     out: dict[int, dict[str, dict[str, float]]] = {}
     for row in result["runs"]:
-        cell = out.setdefault(row["env"], {}).setdefault(row["method"], {"n": 0, "complete": 0, "stranded": 0,
-                                                                         "planned_paper": 0.0, "planned_wh": 0.0,
-                                                                         "drawn_wh": 0.0})
+        cell = out.setdefault(row["env"], {}).setdefault(
+            row["method"],
+            {"n": 0, "complete": 0, "stranded": 0, "planned_paper": 0.0, "planned_wh": 0.0, "drawn_wh": 0.0},
+        )
         cell["n"] += 1
         cell["complete"] += row["complete"]
         cell["stranded"] += row["stranded"]
@@ -93,33 +126,44 @@ def epsilon(cells: dict[str, dict[str, float]], method: str, key: str) -> float:
 def markdown(result: dict, plot: Path | None) -> str:
     t = table(result)
     others = [m for m in METHODS if m not in ("random", "gnn") and any(m in c for c in t.values())]
-    lines = ["## GAEM: allocation energy in full missions (the paper's table)", "",
-             f"Command: `{result['command']}`  ", f"Machine: {result['machine']}  ",
-             f"{result['robots']} robots, docks placed apart, {result['battery_model'].upper()} batteries, states of "
-             f"charge uniform in {SOC_RANGE[0]}-{SOC_RANGE[1]} per run. Planned: Wh by the fitted energy model the agents "
-             "planned with, over the first agreed assignment (the paper's units are in the JSON as `planned_paper`). "
-             "Drawn: Wh from the PyBaMM batteries until each robot was home. "
-             "epsilon = (E_random - E) / E_random from the means of each environment.", ""]
-    header = (["Env", "Avg Wh random (planned)", "Avg Wh GNN (planned)", "epsilon GNN %"]
-              + [f"epsilon {m} %" for m in others]
-              + ["Avg Wh random (drawn)", "Avg Wh GNN (drawn)", "epsilon GNN drawn %"]
-              + [f"epsilon {m} drawn %" for m in others] + ["complete / stranded: random ; GNN"])
+    lines = [
+        "## GAEM: allocation energy in full missions (the paper's table)",
+        "",
+        f"Command: `{result['command']}`  ",
+        f"Machine: {result['machine']}  ",
+        f"{result['robots']} robots, docks placed apart, {result['battery_model'].upper()} batteries, states of "
+        f"charge uniform in {SOC_RANGE[0]}-{SOC_RANGE[1]} per run. Planned: Wh by the fitted energy model the agents "
+        "planned with, over the first agreed assignment (the paper's units are in the JSON as `planned_paper`). "
+        "Drawn: Wh from the PyBaMM batteries until each robot was home. "
+        "epsilon = (E_random - E) / E_random from the means of each environment.",
+        "",
+    ]
+    header = (
+        ["Env", "Avg Wh random (planned)", "Avg Wh GNN (planned)", "epsilon GNN %"]
+        + [f"epsilon {m} %" for m in others]
+        + ["Avg Wh random (drawn)", "Avg Wh GNN (drawn)", "epsilon GNN drawn %"]
+        + [f"epsilon {m} drawn %" for m in others]
+        + ["complete / stranded: random ; GNN"]
+    )
     lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for env, cells in sorted(t.items()):
         r, g = cells["random"], cells["gnn"]
-        row = ([str(env), f"{r['planned_wh']:.3f}", f"{g['planned_wh']:.3f}",
-                f"{epsilon(cells, 'gnn', 'planned_wh'):.1f}"]
-               + [f"{epsilon(cells, m, 'planned_wh'):.1f}" for m in others]
-               + [f"{r['drawn_wh']:.3f}", f"{g['drawn_wh']:.3f}", f"{epsilon(cells, 'gnn', 'drawn_wh'):.1f}"]
-               + [f"{epsilon(cells, m, 'drawn_wh'):.1f}" for m in others]
-               + [f"{r['complete']}/{r['n']}, {r['stranded']} ; {g['complete']}/{g['n']}, {g['stranded']}"])
+        row = (
+            [str(env), f"{r['planned_wh']:.3f}", f"{g['planned_wh']:.3f}", f"{epsilon(cells, 'gnn', 'planned_wh'):.1f}"]
+            + [f"{epsilon(cells, m, 'planned_wh'):.1f}" for m in others]
+            + [f"{r['drawn_wh']:.3f}", f"{g['drawn_wh']:.3f}", f"{epsilon(cells, 'gnn', 'drawn_wh'):.1f}"]
+            + [f"{epsilon(cells, m, 'drawn_wh'):.1f}" for m in others]
+            + [f"{r['complete']}/{r['n']}, {r['stranded']} ; {g['complete']}/{g['n']}, {g['stranded']}"]
+        )
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
     for key, what in (("planned_wh", "planned"), ("drawn_wh", "drawn")):
         for m in ["gnn"] + others:
             eps = [epsilon(c, m, key) for c in t.values()]
-            lines.append(f"- {m} epsilon ({what}): {np.median(eps):.1f} % median over the environments "
-                         f"[{min(eps):.1f} to {max(eps):.1f}]")
+            lines.append(
+                f"- {m} epsilon ({what}): {np.median(eps):.1f} % median over the environments "
+                f"[{min(eps):.1f} to {max(eps):.1f}]"
+            )
     lines += ["", "The paper reports 21-25 % for its GNN in its 5 environments.", ""]
     if result.get("remarks"):
         lines += [f"Remarks: {result['remarks']}", ""]
@@ -130,6 +174,7 @@ def markdown(result: dict, plot: Path | None) -> str:
 
 def bar_plot(result: dict, path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -138,8 +183,10 @@ def bar_plot(result: dict, path: Path) -> None:
     methods = [m for m in METHODS if all(m in t[e] for e in envs)]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     width = 0.8 / len(methods)
-    for ax, key, label in ((axes[0], "planned_wh", "planned energy (Wh, fitted model)"),
-                           (axes[1], "drawn_wh", "drawn by the batteries (Wh)")):
+    for ax, key, label in (
+        (axes[0], "planned_wh", "planned energy (Wh, fitted model)"),
+        (axes[1], "drawn_wh", "drawn by the batteries (Wh)"),
+    ):
         for i, m in enumerate(methods):
             ax.bar(np.arange(len(envs)) + i * width, [t[e][m][key] for e in envs], width, label=m)
         ax.set_xticks(np.arange(len(envs)) + width * (len(methods) - 1) / 2, [f"env {e}" for e in envs])
@@ -154,14 +201,23 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--envs", type=int, default=5, help="environments (layout seeds 0..envs-1)")
     parser.add_argument("--runs", type=int, default=5, help="runs per environment (states of charge, random draws)")
     parser.add_argument("--robots", type=int, default=3, help="robots per mission")
-    parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS),
-                        help="allocators to fly (random and gnn are needed for the table)")
+    parser.add_argument(
+        "--methods",
+        nargs="+",
+        choices=METHODS,
+        default=list(METHODS),
+        help="allocators to fly (random and gnn are needed for the table)",
+    )
     parser.add_argument("--battery-model", choices=("dfn", "spme", "spm"), default="dfn", help="the agents' batteries")
     parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'gaem' section gets the table")
     parser.add_argument("--plot", type=Path, default=DEFAULT.parent / "gaem.png", help="bar plot (PNG)")
     parser.add_argument("--json", type=Path, default=None, help="write every run as JSON here")
-    parser.add_argument("--from-json", type=Path, default=None,
-                        help="redraw the table and plot from a --json file of an earlier run, flying nothing")
+    parser.add_argument(
+        "--from-json",
+        type=Path,
+        default=None,
+        help="redraw the table and plot from a --json file of an earlier run, flying nothing",
+    )
 
 
 def main(args: argparse.Namespace) -> int:

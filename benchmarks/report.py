@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.metadata
-import os
-import platform
 from pathlib import Path
 
 import numpy as np
@@ -25,13 +22,6 @@ def write_section(name: str, markdown: str, path: Path = DEFAULT) -> None:
         text = text.rstrip() + "\n\n" + block + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
-
-
-def machine() -> str:
-    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")), platform.processor())
-    zenoh_version = importlib.metadata.version("eclipse-zenoh")
-    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}, eclipse-zenoh {zenoh_version}"
 
 
 def spread(values: list[float]) -> str:

@@ -20,8 +20,9 @@ from dream.cli import THREAD_VARS
 from world.scenario import generate
 
 
-def member(me: int, robots: int, arena: float, seed: int, method: str, endpoint: str,
-           ready, go, start_at, results) -> None:
+def member(
+    me: int, robots: int, arena: float, seed: int, method: str, endpoint: str, ready, go, start_at, results
+) -> None:
     """One member: join, rehearse, wait for the common start, run the round, report its wall time."""
     from agents.allocation import Allocation
     from allocator.energy import energy_model
@@ -54,8 +55,8 @@ def member(me: int, robots: int, arena: float, seed: int, method: str, endpoint:
             if agreed is not None and not reported:
                 rnd = allocation.rounds[0]
                 results.put((me, rnd["agreed_ms"], rnd["assignment"]))
-                reported, until = True, time.monotonic() + 1.0   # keep answering peers still settling
-            try:   # the agent loop's wait while a round is under way
+                reported, until = True, time.monotonic() + 1.0  # keep answering peers still settling
+            try:  # the agent loop's wait while a round is under way
                 allocation.on_message(inbox.get(timeout=0.005))
             except queue.Empty:
                 pass
@@ -69,13 +70,15 @@ def one_round(robots: int, arena: float, seed: int, method: str, endpoint: str) 
     os.environ.update({var: "1" for var in THREAD_VARS})
     ctx = mp.get_context("spawn")
     ready, go, start_at, results = ctx.Barrier(robots + 1), ctx.Event(), ctx.Value("d", 0.0), ctx.Queue()
-    procs = [ctx.Process(target=member, args=(k, robots, arena, seed, method, endpoint, ready, go, start_at, results))
-             for k in range(robots)]
+    procs = [
+        ctx.Process(target=member, args=(k, robots, arena, seed, method, endpoint, ready, go, start_at, results))
+        for k in range(robots)
+    ]
     for p in procs:
         p.start()
     try:
         ready.wait(timeout=120)
-        time.sleep(1.0)   # let every peer's declarations reach every other
+        time.sleep(1.0)  # let every peer's declarations reach every other
         start_at.value = time.monotonic() + 0.2
         go.set()
         got = [results.get(timeout=60) for _ in procs]
@@ -86,5 +89,9 @@ def one_round(robots: int, arena: float, seed: int, method: str, endpoint: str) 
                 p.kill()
     ms = [m for _, m, _ in got if m is not None]
     plans = {str(a) for _, m, a in got if m is not None}
-    return {"p50": float(np.median(ms)) if ms else None, "p99": float(max(ms)) if ms else None,
-            "n": len(ms), "agreed": len(plans) == 1 and len(ms) == robots}
+    return {
+        "p50": float(np.median(ms)) if ms else None,
+        "p99": float(max(ms)) if ms else None,
+        "n": len(ms),
+        "agreed": len(plans) == 1 and len(ms) == robots,
+    }

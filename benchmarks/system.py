@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from benchmarks.report import DEFAULT, machine, spread, write_section
+from base.runtime import free_port, machine
+from benchmarks.report import DEFAULT, spread, write_section
 from benchmarks.rounds_alone import one_round
-from dream.runtime import free_port
 from protocol.session import ZenohOptions, open_session
 
 PING, PONG = "bench/ping", "bench/pong"
@@ -83,8 +83,18 @@ def world_tick_ms(robots: int, ticks: int = 200) -> dict[str, float]:
 def fleet(tmp: Path, *args: str) -> dict:
     """One `dream run` as a user starts it; its summary."""
     summary = tmp / f"summary-{time.time_ns()}.json"
-    cmd = [sys.executable, "-m", "dream.cli", "run", "--quiet", "--out", str(tmp / "bench.mcap"),
-           "--summary", str(summary), *args]
+    cmd = [
+        sys.executable,
+        "-m",
+        "dream.cli",
+        "run",
+        "--quiet",
+        "--out",
+        str(tmp / "bench.mcap"),
+        "--summary",
+        str(summary),
+        *args,
+    ]
     subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=900)
     return json.loads(summary.read_text())
 
@@ -98,8 +108,21 @@ def allocation_rounds(tmp: Path, runs: int, methods: list[str]) -> dict:
             per_run, alone = [], []
             for seed in range(runs):
                 print(f"allocation: {robots} robots, {method}, seed {seed} ...", file=sys.stderr)
-                r = fleet(tmp, "--robots", str(robots), "--arena", str(arena), "--seed", str(seed),
-                          "--allocator", method, "--max-sim-time", "3", "--battery-model", "spm")
+                r = fleet(
+                    tmp,
+                    "--robots",
+                    str(robots),
+                    "--arena",
+                    str(arena),
+                    "--seed",
+                    str(seed),
+                    "--allocator",
+                    method,
+                    "--max-sim-time",
+                    "3",
+                    "--battery-model",
+                    "spm",
+                )
                 per_run.append(r["allocation"])
                 alone.append(one_round(robots, arena, seed, method, f"tcp/127.0.0.1:{free_port()}"))
             out[f"{robots} ({method})"] = {
@@ -143,10 +166,22 @@ def run(args: argparse.Namespace) -> dict:
     for model in ("dfn", "spm"):  # the battery model is most of an agent's work per tick
         for robots, arena in ((16, 15), (32, 20)):
             print(f"realtime {robots} agents, {model} batteries ...", file=sys.stderr)
-            r = fleet(tmp, "--robots", str(robots), "--arena", str(arena), "--clock", "realtime",
-                      "--battery-model", model, "--max-sim-time", str(args.realtime_s))
+            r = fleet(
+                tmp,
+                "--robots",
+                str(robots),
+                "--arena",
+                str(arena),
+                "--clock",
+                "realtime",
+                "--battery-model",
+                model,
+                "--max-sim-time",
+                str(args.realtime_s),
+            )
             results["realtime"][f"{robots} ({model})"] = {
-                "ticks": r["world"]["ticks"], "late_ticks": r["world"]["late_ticks"],
+                "ticks": r["world"]["ticks"],
+                "late_ticks": r["world"]["late_ticks"],
                 "late_share": r["world"]["late_ticks"] / max(1, r["world"]["ticks"]),
                 "tick_p99_ms": r["world"]["tick_ms"]["p99"],
                 "scan_to_command_ms": r["world"]["scan_to_command_ms"],
@@ -157,23 +192,30 @@ def run(args: argparse.Namespace) -> dict:
 
 
 def allocation_markdown(r: dict) -> str:
-    lines = ["## Decentralized allocation: time to an agreed assignment", "",
-             f"Command: `{r['command']}`  ", f"Machine: {r['machine']}  ",
-             "Each agent's wall time from starting the first round (when the whole team is up) to the "
-             "agreed assignment; median [min-max] over runs. The world holds tick 0 until every agent follows the "
-             "first plan (at most 1 s), so the round has the machine to itself; every agent of the "
-             "run is one process on the same cores, and each of a round's stages waits for the last of them.",
-             "*Alone*: the same round on the same layout with only the members running (one process each, "
-             "a real Zenoh peer, the agent's `Allocation`; no world, logger or batteries: "
-             "`benchmarks/rounds_alone.py`), run after each fleet run.",
-             "", "| robots (allocator) | median agent ms | slowest agent ms | agents agreeing "
-             "| alone: median agent ms | alone: slowest agent ms | alone: runs agreeing |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "## Decentralized allocation: time to an agreed assignment",
+        "",
+        f"Command: `{r['command']}`  ",
+        f"Machine: {r['machine']}  ",
+        "Each agent's wall time from starting the first round (when the whole team is up) to the "
+        "agreed assignment; median [min-max] over runs. The world holds tick 0 until every agent follows the "
+        "first plan (at most 1 s), so the round has the machine to itself; every agent of the "
+        "run is one process on the same cores, and each of a round's stages waits for the last of them.",
+        "*Alone*: the same round on the same layout with only the members running (one process each, "
+        "a real Zenoh peer, the agent's `Allocation`; no world, logger or batteries: "
+        "`benchmarks/rounds_alone.py`), run after each fleet run.",
+        "",
+        "| robots (allocator) | median agent ms | slowest agent ms | agents agreeing "
+        "| alone: median agent ms | alone: slowest agent ms | alone: runs agreeing |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name, v in r["allocation"].items():
-        lines.append(f"| {name} | {spread(v['p50_ms'])} | {spread(v['slowest_ms'])} | "
-                     f"{sum(v['agreed'])}/{len(v['agreed'])} runs, {min(v['agents'])}-{max(v['agents'])} agents | "
-                     f"{spread(v['alone_p50_ms'])} | {spread(v['alone_slowest_ms'])} | "
-                     f"{sum(v['alone_agreed'])}/{len(v['alone_agreed'])} |")
+        lines.append(
+            f"| {name} | {spread(v['p50_ms'])} | {spread(v['slowest_ms'])} | "
+            f"{sum(v['agreed'])}/{len(v['agreed'])} runs, {min(v['agents'])}-{max(v['agents'])} agents | "
+            f"{spread(v['alone_p50_ms'])} | {spread(v['alone_slowest_ms'])} | "
+            f"{sum(v['alone_agreed'])}/{len(v['alone_agreed'])} |"
+        )
     lines += ["", "Target: under 100 ms for 10 robots (the slowest agent).", ""]
     return "\n".join(lines)
 
@@ -181,46 +223,78 @@ def allocation_markdown(r: dict) -> str:
 def markdown(r: dict) -> str:
     rtt = r["zenoh_rtt"]
     lines = [
-        "## System benchmark", "",
-        f"Command: `{r['command']}`  ", f"Machine: {r['machine']}  ",
-        "Figures: median [min-max] over the runs of one invocation; percentiles within a run.", "",
-        "### Latency", "",
-        "| what | p50 ms | p99 ms |", "|---|---|---|",
+        "## System benchmark",
+        "",
+        f"Command: `{r['command']}`  ",
+        f"Machine: {r['machine']}  ",
+        "Figures: median [min-max] over the runs of one invocation; percentiles within a run.",
+        "",
+        "### Latency",
+        "",
+        "| what | p50 ms | p99 ms |",
+        "|---|---|---|",
         f"| raw Zenoh round trip, two processes, 200 B ({rtt['n']} pings) | {rtt['p50_ms']:.3f} | {rtt['p99_ms']:.3f} |",
     ]
     for n, v in r["lockstep"].items():
-        lines.append(f"| fleet scan -> command, lockstep, {n} robots | {spread(v['scan_to_command_p50_ms'])} | "
-                     f"{spread(v['scan_to_command_p99_ms'])} |")
+        lines.append(
+            f"| fleet scan -> command, lockstep, {n} robots | {spread(v['scan_to_command_p50_ms'])} | "
+            f"{spread(v['scan_to_command_p99_ms'])} |"
+        )
     worst_p99 = max(max(v["scan_to_command_p99_ms"]) for v in r["lockstep"].values())
-    lines += ["", f"scan -> command p99 / raw round trip p99 (worst run): {worst_p99 / rtt['p99_ms']:.1f}x "
-                  "(target: within 10x)", "",
-              "### World tick (lidar of every robot + one step, in-process)", "",
-              "| robots | arena m | p50 ms | p99 ms |", "|---|---|---|---|"]
+    lines += [
+        "",
+        f"scan -> command p99 / raw round trip p99 (worst run): {worst_p99 / rtt['p99_ms']:.1f}x (target: within 10x)",
+        "",
+        "### World tick (lidar of every robot + one step, in-process)",
+        "",
+        "| robots | arena m | p50 ms | p99 ms |",
+        "|---|---|---|---|",
+    ]
     lines += [f"| {t['robots']} | {t['arena']:.0f} | {t['p50_ms']:.2f} | {t['p99_ms']:.2f} |" for t in r["world_tick"]]
-    lines += ["", "### Lockstep speed", "", "| robots | sim s per wall s | missions complete | agent RSS MB | agent start-up s |",
-              "|---|---|---|---|---|"]
+    lines += [
+        "",
+        "### Lockstep speed",
+        "",
+        "| robots | sim s per wall s | missions complete | agent RSS MB | agent start-up s |",
+        "|---|---|---|---|---|",
+    ]
     for n, v in r["lockstep"].items():
-        lines.append(f"| {n} | {spread(v['speed'])} | {sum(v['complete'])}/{len(v['complete'])} | "
-                     f"{spread(v['agent_rss_mb'])} | {spread(v['agent_startup_s'])} |")
-    lines += ["", "Target: at least 5x real time for 3 robots. Every agent steps a DFN battery each tick.", "",
-              "### Real time (10 Hz)", "",
-              "| agents (batteries) | ticks | late ticks | late share | world tick p99 ms | scan -> command p99 ms | agent RSS MB | agent start-up s p50 / p99 |",
-              "|---|---|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {n} | {spread(v['speed'])} | {sum(v['complete'])}/{len(v['complete'])} | "
+            f"{spread(v['agent_rss_mb'])} | {spread(v['agent_startup_s'])} |"
+        )
+    lines += [
+        "",
+        "Target: at least 5x real time for 3 robots. Every agent steps a DFN battery each tick.",
+        "",
+        "### Real time (10 Hz)",
+        "",
+        "| agents (batteries) | ticks | late ticks | late share | world tick p99 ms | scan -> command p99 ms | agent RSS MB | agent start-up s p50 / p99 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for n, v in r["realtime"].items():
-        lines.append(f"| {n} | {v['ticks']} | {v['late_ticks']} | {100 * v['late_share']:.2f} % | {v['tick_p99_ms']:.1f} | "
-                     f"{v['scan_to_command_ms']['p99']:.1f} | {v['agent_rss_mb']:.0f} | "
-                     f"{v['agent_startup_s']['p50']:.2f} / {v['agent_startup_s']['p99']:.2f} |")
+        lines.append(
+            f"| {n} | {v['ticks']} | {v['late_ticks']} | {100 * v['late_share']:.2f} % | {v['tick_p99_ms']:.1f} | "
+            f"{v['scan_to_command_ms']['p99']:.1f} | {v['agent_rss_mb']:.0f} | "
+            f"{v['agent_startup_s']['p50']:.2f} / {v['agent_startup_s']['p99']:.2f} |"
+        )
     lines += ["", "Target: 32 agents with under 1 % late ticks.", ""]
     return "\n".join(lines)
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=3, help="lockstep missions per fleet size")
-    parser.add_argument("--parts", nargs="+", choices=("fleet", "allocation"), default=["fleet", "allocation"],
-                        help="what to measure: the fleet (latency, speed, real time, memory) and/or the allocation rounds")
+    parser.add_argument(
+        "--parts",
+        nargs="+",
+        choices=("fleet", "allocation"),
+        default=["fleet", "allocation"],
+        help="what to measure: the fleet (latency, speed, real time, memory) and/or the allocation rounds",
+    )
     parser.add_argument("--realtime-s", type=float, default=30.0, help="sim seconds of each real-time run")
-    parser.add_argument("--out", type=Path, default=DEFAULT,
-                        help="markdown file whose 'system' section gets the report")
+    parser.add_argument(
+        "--out", type=Path, default=DEFAULT, help="markdown file whose 'system' section gets the report"
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the raw figures as JSON here")
 
 

@@ -23,34 +23,61 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
     "agent": ("agents.agent", "one robot's agent process: policy, tasks, watchdog"),
     "logger": ("logs.logger", "record every message of a run into an MCAP file"),
     "router": ("dream.router", "a Zenoh router, for fleets spread over several hosts"),
-    "credentials": ("dream.secure", "passwords and access rules of a secure run, for a router and processes started by hand"),
+    "credentials": (
+        "dream.secure",
+        "passwords and access rules of a secure run, for a router and processes started by hand",
+    ),
     "faults": ("dream.faults.runner", "fault-injection scenarios: `list`, or `run SCENARIO` for a verdict"),
-    "log": ("log tools", {
-        "info": ("logs.info", "channels, schemas, counts and time span of an MCAP file; is it complete?"),
-        "recover": ("logs.recover", "rewrite a truncated MCAP file (killed logger) as a complete one"),
-        "replay": ("logs.replay", "republish a recorded run's wire messages on Zenoh, at sim-time pace or faster"),
-        "plot-map": ("logs.plot_map", "PNG of a run's final shared map with every robot's path, scored"),
-    }),
-    "bench": ("benchmarks", {
-        "system": ("benchmarks.system", "latency, tick time, lockstep speed, real-time load, memory"),
-        "battery": ("benchmarks.battery", "step cost of the DFN, SPMe and SPM battery models"),
-        "energy": ("benchmarks.energy_fit", "fit the planning energy model to the batteries' draw, and test it"),
-        "energy-ceiling": ("benchmarks.energy_ceiling", "how well any plan made before driving predicts the drawn Wh"),
-        "gaem": ("benchmarks.gaem", "the paper's table: allocation energy of random vs GNN (and more) in full missions"),
-        "explore": ("benchmarks.explore", "exploration missions per seed: coverage and map IoU of the shared map"),
-        "ablation": ("benchmarks.ablation", "RTD3 categorized vs uniform buffer vs TD3 800/600: learning curves, same budget"),
-    }),
-    "train": ("train a model", {
-        "policy": ("agents.rtd3.train", "train the RTD3 navigation policy"),
-        "allocator": ("allocator.train", "train the GNN goal allocator"),
-    }),
-    "eval": ("evaluate a model", {
-        "policy": ("agents.rtd3.evaluate", "evaluate a navigation policy on arenas it never saw"),
-        "allocator": ("allocator.evaluate", "compare the allocators on random instances"),
-    }),
-    "battery": ("battery tools", {
-        "discharge": ("agents.battery_cli", "constant-current discharge of the PyBaMM battery to cut-off"),
-    }),
+    "log": (
+        "log tools",
+        {
+            "info": ("logs.info", "channels, schemas, counts and time span of an MCAP file; is it complete?"),
+            "recover": ("logs.recover", "rewrite a truncated MCAP file (killed logger) as a complete one"),
+            "replay": ("logs.replay", "republish a recorded run's wire messages on Zenoh, at sim-time pace or faster"),
+            "plot-map": ("logs.plot_map", "PNG of a run's final shared map with every robot's path, scored"),
+        },
+    ),
+    "bench": (
+        "benchmarks",
+        {
+            "system": ("benchmarks.system", "latency, tick time, lockstep speed, real-time load, memory"),
+            "battery": ("benchmarks.battery", "step cost of the DFN, SPMe and SPM battery models"),
+            "energy": ("benchmarks.energy_fit", "fit the planning energy model to the batteries' draw, and test it"),
+            "energy-ceiling": (
+                "benchmarks.energy_ceiling",
+                "how well any plan made before driving predicts the drawn Wh",
+            ),
+            "gaem": (
+                "benchmarks.gaem",
+                "the paper's table: allocation energy of random vs GNN (and more) in full missions",
+            ),
+            "explore": ("benchmarks.explore", "exploration missions per seed: coverage and map IoU of the shared map"),
+            "ablation": (
+                "benchmarks.ablation",
+                "RTD3 categorized vs uniform buffer vs TD3 800/600: learning curves, same budget",
+            ),
+        },
+    ),
+    "train": (
+        "train a model",
+        {
+            "policy": ("agents.rtd3.train", "train the RTD3 navigation policy"),
+            "allocator": ("allocator.train", "train the GNN goal allocator"),
+        },
+    ),
+    "eval": (
+        "evaluate a model",
+        {
+            "policy": ("agents.rtd3.evaluate", "evaluate a navigation policy on arenas it never saw"),
+            "allocator": ("allocator.evaluate", "compare the allocators on random instances"),
+        },
+    ),
+    "battery": (
+        "battery tools",
+        {
+            "discharge": ("agents.battery_cli", "constant-current discharge of the PyBaMM battery to cut-off"),
+        },
+    ),
 }
 
 
@@ -81,10 +108,12 @@ def _listing(table: dict, prefix: str) -> str:
 
 
 def _help(prog: str, table: dict, argv: list[str]) -> None:
-    parser = argparse.ArgumentParser(prog=prog, formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     description="DREAM: decentralized multi-robot exploration with "
-                                                 "energy-aware goal allocation.",
-                                     epilog=f"commands:\n{_listing(table, '')}\n\n`{prog} COMMAND --help` tells more.")
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="DREAM: decentralized multi-robot exploration with energy-aware goal allocation.",
+        epilog=f"commands:\n{_listing(table, '')}\n\n`{prog} COMMAND --help` tells more.",
+    )
     parser.add_argument("command", choices=list(table), metavar="COMMAND")
     parser.parse_args(argv)  # prints help, or a clear error for an unknown command, and exits
 
@@ -99,9 +128,12 @@ def main(argv: list[str] | None = None) -> int:
         if not rest or rest[0] not in text:
             _help(f"dream {name}", {k: v for k, v in text.items()}, rest[:1] or ["--help"])
         (module_name, text), name, rest = text[rest[0]], f"{name} {rest[0]}", rest[1:]
-    logging.basicConfig(level=os.environ.get("DREAM_LOG", "INFO"),
-                        format=f"%(asctime)s dream {name} %(levelname)s %(message)s", stream=sys.stderr)
-    if name in SINGLE_THREADED:   # before the module imports numpy or torch, which read them
+    logging.basicConfig(
+        level=os.environ.get("DREAM_LOG", "INFO"),
+        format=f"%(asctime)s dream {name} %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    if name in SINGLE_THREADED:  # before the module imports numpy or torch, which read them
         for var in THREAD_VARS:
             os.environ.setdefault(var, "1")
     try:

@@ -31,12 +31,11 @@ from tqdm import tqdm
 
 from agents.agent import DEFAULT_POLICY, MISSIONS, POLICIES
 from agents.allocation import add_arguments as add_allocation_arguments
-from agents.claims import GoalClaims
-from world.scenario import DOCKS, FLEET, LayoutError, generate
 from agents.battery import MODELS as BATTERY_MODELS
-from dream.runtime import free_port, stop_event
+from agents.claims import GoalClaims
+from base.runtime import free_port, stop_event
+from base.stats import percentiles
 from dream.secure import SecureRouter
-from dream.stats import percentiles
 from logs.logger import default_path
 from logs.stream import read_stream
 from logs.truth import TruthReader
@@ -46,6 +45,7 @@ from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.messages import BatteryState, ClockTick, GoalBeacon, LocalMap, MissionSpec, ProcessReport, TaskState
 from protocol.session import ZenohOptions, open_session
+from world.scenario import DOCKS, FLEET, LayoutError, generate
 
 log = logging.getLogger(__name__)
 GRACE_S = 10.0  # for the last reports, and for the processes to exit: generous, a loaded machine is slow
@@ -94,18 +94,53 @@ class FleetConfig:
         """Role name -> the command line of each process of the fleet."""
         dream = [sys.executable, "-m", "dream.cli"]
         common = ["--run", self.run, "--connect", self.endpoint, *self.zenoh_args]
-        world = ["--robots", str(self.robots), "--seed", str(self.seed), "--clock", self.clock, "--arena",
-                 str(self.arena), "--docks", self.docks, "--mission", self.mission, "--expect-logger"]
+        world = [
+            "--robots",
+            str(self.robots),
+            "--seed",
+            str(self.seed),
+            "--clock",
+            self.clock,
+            "--arena",
+            str(self.arena),
+            "--docks",
+            self.docks,
+            "--mission",
+            self.mission,
+            "--expect-logger",
+        ]
         if self.obstacles is not None:
             world += ["--obstacles", str(self.obstacles)]
-        cmds = {"logger": dream + ["logger", "--out", str(self.out)] + common,
-                "world": dream + ["world"] + world + common}
+        cmds = {
+            "logger": dream + ["logger", "--out", str(self.out)] + common,
+            "world": dream + ["world"] + world + common,
+        }
         for k in range(self.robots):
             soc = self.soc[k] if self.soc else 1.0
-            cmds[f"agent/{k}"] = dream + ["agent", "--id", str(k), "--policy", self.policy, "--battery-model",
-                                          self.battery_model, "--soc", f"{soc:g}", "--allocator", self.allocator,
-                                          "--energy-model", self.energy_model, "--alloc-seed", str(self.alloc_seed),
-                                          "--mission", self.mission, "--expect-logger"] + common
+            cmds[f"agent/{k}"] = (
+                dream
+                + [
+                    "agent",
+                    "--id",
+                    str(k),
+                    "--policy",
+                    self.policy,
+                    "--battery-model",
+                    self.battery_model,
+                    "--soc",
+                    f"{soc:g}",
+                    "--allocator",
+                    self.allocator,
+                    "--energy-model",
+                    self.energy_model,
+                    "--alloc-seed",
+                    str(self.alloc_seed),
+                    "--mission",
+                    self.mission,
+                    "--expect-logger",
+                ]
+                + common
+            )
         for role, cmd in cmds.items():
             if role in self.role_connect:
                 cmd[cmd.index("--connect") + 1] = self.role_connect[role]
@@ -130,9 +165,9 @@ class Monitor:
         self.joined_at: dict[int, float] = {}
         self.live: set[int] = set()
         self.reached: dict[int, set[int]] = {}  # every goal each robot has reported reached
-        self.claims = GoalClaims(beacons=not explore)   # ... and those the goals' beacons bore out
+        self.claims = GoalClaims(beacons=not explore)  # ... and those the goals' beacons bore out
         self.dropped: dict[int, set[int]] = {}  # ... and given up (exploring)
-        self.idle_since: float | None = None   # since when every live robot has been parked
+        self.idle_since: float | None = None  # since when every live robot has been parked
         self.changed = threading.Event()
         self.map = FleetMap(GridSpec.for_arena(arena))
         self.mission: MissionSpec | None = None
@@ -240,8 +275,9 @@ class Fleet:
         env = {**os.environ, "DREAM_PARENT_PID": str(os.getpid())}
         self.started_at[role] = time.monotonic()
         try:
-            self.procs[role] = subprocess.Popen(self.commands[role], env=env, start_new_session=True,
-                                                stdin=subprocess.DEVNULL)
+            self.procs[role] = subprocess.Popen(
+                self.commands[role], env=env, start_new_session=True, stdin=subprocess.DEVNULL
+            )
         except OSError as err:  # out of processes or memory
             raise StartupError(f"cannot start {role}: {err}") from None
 
@@ -292,8 +328,9 @@ class Fleet:
 
     def agents_up(self, live: set[int]) -> bool:
         """Every agent process that is running has joined (one being restarted has not yet)."""
-        return all(int(role.split("/")[1]) in live for role in self.procs
-                   if role.startswith("agent/") and self.alive(role))
+        return all(
+            int(role.split("/")[1]) in live for role in self.procs if role.startswith("agent/") and self.alive(role)
+        )
 
     def alive(self, role: str) -> bool:
         return role in self.procs and self.procs[role].poll() is None
@@ -343,19 +380,28 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
         logger_up = threading.Event()
         bus.watch_alive("logger", lambda k, alive: logger_up.set() if alive else None)
         fleet.start_all(logger_up, stop)
-        bar = tqdm(total=round(cfg.max_sim_time), unit="sim s", disable=not progress, file=sys.stderr,
-                   desc=f"{cfg.robots} robots")
+        bar = tqdm(
+            total=round(cfg.max_sim_time),
+            unit="sim s",
+            disable=not progress,
+            file=sys.stderr,
+            desc=f"{cfg.robots} robots",
+        )
         stalled = False
         last_tick = (monitor.sim_time, time.monotonic())
         try:
-            while not stop.is_set() and not (monitor.complete and fleet.agents_up(monitor.live)) \
-                    and monitor.sim_time < cfg.max_sim_time:
+            while (
+                not stop.is_set()
+                and not (monitor.complete and fleet.agents_up(monitor.live))
+                and monitor.sim_time < cfg.max_sim_time
+            ):
                 if monitor.sim_time != last_tick[0]:
                     last_tick = (monitor.sim_time, time.monotonic())
                 elif monitor.sim_time > 0 and time.monotonic() - last_tick[1] > STALL_S:
                     # A lockstep world waits for every live agent: one that hangs stops the clock.
-                    log.error("no clock tick for %.0f s at %.1f s sim: ending the stalled mission",
-                              STALL_S, monitor.sim_time)
+                    log.error(
+                        "no clock tick for %.0f s at %.1f s sim: ending the stalled mission", STALL_S, monitor.sim_time
+                    )
                     stalled = True
                     break
                 if not fleet.alive("world"):
@@ -370,16 +416,17 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
                 if inject is not None:
                     inject(flight)
                 bar.n = min(round(monitor.sim_time), bar.total)
-                bar.set_postfix(goals=f"{monitor.goals_reached}/{monitor.goals or '-'}",
-                                home=sum(t.phase == "home" for t in monitor.tasks.values()))
+                bar.set_postfix(
+                    goals=f"{monitor.goals_reached}/{monitor.goals or '-'}",
+                    home=sum(t.phase == "home" for t in monitor.tasks.values()),
+                )
         finally:
             bar.close()
             rss = fleet.rss_mb()
             movers = [r for r in fleet.commands if r != "logger"]
             fleet.interrupt(movers)
             deadline = time.monotonic() + GRACE_S
-            while time.monotonic() < deadline and not all(r in monitor.reports for r in movers
-                                                          if r in fleet.procs):
+            while time.monotonic() < deadline and not all(r in monitor.reports for r in movers if r in fleet.procs):
                 monitor.changed.wait(0.1)
                 monitor.changed.clear()
             fleet.wait(movers, GRACE_S)
@@ -411,8 +458,9 @@ def wait_logged(session, keys: Keys, expected: int, timeout: float) -> dict:
     return stats
 
 
-def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, float], startup: list[float],
-              logger: dict) -> dict:
+def summarize(
+    cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, float], startup: list[float], logger: dict
+) -> dict:
     """`logger`: what the logger last said it had written and dropped (`wait_logged`)."""
     world_report = monitor.reports.get("world")
     world = json.loads(world_report.extra) if world_report else {"per_robot": [], "sim_time_s": monitor.sim_time}
@@ -437,33 +485,54 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         seen = truth.robot(k)
         home = bool(task and task.phase == "home") if cut else seen.home
         goals = sorted({*seen.goals, *later.get(k, ())})
-        per_robot.append({"id": k, "goals_reached": len(goals), "goals": goals,
-                          "distance_m": w.get("distance_m", task.distance_m if task else 0.0),
-                          "collisions": seen.collisions, "home": home, "dock": seen.dock,
-                          "soc_start": cfg.soc[k] if cfg.soc else 1.0,
-                          "soc_end": round(last.soc, 4) if last else None,
-                          "energy_wh": round(last.energy_wh, 4) if last else 0.0,
-                          "stranded": not home, "why_stranded": None if home else seen.why,
-                          "unconfirmed_goals": seen.unconfirmed,   # claimed, and the truth says otherwise
-                          # what the journey to home cost, and what waiting at home cost after it
-                          "journey": arrived and {"time_s": arrived.stamp, "distance_m": round(arrived.distance_m, 3),
-                                                  "turn_rad": round(arrived.turn_rad, 3),
-                                                  "energy_wh": round(arrived.energy_wh, 5)},
-                          "idle": arrived and last and {"time_s": round(last.stamp - arrived.stamp, 3),
-                                                        "energy_wh": round(last.energy_wh - arrived.energy_wh, 5)}})
+        per_robot.append(
+            {
+                "id": k,
+                "goals_reached": len(goals),
+                "goals": goals,
+                "distance_m": w.get("distance_m", task.distance_m if task else 0.0),
+                "collisions": seen.collisions,
+                "home": home,
+                "dock": seen.dock,
+                "soc_start": cfg.soc[k] if cfg.soc else 1.0,
+                "soc_end": round(last.soc, 4) if last else None,
+                "energy_wh": round(last.energy_wh, 4) if last else 0.0,
+                "stranded": not home,
+                "why_stranded": None if home else seen.why,
+                "unconfirmed_goals": seen.unconfirmed,  # claimed, and the truth says otherwise
+                # what the journey to home cost, and what waiting at home cost after it
+                "journey": arrived
+                and {
+                    "time_s": arrived.stamp,
+                    "distance_m": round(arrived.distance_m, 3),
+                    "turn_rad": round(arrived.turn_rad, 3),
+                    "energy_wh": round(arrived.energy_wh, 5),
+                },
+                "idle": arrived
+                and last
+                and {
+                    "time_s": round(last.stamp - arrived.stamp, 3),
+                    "energy_wh": round(last.energy_wh - arrived.energy_wh, 5),
+                },
+            }
+        )
     reached_by = truth.reached_by
     for k, goals in later.items():
         for g in set(goals) - set(truth.robot(k).goals):
             reached_by.setdefault(g, []).append(k)
     return {
-        "run": cfg.run, "robots": cfg.robots, "seed": cfg.seed, "clock": cfg.clock, "policy": cfg.policy,
+        "run": cfg.run,
+        "robots": cfg.robots,
+        "seed": cfg.seed,
+        "clock": cfg.clock,
+        "policy": cfg.policy,
         "mission": cfg.mission,
-        "goals_total": monitor.goals,   # none fixed when exploring
+        "goals_total": monitor.goals,  # none fixed when exploring
         "goals_reached": sum(r["goals_reached"] for r in per_robot),
         "goals_dropped": sum(len(g) for g in monitor.dropped.values()),
         **monitor.map_score(),
         "reached_by": {str(g): sorted(rs) for g, rs in sorted(reached_by.items())},
-        "claimed_by": {str(g): rs for g, rs in sorted(monitor.reached_by.items())},   # what the agents said
+        "claimed_by": {str(g): rs for g, rs in sorted(monitor.reached_by.items())},  # what the agents said
         "robots_home": sum(r["home"] for r in per_robot),
         "collisions": sum(r["collisions"] for r in per_robot),
         "stranded": sum(r["stranded"] for r in per_robot),
@@ -474,18 +543,26 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
         "messages_logged": logged,
         "mcap": str(cfg.out),
         "logger": logger,
-        "truth": {**truth.coverage(), "log_cut": cut,
-                  "taken_from_claims": {"goals": {str(k): gs for k, gs in sorted(later.items()) if gs},
-                                        "home": [r["id"] for r in per_robot if r["home"]] if cut else []}},
+        "truth": {
+            **truth.coverage(),
+            "log_cut": cut,
+            "taken_from_claims": {
+                "goals": {str(k): gs for k, gs in sorted(later.items()) if gs},
+                "home": [r["id"] for r in per_robot if r["home"]] if cut else [],
+            },
+        },
         "channels": channels,
         "reports": sorted(monitor.reports),
         "world": {k: v for k, v in world.items() if k != "per_robot"},
         "allocation": allocation_summary(cfg, monitor),
-        "agent_reports": {k: json.loads(r.extra) for k, r in sorted(monitor.reports.items())
-                          if k.startswith("agent/") and r.extra},
-        "processes": {"agent_rss_mb": percentiles([v for r, v in rss.items() if r.startswith("agent")]),
-                      "world_rss_mb": round(rss.get("world", 0.0), 1),
-                      "agent_startup_s": percentiles(startup)},
+        "agent_reports": {
+            k: json.loads(r.extra) for k, r in sorted(monitor.reports.items()) if k.startswith("agent/") and r.extra
+        },
+        "processes": {
+            "agent_rss_mb": percentiles([v for r, v in rss.items() if r.startswith("agent")]),
+            "world_rss_mb": round(rss.get("world", 0.0), 1),
+            "agent_startup_s": percentiles(startup),
+        },
         "per_robot": per_robot,
     }
 
@@ -493,49 +570,76 @@ def summarize(cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, fl
 def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> dict:
     """What the agents' rounds took, from their reports: how many, how long to agree, whether the
     agents ended with the same assignment."""
-    rounds = {k: json.loads(r.extra).get("allocation", []) for k, r in monitor.reports.items()
-              if k.startswith("agent/") and r.extra}
+    rounds = {
+        k: json.loads(r.extra).get("allocation", [])
+        for k, r in monitor.reports.items()
+        if k.startswith("agent/") and r.extra
+    }
     first = [rs[0]["agreed_ms"] for rs in rounds.values() if rs]
     # The final round is the latest one agreed; the robots it left out (one that stopped for good,
     # say) keep an older plan, and rightly so: only its members must end with its assignment.
     final = max((rs[-1] for rs in rounds.values() if rs), key=lambda r: r["agreed_at"], default=None)
-    last = {json.dumps(rounds[f"agent/{k}"][-1]["assignment"], sort_keys=True) if rounds.get(f"agent/{k}") else None
-            for k in (final["members"] if final else [])}
+    last = {
+        json.dumps(rounds[f"agent/{k}"][-1]["assignment"], sort_keys=True) if rounds.get(f"agent/{k}") else None
+        for k in (final["members"] if final else [])
+    }
     same = len(last) <= 1 and None not in last
-    totals = [json.loads(r.extra).get("rounds_total", 0) for k, r in monitor.reports.items()
-              if k.startswith("agent/") and r.extra]
-    return {"method": cfg.allocator, "rounds": max(totals, default=0),
-            "first_agreed_ms": percentiles(first),
-            "all_agreed_ms": percentiles([r["agreed_ms"] for rs in rounds.values() for r in rs]),  # as reported
-            "same_final_assignment": same,
-            # the plan the mission started with: the earliest round of the whole team (a member left
-            # out of a round under load would make a partial plan look cheap)
-            "first_assignment": min((r for rs in rounds.values() for r in rs if len(r["members"]) == cfg.robots),
-                                    key=lambda r: r["agreed_at"], default={}).get("assignment"),
-            "final_assignment": final["assignment"] if final and same else None}
+    totals = [
+        json.loads(r.extra).get("rounds_total", 0)
+        for k, r in monitor.reports.items()
+        if k.startswith("agent/") and r.extra
+    ]
+    return {
+        "method": cfg.allocator,
+        "rounds": max(totals, default=0),
+        "first_agreed_ms": percentiles(first),
+        "all_agreed_ms": percentiles([r["agreed_ms"] for rs in rounds.values() for r in rs]),  # as reported
+        "same_final_assignment": same,
+        # the plan the mission started with: the earliest round of the whole team (a member left
+        # out of a round under load would make a partial plan look cheap)
+        "first_assignment": min(
+            (r for rs in rounds.values() for r in rs if len(r["members"]) == cfg.robots),
+            key=lambda r: r["agreed_at"],
+            default={},
+        ).get("assignment"),
+        "final_assignment": final["assignment"] if final and same else None,
+    }
 
 
 def print_summary(summary: dict) -> None:
-    goals = (f"{summary['goals_reached']}/{summary['goals_total']} goals" if summary["goals_total"] is not None
-             else f"explored {summary['goals_reached']} frontier goals ({summary['goals_dropped']} given up)")
-    print(f"\nmission {summary['mission']}{' interrupted' if summary['interrupted'] else ''}: {goals}, "
-          f"{summary['robots_home']}/{summary['robots']} home, {summary['collisions']} collisions, "
-          f"{summary['sim_time_s']:.1f} s sim in {summary['wall_time_s']:.1f} s wall")
+    goals = (
+        f"{summary['goals_reached']}/{summary['goals_total']} goals"
+        if summary["goals_total"] is not None
+        else f"explored {summary['goals_reached']} frontier goals ({summary['goals_dropped']} given up)"
+    )
+    print(
+        f"\nmission {summary['mission']}{' interrupted' if summary['interrupted'] else ''}: {goals}, "
+        f"{summary['robots_home']}/{summary['robots']} home, {summary['collisions']} collisions, "
+        f"{summary['sim_time_s']:.1f} s sim in {summary['wall_time_s']:.1f} s wall"
+    )
     if summary["coverage"] is not None:
         print(f"shared map: coverage {summary['coverage']:.3f}, map IoU {summary['map_iou']:.3f}")
-    print(f"{'robot':>5} {'goals':>5} {'distance m':>10} {'collisions':>10} {'home':>5} {'SoC start':>9} "
-          f"{'SoC end':>7} {'energy Wh':>9} {'stranded':>8}")
+    print(
+        f"{'robot':>5} {'goals':>5} {'distance m':>10} {'collisions':>10} {'home':>5} {'SoC start':>9} "
+        f"{'SoC end':>7} {'energy Wh':>9} {'stranded':>8}"
+    )
     for r in summary["per_robot"]:
         soc_end = f"{r['soc_end']:.3f}" if r["soc_end"] is not None else "-"
-        print(f"{r['id']:>5} {r['goals_reached']:>5} {r['distance_m']:>10.2f} {r['collisions']:>10} "
-              f"{'yes' if r['home'] else 'no':>5} {r['soc_start']:>9.3f} {soc_end:>7} {r['energy_wh']:>9.3f} "
-              f"{'YES' if r['stranded'] else 'no':>8}")
+        print(
+            f"{r['id']:>5} {r['goals_reached']:>5} {r['distance_m']:>10.2f} {r['collisions']:>10} "
+            f"{'yes' if r['home'] else 'no':>5} {r['soc_start']:>9.3f} {soc_end:>7} {r['energy_wh']:>9.3f} "
+            f"{'YES' if r['stranded'] else 'no':>8}"
+        )
     print(f"energy drawn: {summary['energy_wh']:.3f} Wh in all, {summary['stranded']} robots stranded")
-    print(f"messages: {summary['messages_published']} published, {summary['messages_logged']} logged "
-          f"in {summary['channels']} channels -> {summary['mcap']}")
+    print(
+        f"messages: {summary['messages_published']} published, {summary['messages_logged']} logged "
+        f"in {summary['channels']} channels -> {summary['mcap']}"
+    )
     if summary["logger"].get("disk_full"):
-        print(f"logger: its disk was full: {summary['logger']['written']} messages written, "
-              f"{summary['logger']['dropped']} dropped for lack of room (the log is cut short)")
+        print(
+            f"logger: its disk was full: {summary['logger']['written']} messages written, "
+            f"{summary['logger']['dropped']} dropped for lack of room (the log is cut short)"
+        )
 
 
 def parse_soc(text: str | None, robots: int, seed: int) -> list[float]:
@@ -596,8 +700,10 @@ def no_room(cfg: FleetConfig, force: bool) -> str | None:
     if fit < limit:
         why.append(f"the layout of a {cfg.arena:g} m arena (seed {cfg.seed}) holds {fit}")
     if limit < cfg.robots:
-        why.append(f"memory holds {by_memory} ({available / 2**30:.1f} GiB available, {AGENT_BYTES / 2**20:.0f} MiB "
-                   "an agent; --force to try anyway)")
+        why.append(
+            f"memory holds {by_memory} ({available / 2**30:.1f} GiB available, {AGENT_BYTES / 2**20:.0f} MiB "
+            "an agent; --force to try anyway)"
+        )
     return f"only {fit} of {cfg.robots} robots fit: " + "; ".join(why)
 
 
@@ -618,6 +724,7 @@ def unwritable(path: Path) -> str | None:
 
 def bounded(kind: Callable[[str], float], low: float, strict: bool) -> Callable[[str], float]:
     """An argparse type: a finite number of `kind` over `low` (`strict`) or at least `low`."""
+
     def parse(text: str) -> float:
         value = kind(text)
         if not math.isfinite(value) or value < low or strict and value == low:
@@ -630,53 +737,94 @@ def bounded(kind: Callable[[str], float], low: float, strict: bool) -> Callable[
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
     count, positive = bounded(int, 0, strict=False), bounded(float, 0, strict=True)
-    parser.add_argument("--robots", type=bounded(int, 1, strict=False), default=3,
-                        help="number of robots (one agent process each)")
-    parser.add_argument("--force", action="store_true",
-                        help="start the fleet even if its agents do not fit in the available memory")
+    parser.add_argument(
+        "--robots", type=bounded(int, 1, strict=False), default=3, help="number of robots (one agent process each)"
+    )
+    parser.add_argument(
+        "--force", action="store_true", help="start the fleet even if its agents do not fit in the available memory"
+    )
     parser.add_argument("--seed", type=count, default=0, help="layout seed: obstacles, starts, goals")
-    parser.add_argument("--obstacles", type=count, default=None, help="number of obstacles (default: the fleet arena's)")
+    parser.add_argument(
+        "--obstacles", type=count, default=None, help="number of obstacles (default: the fleet arena's)"
+    )
     parser.add_argument("--arena", type=positive, default=10.0, help="side of the square arena (m)")
     parser.add_argument("--out", type=Path, default=None, help="MCAP file (default logs/<time>.mcap)")
     parser.add_argument("--summary", type=Path, default=None, help="write the summary as JSON here")
-    parser.add_argument("--max-sim-time", type=positive, default=600.0,
-                        help="end the mission after this much sim time (s)")
-    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
-                        help="lockstep: as fast as the agents answer, reproducible; realtime: 10 Hz wall clock")
+    parser.add_argument(
+        "--max-sim-time", type=positive, default=600.0, help="end the mission after this much sim time (s)"
+    )
+    parser.add_argument(
+        "--clock",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep: as fast as the agents answer, reproducible; realtime: 10 Hz wall clock",
+    )
     parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy of every agent")
-    parser.add_argument("--battery-model", choices=sorted(BATTERY_MODELS), default="dfn",
-                        help="PyBaMM model of every agent's battery")
-    parser.add_argument("--soc", default=None, metavar="S1,S2,...|random",
-                        help="initial state of charge: one value for all, one per robot, or 'random' "
-                             "(uniform in 0.3..1, by seed); default full")
+    parser.add_argument(
+        "--battery-model", choices=sorted(BATTERY_MODELS), default="dfn", help="PyBaMM model of every agent's battery"
+    )
+    parser.add_argument(
+        "--soc",
+        default=None,
+        metavar="S1,S2,...|random",
+        help="initial state of charge: one value for all, one per robot, or 'random' "
+        "(uniform in 0.3..1, by seed); default full",
+    )
     add_allocation_arguments(parser)
-    parser.add_argument("--docks", choices=DOCKS, default="start",
-                        help="home docks at the robots' starts, or placed apart by seed")
-    parser.add_argument("--mission", choices=MISSIONS, default="goals",
-                        help="goals: reach the layout's goals; explore: map the arena, goals from the shared "
-                             "map's frontiers, until none is left or the batteries call the robots home")
-    parser.add_argument("--listen", default=None, metavar="ENDPOINT",
-                        help="Zenoh endpoint of this process that the children connect to (default: a free loopback port)")
-    parser.add_argument("--print-commands", action="store_true",
-                        help="print the commands that start the same fleet by hand, and exit")
-    parser.add_argument("--secure", action="store_true",
-                        help="every process a client of a Zenoh router with a password for each and "
-                             "access control: only robot k speaks for robot k (docs/security.md)")
+    parser.add_argument(
+        "--docks", choices=DOCKS, default="start", help="home docks at the robots' starts, or placed apart by seed"
+    )
+    parser.add_argument(
+        "--mission",
+        choices=MISSIONS,
+        default="goals",
+        help="goals: reach the layout's goals; explore: map the arena, goals from the shared "
+        "map's frontiers, until none is left or the batteries call the robots home",
+    )
+    parser.add_argument(
+        "--listen",
+        default=None,
+        metavar="ENDPOINT",
+        help="Zenoh endpoint of this process that the children connect to (default: a free loopback port)",
+    )
+    parser.add_argument(
+        "--print-commands", action="store_true", help="print the commands that start the same fleet by hand, and exit"
+    )
+    parser.add_argument(
+        "--secure",
+        action="store_true",
+        help="every process a client of a Zenoh router with a password for each and "
+        "access control: only robot k speaks for robot k (docs/security.md)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
-    cfg = FleetConfig(robots=args.robots, seed=args.seed, clock=args.clock, policy=args.policy,
-                      max_sim_time=args.max_sim_time, out=args.out or default_path(), obstacles=args.obstacles,
-                      arena=args.arena, battery_model=args.battery_model,
-                      soc=parse_soc(args.soc, args.robots, args.seed), allocator=args.allocator,
-                      energy_model=args.energy_model, alloc_seed=args.alloc_seed, docks=args.docks,
-                      mission=args.mission)
+    cfg = FleetConfig(
+        robots=args.robots,
+        seed=args.seed,
+        clock=args.clock,
+        policy=args.policy,
+        max_sim_time=args.max_sim_time,
+        out=args.out or default_path(),
+        obstacles=args.obstacles,
+        arena=args.arena,
+        battery_model=args.battery_model,
+        soc=parse_soc(args.soc, args.robots, args.seed),
+        allocator=args.allocator,
+        energy_model=args.energy_model,
+        alloc_seed=args.alloc_seed,
+        docks=args.docks,
+        mission=args.mission,
+    )
     if args.print_commands:
         # By hand the world is the meeting point: it listens, every other process connects to it.
         cfg.endpoint = args.listen or "tcp/127.0.0.1:7447"
         cmds = cfg.commands()
-        cmds["world"] = [c for c in cmds["world"] if c != "--connect" and c != cfg.endpoint] + ["--listen", cfg.endpoint]
+        cmds["world"] = [c for c in cmds["world"] if c != "--connect" and c != cfg.endpoint] + [
+            "--listen",
+            cfg.endpoint,
+        ]
         print("# start each in its own terminal (or machine), the world first:")
         for role in ["world", "logger"] + [r for r in cmds if r.startswith("agent")]:
             print(shlex.join(["dream"] + cmds[role][3:]))

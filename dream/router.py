@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from dream.runtime import stop_event
+from base.runtime import stop_event
 from protocol.session import DEFAULT_ENDPOINT, add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)

@@ -18,7 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from dream.runtime import free_port, wait_listening
+from base.runtime import free_port, wait_listening
 from protocol.access import ACL_FILE, LOGGER, OPERATOR, USERS_FILE, WORLD, agent_user, write_credentials
 from protocol.keys import Keys
 from protocol.session import ZenohOptions
@@ -26,16 +26,28 @@ from protocol.session import ZenohOptions
 
 def router_args(directory: Path, endpoint: str) -> list[str]:
     """`dream router` with the list of passwords and the rules that `write_credentials` put in `directory`."""
-    return ["router", "--listen", endpoint, "--users-file", str(directory / USERS_FILE),
-            "--access", str(directory / ACL_FILE)]
+    return [
+        "router",
+        "--listen",
+        endpoint,
+        "--users-file",
+        str(directory / USERS_FILE),
+        "--access",
+        str(directory / ACL_FILE),
+    ]
 
 
 def role_credentials(passwords: dict[str, Path], robots: int) -> dict[str, list[str]]:
     """The credential flags of each process of the fleet, by role (`world`, `logger`, `agent/<k>`)."""
+
     def flags(user: str) -> list[str]:
         return ["--user", user, "--password-file", str(passwords[user])]
-    return {"world": flags(WORLD), "logger": flags(LOGGER),
-            **{f"agent/{k}": flags(agent_user(k)) for k in range(robots)}}
+
+    return {
+        "world": flags(WORLD),
+        "logger": flags(LOGGER),
+        **{f"agent/{k}": flags(agent_user(k)) for k in range(robots)},
+    }
 
 
 class SecureRouter:
@@ -70,8 +82,11 @@ class SecureRouter:
     def start_router(self) -> None:
         """Start the router on this run's endpoint with its passwords and rules: at the start, and again
         after `kill_router` (a fault scenario), when its clients reconnect to the same endpoint."""
-        self.proc = subprocess.Popen([sys.executable, "-m", "dream.cli", *router_args(self.dir, self.endpoint)],
-                                     start_new_session=True, stdin=subprocess.DEVNULL)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "dream.cli", *router_args(self.dir, self.endpoint)],
+            start_new_session=True,
+            stdin=subprocess.DEVNULL,
+        )
         wait_listening(self.port, {"router": self.proc})
 
     def kill_router(self) -> None:
@@ -84,8 +99,13 @@ class SecureRouter:
         cfg.endpoint = self.endpoint
         cfg.zenoh_args = ["--mode", "client"]
         cfg.role_args = role_credentials(self.passwords, self.robots)
-        cfg.own_session = ZenohOptions(mode="client", listen=[], connect=[self.endpoint], user=OPERATOR,
-                                       password_file=str(self.passwords[OPERATOR]))
+        cfg.own_session = ZenohOptions(
+            mode="client",
+            listen=[],
+            connect=[self.endpoint],
+            user=OPERATOR,
+            password_file=str(self.passwords[OPERATOR]),
+        )
 
     def __exit__(self, *exc: object) -> None:
         if self.proc is not None and self.proc.poll() is None:
@@ -110,9 +130,11 @@ def main(args: argparse.Namespace) -> int:
     """Write the files, and print the command of the router and of each process that uses them."""
     creds = role_credentials(write_credentials(args.dir, Keys(args.run), args.robots), args.robots)
     common = ["--run", args.run, "--mode", "client", "--connect", args.router]
-    lines = [["dream", *router_args(args.dir, args.router)],
-             ["dream", "world", "--robots", str(args.robots), *common, *creds["world"]],
-             ["dream", "logger", *common, *creds["logger"]]]
+    lines = [
+        ["dream", *router_args(args.dir, args.router)],
+        ["dream", "world", "--robots", str(args.robots), *common, *creds["world"]],
+        ["dream", "logger", *common, *creds["logger"]],
+    ]
     lines += [["dream", "agent", "--id", str(k), *common, *creds[f"agent/{k}"]] for k in range(args.robots)]
     print(f"# credentials and access rules for run {args.run!r} in {args.dir}; start the router first:")
     for line in lines:

@@ -27,7 +27,6 @@ import typing
 from typing import Any, NamedTuple
 
 import numpy as np
-
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
@@ -50,10 +49,22 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.message import Message as ProtoMessage
 from google.protobuf.timestamp_pb2 import Timestamp
 
+from base.platform import ROBOT_HEIGHT, ROBOT_LENGTH, ROBOT_WIDTH, WALL_THICKNESS
 from mapping.grid import FleetMap, MapError, occupancy_percent
-from protocol.messages import (BatteryState, ClockTick, LidarScan, LocalMap, Message, MissionSpec, Obstacle, Odometry,
-                               ProcessReport, RobotStatus, TaskState, VelocityCommand)
-from world.robot import ROBOT_HEIGHT, ROBOT_LENGTH, ROBOT_WIDTH
+from protocol.messages import (
+    BatteryState,
+    ClockTick,
+    LidarScan,
+    LocalMap,
+    Message,
+    MissionSpec,
+    Obstacle,
+    Odometry,
+    ProcessReport,
+    RobotStatus,
+    TaskState,
+    VelocityCommand,
+)
 
 MAP = "map"
 TF_TOPIC = "/tf"
@@ -62,19 +73,33 @@ LOG_TOPIC = "/log"
 TASKS_TOPIC = "/fleet/tasks"
 MAP_TOPIC = "/map"
 SIM_TIME_METADATA = "dream.sim_time"
-SCENE_PERIOD_S = 0.5   # sim seconds between scene updates: 2 Hz is plenty for walls and paths
-GRID_PERIOD_S = 1.0    # ... and between map grids: the robots send their maps at 1 Hz
-PATH_STEP_M = 0.05     # a new path point once the robot has moved 5 cm ...
-PATH_POINTS = 400      # ... until a path has this many: then every other point goes, and the step doubles.
-                       # Every scene holds every path, so this bounds a scene (≈8 kB a robot) and the file.
+SCENE_PERIOD_S = 0.5  # sim seconds between scene updates: 2 Hz is plenty for walls and paths
+GRID_PERIOD_S = 1.0  # ... and between map grids: the robots send their maps at 1 Hz
+PATH_STEP_M = 0.05  # a new path point once the robot has moved 5 cm ...
+PATH_POINTS = 400  # ... until a path has this many: then every other point goes, and the step doubles.
+# Every scene holds every path, so this bounds a scene (≈8 kB a robot) and the file.
 LEAVE_GRACE_NS = 2_000_000_000  # how long a vanished process's final report may lag its token (wall)
 # display only: the world's walls and obstacles are this thick and tall (world.core builds them)
-WALL_THICKNESS = 0.1
 OBSTACLE_HEIGHT = 0.5
-PALETTE = ((0.12, 0.47, 0.71), (1.0, 0.5, 0.05), (0.17, 0.63, 0.17), (0.84, 0.15, 0.16), (0.58, 0.4, 0.74),
-           (0.55, 0.34, 0.29), (0.89, 0.47, 0.76), (0.5, 0.5, 0.5), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81))
-STATUS_LEVEL = {"ok": Log.INFO, "watchdog": Log.WARNING, "sensor": Log.WARNING, "stopped": Log.WARNING,
-                "depleted": Log.ERROR}
+PALETTE = (
+    (0.12, 0.47, 0.71),
+    (1.0, 0.5, 0.05),
+    (0.17, 0.63, 0.17),
+    (0.84, 0.15, 0.16),
+    (0.58, 0.4, 0.74),
+    (0.55, 0.34, 0.29),
+    (0.89, 0.47, 0.76),
+    (0.5, 0.5, 0.5),
+    (0.74, 0.74, 0.13),
+    (0.09, 0.75, 0.81),
+)
+STATUS_LEVEL = {
+    "ok": Log.INFO,
+    "watchdog": Log.WARNING,
+    "sensor": Log.WARNING,
+    "stopped": Log.WARNING,
+    "depleted": Log.ERROR,
+}
 
 
 # the last part of every key whose messages are drawn; the rest (allocation rounds: most of an
@@ -88,6 +113,7 @@ def derives_from(key: str) -> bool:
 
 
 # ---------------------------------------------------------------- frames and times
+
 
 def base_link(k: int) -> str:
     return f"robot_{k}/base_link"
@@ -120,17 +146,28 @@ def color(k: int, alpha: float = 1.0) -> Color:
 
 # ---------------------------------------------------------------- protobuf messages
 
+
 def laser_scan(scan: LidarScan, t_ns: int) -> LaserScan:
     """The 180° scan in the robot's own frame, bearings counter-clockwise from its right."""
     n = len(scan.ranges)
-    return LaserScan(timestamp=timestamp(t_ns), frame_id=base_link(scan.robot), pose=pose(),
-                     start_angle=scan.angle_min, end_angle=scan.angle_min + (n - 1) * scan.angle_increment,
-                     ranges=scan.ranges)
+    return LaserScan(
+        timestamp=timestamp(t_ns),
+        frame_id=base_link(scan.robot),
+        pose=pose(),
+        start_angle=scan.angle_min,
+        end_angle=scan.angle_min + (n - 1) * scan.angle_increment,
+        ranges=scan.ranges,
+    )
 
 
 def transform(parent: str, child: str, t_ns: int, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> FrameTransform:
-    return FrameTransform(timestamp=timestamp(t_ns), parent_frame_id=parent, child_frame_id=child,
-                          translation=Vector3(x=x, y=y, z=0.0), rotation=yaw_quaternion(yaw))
+    return FrameTransform(
+        timestamp=timestamp(t_ns),
+        parent_frame_id=parent,
+        child_frame_id=child,
+        translation=Vector3(x=x, y=y, z=0.0),
+        rotation=yaw_quaternion(yaw),
+    )
 
 
 def frame_transforms(odom: Odometry, t_ns: int) -> FrameTransforms:
@@ -140,15 +177,19 @@ def frame_transforms(odom: Odometry, t_ns: int) -> FrameTransforms:
     shared map; the chain keeps the shape a SLAM-based robot would have.
     """
     k = odom.robot
-    return FrameTransforms(transforms=[
-        transform(MAP, f"robot_{k}/map", t_ns),
-        transform(f"robot_{k}/map", f"robot_{k}/odom", t_ns),
-        transform(f"robot_{k}/odom", base_link(k), t_ns, odom.x, odom.y, odom.yaw)])
+    return FrameTransforms(
+        transforms=[
+            transform(MAP, f"robot_{k}/map", t_ns),
+            transform(f"robot_{k}/map", f"robot_{k}/odom", t_ns),
+            transform(f"robot_{k}/odom", base_link(k), t_ns, odom.x, odom.y, odom.yaw),
+        ]
+    )
 
 
 GRID_FIELDS = [PackedElementField(name="occupancy", offset=0, type=PackedElementField.INT8)] + [
     PackedElementField(name=c, offset=1 + i, type=PackedElementField.UINT8)
-    for i, c in enumerate(("red", "green", "blue", "alpha"))]
+    for i, c in enumerate(("red", "green", "blue", "alpha"))
+]
 
 
 def occupancy_grid(fleet_map: FleetMap, t_ns: int) -> Grid:
@@ -163,9 +204,17 @@ def occupancy_grid(fleet_map: FleetMap, t_ns: int) -> Grid:
     unknown = occupancy < 0
     cells[:, 1:4] = np.where(unknown, 128, grey)[:, None]
     cells[:, 4] = np.where(unknown, 40, 200)
-    return Grid(timestamp=timestamp(t_ns), frame_id=MAP, pose=pose(g.origin_x, g.origin_y), column_count=g.width,
-                cell_size=Vector2(x=g.resolution, y=g.resolution), row_stride=5 * g.width, cell_stride=5,
-                fields=GRID_FIELDS, data=cells.tobytes())
+    return Grid(
+        timestamp=timestamp(t_ns),
+        frame_id=MAP,
+        pose=pose(g.origin_x, g.origin_y),
+        column_count=g.width,
+        cell_size=Vector2(x=g.resolution, y=g.resolution),
+        row_stride=5 * g.width,
+        cell_stride=5,
+        fields=GRID_FIELDS,
+        data=cells.tobytes(),
+    )
 
 
 def log_message(level: int, text: str, name: str, t_ns: int) -> Log:
@@ -177,13 +226,20 @@ def _cube(x: float, y: float, z: float, yaw: float, sx: float, sy: float, sz: fl
 
 
 def _cylinder(x: float, y: float, z: float, diameter: float, height: float, c: Color) -> CylinderPrimitive:
-    return CylinderPrimitive(pose=pose(x, y, z), size=Vector3(x=diameter, y=diameter, z=height),
-                             bottom_scale=1.0, top_scale=1.0, color=c)
+    return CylinderPrimitive(
+        pose=pose(x, y, z), size=Vector3(x=diameter, y=diameter, z=height), bottom_scale=1.0, top_scale=1.0, color=c
+    )
 
 
 def _label(x: float, y: float, z: float, text: str) -> TextPrimitive:
-    return TextPrimitive(pose=pose(x, y, z), billboard=True, font_size=14.0, scale_invariant=True,
-                         color=Color(r=1.0, g=1.0, b=1.0, a=1.0), text=text)
+    return TextPrimitive(
+        pose=pose(x, y, z),
+        billboard=True,
+        font_size=14.0,
+        scale_invariant=True,
+        color=Color(r=1.0, g=1.0, b=1.0, a=1.0),
+        text=text,
+    )
 
 
 def _entity(entity_id: str, frame: str, t_ns: int, **primitives: Any) -> SceneEntity:
@@ -203,45 +259,92 @@ def wall_entity(arena: float, t_ns: int) -> SceneEntity:
     h, t, z = arena / 2, WALL_THICKNESS, OBSTACLE_HEIGHT
     c = Color(r=0.3, g=0.3, b=0.35, a=1.0)
     long = arena + 2 * t
-    return _entity("walls", MAP, t_ns, cubes=[
-        _cube(0.0, h + t / 2, z / 2, 0.0, long, t, z, c), _cube(0.0, -h - t / 2, z / 2, 0.0, long, t, z, c),
-        _cube(h + t / 2, 0.0, z / 2, 0.0, t, long, z, c), _cube(-h - t / 2, 0.0, z / 2, 0.0, t, long, z, c)])
+    return _entity(
+        "walls",
+        MAP,
+        t_ns,
+        cubes=[
+            _cube(0.0, h + t / 2, z / 2, 0.0, long, t, z, c),
+            _cube(0.0, -h - t / 2, z / 2, 0.0, long, t, z, c),
+            _cube(h + t / 2, 0.0, z / 2, 0.0, t, long, z, c),
+            _cube(-h - t / 2, 0.0, z / 2, 0.0, t, long, z, c),
+        ],
+    )
 
 
 def robot_entity(k: int, t_ns: int) -> SceneEntity:
     """A robot's body drawn in its own frame, locked to it: it moves with every transform, not
     only at each (slower) scene update."""
     body = _cube(0.0, 0.0, ROBOT_HEIGHT / 2, 0.0, ROBOT_LENGTH, ROBOT_WIDTH, ROBOT_HEIGHT, color(k))
-    arrow = ArrowPrimitive(pose=pose(0.0, 0.0, ROBOT_HEIGHT + 0.02), shaft_length=0.3, shaft_diameter=0.04,
-                           head_length=0.12, head_diameter=0.1, color=color(k))
-    entity = _entity(f"robot_{k}", base_link(k), t_ns, cubes=[body], arrows=[arrow],
-                     texts=[_label(0.0, 0.0, ROBOT_HEIGHT + 0.3, f"robot {k}")])
+    arrow = ArrowPrimitive(
+        pose=pose(0.0, 0.0, ROBOT_HEIGHT + 0.02),
+        shaft_length=0.3,
+        shaft_diameter=0.04,
+        head_length=0.12,
+        head_diameter=0.1,
+        color=color(k),
+    )
+    entity = _entity(
+        f"robot_{k}",
+        base_link(k),
+        t_ns,
+        cubes=[body],
+        arrows=[arrow],
+        texts=[_label(0.0, 0.0, ROBOT_HEIGHT + 0.3, f"robot {k}")],
+    )
     entity.frame_locked = True
     return entity
 
 
-def scene_update(mission: MissionSpec | None, robots: list[int], paths: dict[int, list[tuple[float, float]]],
-                 reached: set[int], t_ns: int, targets: dict[int, tuple[float, float]] | None = None) -> SceneUpdate:
+def scene_update(
+    mission: MissionSpec | None,
+    robots: list[int],
+    paths: dict[int, list[tuple[float, float]]],
+    reached: set[int],
+    t_ns: int,
+    targets: dict[int, tuple[float, float]] | None = None,
+) -> SceneUpdate:
     """The whole scene, every time: a seek in Foxglove shows only the last update before it.
     `targets`: the goal each robot is heading for (exploring, a frontier point), in its colour."""
     entities = []
     if mission is not None:
         entities += [wall_entity(mission.arena, t_ns), obstacle_entity(mission.obstacles, t_ns)]
         done, todo = Color(r=0.2, g=0.8, b=0.3, a=0.8), Color(r=1.0, g=0.75, b=0.1, a=0.8)
-        goals = [_cylinder(g.x, g.y, 0.01, 2 * mission.goal_radius, 0.02, done if j in reached else todo)
-                 for j, g in enumerate(mission.goals)]
-        entities.append(_entity("goals", MAP, t_ns, cylinders=goals,
-                                texts=[_label(g.x, g.y, 0.2, f"goal {j}") for j, g in enumerate(mission.goals)]))
+        goals = [
+            _cylinder(g.x, g.y, 0.01, 2 * mission.goal_radius, 0.02, done if j in reached else todo)
+            for j, g in enumerate(mission.goals)
+        ]
+        entities.append(
+            _entity(
+                "goals",
+                MAP,
+                t_ns,
+                cylinders=goals,
+                texts=[_label(g.x, g.y, 0.2, f"goal {j}") for j, g in enumerate(mission.goals)],
+            )
+        )
         blue = Color(r=0.3, g=0.55, b=1.0, a=0.6)
         homes = [_cube(h.x, h.y, 0.01, h.yaw, 0.6, 0.6, 0.02, blue) for h in mission.homes]
-        entities.append(_entity("homes", MAP, t_ns, cubes=homes,
-                                texts=[_label(h.x, h.y, 0.2, f"home {j}") for j, h in enumerate(mission.homes)]))
+        entities.append(
+            _entity(
+                "homes",
+                MAP,
+                t_ns,
+                cubes=homes,
+                texts=[_label(h.x, h.y, 0.2, f"home {j}") for j, h in enumerate(mission.homes)],
+            )
+        )
     for k in robots:
         entities.append(robot_entity(k, t_ns))
         points = paths.get(k, [])
         if len(points) >= 2:  # z = 0 in the points costs no bytes (proto3): the line's pose lifts them
-            line = LinePrimitive(type=LinePrimitive.LINE_STRIP, pose=pose(z=0.02), thickness=0.03,
-                                 color=color(k, 0.9), points=[Point3(x=x, y=y) for x, y in points])
+            line = LinePrimitive(
+                type=LinePrimitive.LINE_STRIP,
+                pose=pose(z=0.02),
+                thickness=0.03,
+                color=color(k, 0.9),
+                points=[Point3(x=x, y=y) for x, y in points],
+            )
             entities.append(_entity(f"path_{k}", MAP, t_ns, lines=[line]))
         if targets and k in targets:
             tx, ty = targets[k]
@@ -250,6 +353,7 @@ def scene_update(mission: MissionSpec | None, robots: list[int], paths: dict[int
 
 
 # ---------------------------------------------------------------- JSON channels
+
 
 class JsonSchema(NamedTuple):
     name: str
@@ -282,9 +386,13 @@ def json_schema(cls: type[Message]) -> dict:
     """A JSON schema of a message type, from its fields and their limits."""
     hints = typing.get_type_hints(cls)
     fields = dataclasses.fields(cls)
-    return {"title": f"dream.{cls.__name__}", "type": "object", "additionalProperties": False,
-            "required": [f.name for f in fields],
-            "properties": {f.name: _json_type(hints[f.name], dict(f.metadata)) for f in fields}}
+    return {
+        "title": f"dream.{cls.__name__}",
+        "type": "object",
+        "additionalProperties": False,
+        "required": [f.name for f in fields],
+        "properties": {f.name: _json_type(hints[f.name], dict(f.metadata)) for f in fields},
+    }
 
 
 def _schema(name: str, schema: dict) -> JsonSchema:
@@ -293,11 +401,21 @@ def _schema(name: str, schema: dict) -> JsonSchema:
 
 JSON_SCHEMAS: dict[type[Message], JsonSchema] = {
     cls: _schema(f"dream.{cls.__name__}", json_schema(cls))
-    for cls in (BatteryState, Odometry, VelocityCommand, TaskState)}
-TASKS_SCHEMA = _schema("dream.FleetTasks", {
-    "title": "dream.FleetTasks", "type": "object", "additionalProperties": False, "required": ["stamp", "robots"],
-    "properties": {"stamp": {"type": "number", "minimum": 0}, "robots": {"type": "array",
-                                                                           "items": json_schema(TaskState)}}})
+    for cls in (BatteryState, Odometry, VelocityCommand, TaskState)
+}
+TASKS_SCHEMA = _schema(
+    "dream.FleetTasks",
+    {
+        "title": "dream.FleetTasks",
+        "type": "object",
+        "additionalProperties": False,
+        "required": ["stamp", "robots"],
+        "properties": {
+            "stamp": {"type": "number", "minimum": 0},
+            "robots": {"type": "array", "items": json_schema(TaskState)},
+        },
+    },
+)
 JSON_TOPIC = {BatteryState: "battery", Odometry: "odom", VelocityCommand: "cmd_vel", TaskState: "task"}
 
 
@@ -311,6 +429,7 @@ def json_record(msg: Message) -> JsonRecord:
 
 
 # ---------------------------------------------------------------- the view
+
 
 class Out(NamedTuple):
     """One derived message: a foxglove protobuf message or a JSON record, at a log time."""
@@ -327,7 +446,7 @@ class FoxgloveView:
         self.scene_period = scene_period
         self.mission: MissionSpec | None = None
         self.epoch_ns: int | None = None
-        self.stamp = 0.0                 # the latest sim time seen: the time of events that carry none
+        self.stamp = 0.0  # the latest sim time seen: the time of events that carry none
         self.next_scene = 0.0
         self.robots: set[int] = set()
         self.paths: dict[int, list[tuple[float, float]]] = {}
@@ -381,8 +500,15 @@ class FoxgloveView:
                 _, left = self.vanished.pop((msg.role, msg.index))
                 out.append(Out(LOG_TOPIC, left, log_message(Log.INFO, f"{msg.role} {msg.index} left", "logger", left)))
             if msg.rejected:
-                out.append(Out(LOG_TOPIC, t, log_message(
-                    Log.WARNING, f"{msg.role} {msg.index} rejected {msg.rejected} messages", msg.sender, t)))
+                out.append(
+                    Out(
+                        LOG_TOPIC,
+                        t,
+                        log_message(
+                            Log.WARNING, f"{msg.role} {msg.index} rejected {msg.rejected} messages", msg.sender, t
+                        ),
+                    )
+                )
         return out
 
     def on_map(self, msg: LocalMap, t: int) -> list[Out]:
@@ -401,8 +527,13 @@ class FoxgloveView:
         text = f"robot {msg.robot}: {msg.state}" + (f" ({msg.detail})" if msg.detail else "")
         out = [Out(LOG_TOPIC, t, log_message(STATUS_LEVEL.get(msg.state, Log.WARNING), text, msg.sender, t))]
         if msg.rejected > (last.rejected if last else 0):
-            out.append(Out(LOG_TOPIC, t, log_message(
-                Log.WARNING, f"robot {msg.robot} has rejected {msg.rejected} messages", msg.sender, t)))
+            out.append(
+                Out(
+                    LOG_TOPIC,
+                    t,
+                    log_message(Log.WARNING, f"robot {msg.robot} has rejected {msg.rejected} messages", msg.sender, t),
+                )
+            )
         return out
 
     def on_reject(self, key: str, err: Exception, log_ns: int) -> list[Out]:
@@ -427,9 +558,18 @@ class FoxgloveView:
         for (role, index), (wall, t) in list(self.vanished.items()):
             if now_ns is None or now_ns - wall >= grace_ns:
                 del self.vanished[role, index]
-                out.append(Out(LOG_TOPIC, t, log_message(
-                    Log.ERROR, f"{role} {index} lost: its liveliness token vanished without a final report",
-                    "logger", t)))
+                out.append(
+                    Out(
+                        LOG_TOPIC,
+                        t,
+                        log_message(
+                            Log.ERROR,
+                            f"{role} {index} lost: its liveliness token vanished without a final report",
+                            "logger",
+                            t,
+                        ),
+                    )
+                )
         return out
 
     def extend_path(self, odom: Odometry) -> None:

@@ -17,9 +17,11 @@ from logs.stream import LogInfo, read_stream
 def print_info(info: LogInfo) -> None:
     status = "complete" if info.complete else f"INCOMPLETE (no footer{': ' + info.error if info.error else ''})"
     print(f"{info.path}: {status}")
-    print(f"{info.messages} messages in {len(info.channels)} channels over {info.duration_s:.1f} s: "
-          f"{info.wire_messages} raw in {info.wire_channels} wire channels, "
-          f"{info.messages - info.wire_messages} derived for Foxglove")
+    print(
+        f"{info.messages} messages in {len(info.channels)} channels over {info.duration_s:.1f} s: "
+        f"{info.wire_messages} raw in {info.wire_channels} wire channels, "
+        f"{info.messages - info.wire_messages} derived for Foxglove"
+    )
     width = max((len(c.topic) for c in info.channels.values()), default=5)
     print(f"{'channel':<{width}}  {'messages':>8}  {'encoding':<9} schema")
     for c in sorted(info.channels.values(), key=lambda c: (not c.wire, c.topic)):
@@ -27,10 +29,17 @@ def print_info(info: LogInfo) -> None:
 
 
 def as_json(info: LogInfo) -> dict:
-    return {"path": info.path, "complete": info.complete, "error": info.error, "messages": info.messages,
-            "wire_messages": info.wire_messages, "wire_channels": info.wire_channels,
-            "duration_s": info.duration_s, "metadata": info.metadata,
-            "channels": [c.__dict__ for c in sorted(info.channels.values(), key=lambda c: c.topic)]}
+    return {
+        "path": info.path,
+        "complete": info.complete,
+        "error": info.error,
+        "messages": info.messages,
+        "wire_messages": info.wire_messages,
+        "wire_channels": info.wire_channels,
+        "duration_s": info.duration_s,
+        "metadata": info.metadata,
+        "channels": [c.__dict__ for c in sorted(info.channels.values(), key=lambda c: c.topic)],
+    }
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:

@@ -38,21 +38,21 @@ from mcap.records import DataEnd, Footer
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
-from dream.runtime import stop_event
+from base.runtime import stop_event
 from logs.foxglove import SIM_TIME_METADATA, FoxgloveView, JsonRecord, Out, derives_from
 from logs.stream import WIRE_ENCODING, read_stream
 from protocol.bus import Bus
-from protocol.keys import Keys
 from protocol.identity import decode_from
+from protocol.keys import Keys
 from protocol.messages import DecodeError, MissionSpec, Odometry
 from protocol.session import ZenohOptions, add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
 CHUNK_BYTES = 32 * 1024
 MISSION_QUERY_S = 2.0
-STOP_CHECK_S = 0.5     # the longest a stop request waits while messages keep coming
-FINAL_DRAIN_S = 2.0    # the longest the in-flight tail may take once asked to stop
-RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024   # the kernel caps it at net.core.rmem_max (4 MiB here)
+STOP_CHECK_S = 0.5  # the longest a stop request waits while messages keep coming
+FINAL_DRAIN_S = 2.0  # the longest the in-flight tail may take once asked to stop
+RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024  # the kernel caps it at net.core.rmem_max (4 MiB here)
 WATCHED_ROLES = ("world", "agent")
 #: The room kept for a footer once the disk is full: DataEnd, Footer and the magic take 50 bytes,
 #: which may need a page (or a block) of their own after the last whole chunk.
@@ -95,8 +95,8 @@ class WholeRecords:
     def write(self, data: bytes) -> int:
         rest = memoryview(data)
         try:
-            while rest:   # a nearly full disk takes only part of a write
-                rest = rest[self._file.write(rest):]
+            while rest:  # a nearly full disk takes only part of a write
+                rest = rest[self._file.write(rest) :]
         except OSError:
             self.truncate(self.offset)
             raise
@@ -139,6 +139,7 @@ class Ballast:
 def unless_full(method: Callable[..., None]) -> Callable[..., None]:
     """A McapLog write that does nothing once the disk is full, and whose running out of room ends
     the file's writing (`McapLog.out_of_room`) instead of the logger."""
+
     @functools.wraps(method)
     def guarded(self: McapLog, *args) -> None:
         if self.full:
@@ -148,6 +149,7 @@ def unless_full(method: Callable[..., None]) -> Callable[..., None]:
         except OSError as err:
             if not self.out_of_room(err):
                 raise
+
     return guarded
 
 
@@ -167,8 +169,8 @@ class McapLog:
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._derived_seq: dict[str, int] = {}
-        self.offered = 0   # raw messages handed to `write`
-        self.written = 0   # ... of them in the file: what the processes published
+        self.offered = 0  # raw messages handed to `write`
+        self.written = 0  # ... of them in the file: what the processes published
         self.derived = 0
         self.full = False  # the disk is full: nothing more is written
 
@@ -187,8 +189,9 @@ class McapLog:
         if channel is None:
             channel = self._writer.register_channel(topic=rec.key, message_encoding=WIRE_ENCODING, schema_id=0)
             self._channels[rec.key] = channel
-        self._writer.add_message(channel, log_time=rec.log_ns, publish_time=rec.publish_ns, data=rec.data,
-                                 sequence=self.written)
+        self._writer.add_message(
+            channel, log_time=rec.log_ns, publish_time=rec.publish_ns, data=rec.data, sequence=self.written
+        )
         self.written += 1
 
     @unless_full
@@ -210,14 +213,14 @@ class McapLog:
         if isinstance(out.message, JsonRecord):
             name, encoding = out.message.schema.name, "json"
             if name not in self._schemas:
-                self._schemas[name] = self._writer.register_schema(name, "jsonschema",
-                                                                   out.message.schema.text.encode())
+                self._schemas[name] = self._writer.register_schema(name, "jsonschema", out.message.schema.text.encode())
         else:
             name, encoding = out.message.DESCRIPTOR.full_name, "protobuf"
             if name not in self._schemas:
                 self._schemas[name] = register_schema(self._writer, type(out.message))
-        channel = self._writer.register_channel(topic=out.topic, message_encoding=encoding,
-                                                schema_id=self._schemas[name])
+        channel = self._writer.register_channel(
+            topic=out.topic, message_encoding=encoding, schema_id=self._schemas[name]
+        )
         self._channels[out.topic] = channel
         return channel
 
@@ -234,8 +237,12 @@ class McapLog:
         self.full = True
         kept = read_stream(self.path)
         self.written, self.derived = kept.wire_messages, kept.messages - kept.wire_messages
-        log.error("%s: %s: writing no more; it keeps %d messages, every other one is dropped",
-                  self.path, err.strerror, self.written)
+        log.error(
+            "%s: %s: writing no more; it keeps %d messages, every other one is dropped",
+            self.path,
+            err.strerror,
+            self.written,
+        )
         return True
 
     @unless_full
@@ -251,7 +258,7 @@ class McapLog:
         is closed and the ballast given back whatever happens."""
         try:
             self._last_chunk()
-            end = self._file.offset   # after the last chunk: finish() writes DataEnd and the summary
+            end = self._file.offset  # after the last chunk: finish() writes DataEnd and the summary
             self._summary()
             if self.full:
                 self._footer(end)
@@ -303,9 +310,15 @@ class Logger:
         query.reply(query.key_expr, json.dumps(self.stats()))
 
     def stats(self) -> dict:
-        return {"received": self.received, "written": self.out.written, "derived": self.out.derived,
-                "dropped": self.out.dropped, "disk_full": self.out.full, "rejected": self.rejected,
-                "path": str(self.out.path)}
+        return {
+            "received": self.received,
+            "written": self.out.written,
+            "derived": self.out.derived,
+            "dropped": self.out.dropped,
+            "disk_full": self.out.full,
+            "rejected": self.rejected,
+            "path": str(self.out.path),
+        }
 
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():  # a steady stream never leaves the inbox idle: look at `stop` anyway
@@ -342,7 +355,7 @@ class Logger:
                 if spec is not None:
                     self.view.mission = spec
             return self.view.on_message(msg, rec.log_ns)
-        except Exception as err:   # malformed (DecodeError), or valid but not drawable: the raw record stays
+        except Exception as err:  # malformed (DecodeError), or valid but not drawable: the raw record stays
             self.rejected += 1
             if self.rejected <= 10 or self.rejected % 1000 == 0:  # a flood must not flood the log as well
                 log.warning("rejected message #%d on %s: %s: %s", self.rejected, rec.key, type(err).__name__, err)
@@ -359,6 +372,7 @@ class Logger:
 
 def mission_fetcher(session: zenoh.Session, keys: Keys) -> Callable[[], MissionSpec | None]:
     """Ask the world's mission queryable (from the writer thread, never a Zenoh callback)."""
+
     def fetch() -> MissionSpec | None:
         for reply in session.get(keys.mission, timeout=MISSION_QUERY_S):
             if reply.ok is not None:
@@ -368,6 +382,7 @@ def mission_fetcher(session: zenoh.Session, keys: Keys) -> Callable[[], MissionS
                     log.warning("the mission the world answered is malformed: %s", err)
         log.warning("no mission from the world: the scene has no walls or obstacles")
         return None
+
     return fetch
 
 
@@ -388,13 +403,21 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
     parser.add_argument("--out", type=Path, default=None, help="MCAP file to write (default logs/<time>.mcap)")
     parser.add_argument("--chunk-bytes", type=int, default=CHUNK_BYTES, help="MCAP chunk size: what a crash may lose")
-    parser.add_argument("--receive-buffer", type=int, default=RECEIVE_BUFFER_BYTES, metavar="BYTES",
-                        help="socket receive buffer: what the fleet may send while the logger cannot read "
-                             "(0: the system's default)")
-    parser.add_argument("--on-disk-full", choices=ON_DISK_FULL, default="close",
-                        help="close: stop writing, count what does not fit as dropped and close the file "
-                             f"readable (a ballast of {BALLAST_BYTES // 1024} KiB taken on its disk keeps the room for "
-                             "its footer); crash: let the error end the logger")
+    parser.add_argument(
+        "--receive-buffer",
+        type=int,
+        default=RECEIVE_BUFFER_BYTES,
+        metavar="BYTES",
+        help="socket receive buffer: what the fleet may send while the logger cannot read (0: the system's default)",
+    )
+    parser.add_argument(
+        "--on-disk-full",
+        choices=ON_DISK_FULL,
+        default="close",
+        help="close: stop writing, count what does not fit as dropped and close the file "
+        f"readable (a ballast of {BALLAST_BYTES // 1024} KiB taken on its disk keeps the room for "
+        "its footer); crash: let the error end the logger",
+    )
     add_arguments(parser)
 
 
@@ -402,7 +425,7 @@ def main(args: argparse.Namespace) -> int:
     stop = stop_event()
     keys = Keys(args.run)
     out = McapLog(args.out or default_path(), args.chunk_bytes, args.on_disk_full)
-    try:   # whatever happens, the file gets its footer
+    try:  # whatever happens, the file gets its footer
         with open_session(receiving(options_from_args(args), args.receive_buffer)) as session:
             logger = Logger(out, mission_fetcher(session, keys))
             bus = Bus(session, keys, "logger")
@@ -421,6 +444,7 @@ def main(args: argparse.Namespace) -> int:
         out.close()
     log.info("wrote %d messages and %d for Foxglove to %s", out.written, out.derived, out.path)
     if out.full:
-        log.warning("the disk was full: %d messages dropped for lack of room; %s holds what fitted",
-                    out.dropped, out.path)
+        log.warning(
+            "the disk was full: %d messages dropped for lack of room; %s holds what fitted", out.dropped, out.path
+        )
     return 0

@@ -50,20 +50,21 @@ class Replayed:
 
 def plot(run: Replayed, out: Path, title: str) -> dict:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     g = run.map.spec
     logodds = run.map.logodds
-    image = np.full(g.shape, 0.75)           # unknown: grey
-    image[known_free(logodds)] = 1.0         # free: white
-    image[known_occupied(logodds)] = 0.0     # occupied: black
+    image = np.full(g.shape, 0.75)  # unknown: grey
+    image[known_free(logodds)] = 1.0  # free: white
+    image[known_occupied(logodds)] = 0.0  # occupied: black
     extent = (g.origin_x, g.origin_x + g.width * g.resolution, g.origin_y, g.origin_y + g.height * g.resolution)
     fig, ax = plt.subplots(figsize=(7, 7), dpi=110)
     ax.imshow(image, cmap="gray", vmin=0, vmax=1, origin="lower", extent=extent, interpolation="nearest")
     for k, path in sorted(run.paths.items()):
         xy = np.array(path)
-        line, = ax.plot(xy[:, 0], xy[:, 1], lw=1.2, label=f"robot {k}")
+        (line,) = ax.plot(xy[:, 0], xy[:, 1], lw=1.2, label=f"robot {k}")
         ax.plot(*xy[0], "o", color=line.get_color(), ms=6)
         ax.plot(*xy[-1], "s", color=line.get_color(), ms=6)
     result = score(logodds, run.mission, g) if run.mission is not None else {}
@@ -94,8 +95,12 @@ def main(args: argparse.Namespace) -> int:
     if run.map is None:
         raise SystemExit(f"{args.path} holds no map messages (robot/<k>/map): a run from before mapping?")
     result = plot(run, args.out, args.path.name)
-    result = {"out": str(args.out), "robots": sorted(run.paths), "complete_file": info.complete,
-              "rejected": run.rejected, **result}
-    print(json.dumps(result) if args.json else
-          "\n".join(f"{k}: {v}" for k, v in result.items()))
+    result = {
+        "out": str(args.out),
+        "robots": sorted(run.paths),
+        "complete_file": info.complete,
+        "rejected": run.rejected,
+        **result,
+    }
+    print(json.dumps(result) if args.json else "\n".join(f"{k}: {v}" for k, v in result.items()))
     return 0

@@ -15,6 +15,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     info = recover(args.broken, args.fixed)
-    print(f"saved {info.messages} messages ({info.wire_messages} raw) in {len(info.channels)} channels to {args.fixed}"
-          + (f" (stopped at: {info.error})" if info.error else ""))
+    print(
+        f"saved {info.messages} messages ({info.wire_messages} raw) in {len(info.channels)} channels to {args.fixed}"
+        + (f" (stopped at: {info.error})" if info.error else "")
+    )
     return 0

@@ -22,7 +22,7 @@ import zenoh
 from mcap.records import Channel, Message, Schema
 from tqdm import tqdm
 
-from dream.runtime import stop_event
+from base.runtime import stop_event
 from logs.stream import WIRE_ENCODING, LogInfo, read_stream
 from protocol.bus import Bus
 from protocol.keys import Keys
@@ -47,8 +47,11 @@ class Replayed:
 
 def recorded_run(info: LogInfo) -> str:
     """The one run id of every wire key `dream/<run>/...` in the file."""
-    runs = {c.topic.split("/")[1] if c.topic.startswith("dream/") and c.topic.count("/") >= 2 else None
-            for c in info.channels.values() if c.wire}
+    runs = {
+        c.topic.split("/")[1] if c.topic.startswith("dream/") and c.topic.count("/") >= 2 else None
+        for c in info.channels.values()
+        if c.wire
+    }
     if len(runs) != 1 or None in runs:
         raise ValueError(f"{info.path}: expected the wire channels of one run, found runs {sorted(map(str, runs))}")
     return runs.pop()
@@ -78,8 +81,14 @@ class Pacer:
             raise Stopped
 
 
-def replay(session: zenoh.Session, info: LogInfo, run: str | None = None, speed: float | None = 1.0,
-           stop: threading.Event | None = None, progress: bool = True) -> Replayed:
+def replay(
+    session: zenoh.Session,
+    info: LogInfo,
+    run: str | None = None,
+    speed: float | None = 1.0,
+    stop: threading.Event | None = None,
+    progress: bool = True,
+) -> Replayed:
     """Publish the wire messages of the file that `info` describes (a first pass over it) on
     `session`, under `run`; `speed=None` sends them as fast as possible."""
     stop = stop or threading.Event()
@@ -99,8 +108,9 @@ def replay(session: zenoh.Session, info: LogInfo, run: str | None = None, speed:
             raise Stopped
         pub = publishers.get(channel.id)
         if pub is None:
-            pub = session.declare_publisher(new + channel.topic[len(old):], express=True,
-                                            congestion_control=zenoh.CongestionControl.BLOCK)
+            pub = session.declare_publisher(
+                new + channel.topic[len(old) :], express=True, congestion_control=zenoh.CongestionControl.BLOCK
+            )
             publishers[channel.id] = pub
         pacer.wait(msg.data)
         pub.put(msg.data)
@@ -134,8 +144,11 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     pace = parser.add_mutually_exclusive_group()
     pace.add_argument("--speed", type=float, default=1.0, help="sim seconds replayed per wall second")
     pace.add_argument("--as-fast-as-possible", action="store_true", help="no pacing: every message at once")
-    parser.add_argument("--expect-logger", action="store_true",
-                        help=f"wait (up to {LOGGER_WAIT_S:.0f} s) for a logger of the target run before replaying")
+    parser.add_argument(
+        "--expect-logger",
+        action="store_true",
+        help=f"wait (up to {LOGGER_WAIT_S:.0f} s) for a logger of the target run before replaying",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     add_arguments(parser)
 
@@ -154,11 +167,11 @@ def main(args: argparse.Namespace) -> int:
             log.error("no logger of run %s showed up", run)
             return 1
         try:
-            done = replay(session, info, run, None if args.as_fast_as_possible else args.speed, stop,
-                          progress=not args.quiet)
+            done = replay(
+                session, info, run, None if args.as_fast_as_possible else args.speed, stop, progress=not args.quiet
+            )
         except Stopped:
             log.warning("stopped before the end")
             return 1
-    print(f"replayed {done.messages} messages on {done.channels} channels as dream/{done.run} "
-          f"in {done.wall_s:.1f} s")
+    print(f"replayed {done.messages} messages on {done.channels} channels as dream/{done.run} in {done.wall_s:.1f} s")
     return 0

@@ -70,8 +70,9 @@ def read_stream(path: Path, on_message=None) -> LogInfo:
                 elif isinstance(record, Channel) and record.id not in channels:  # the summary repeats them
                     channels[record.id] = record
                     schema = schemas.get(record.schema_id)
-                    info.channels[record.id] = ChannelInfo(record.topic, record.message_encoding,
-                                                           schema.name if schema else "")
+                    info.channels[record.id] = ChannelInfo(
+                        record.topic, record.message_encoding, schema.name if schema else ""
+                    )
                 elif isinstance(record, Message):
                     info.messages += 1
                     info.channels[record.channel_id].messages += 1
@@ -106,8 +107,9 @@ def recover(broken: Path, fixed: Path) -> LogInfo:
                     if schema.id not in schema_ids:
                         schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
                     sid = schema_ids[schema.id]
-                channel_ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding, sid,
-                                                                  channel.metadata)
+                channel_ids[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, sid, channel.metadata
+                )
             writer.add_message(channel_ids[channel.id], msg.log_time, msg.data, msg.publish_time, msg.sequence)
 
         info = read_stream(broken, copy)

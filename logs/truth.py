@@ -34,7 +34,7 @@ from protocol.messages import BatteryState, DecodeError, Message, MissionSpec, T
 #: Logged poses are float32: a few micrometres off in an arena of 10 m. Exploring, a robot that the
 #: agent (float64) saw at exactly the goal radius must not be judged out of reach by that rounding.
 POSE_SLACK_M = 1e-4
-MAX_LISTED = 20   # contact ticks listed per robot (all collisions are counted)
+MAX_LISTED = 20  # contact ticks listed per robot (all collisions are counted)
 WORLD_TOPICS: dict[str, type[Message]] = {"truth": WorldTruth, "mission": MissionSpec}
 ROBOT_TOPICS: dict[str, type[Message]] = {"task": TaskState, "battery": BatteryState}
 
@@ -46,10 +46,10 @@ class RobotTruth:
     id: int
     collisions: int = 0
     contact_ticks: list[int] = field(default_factory=list)
-    goals: list[int] = field(default_factory=list)         # truly reached
-    unconfirmed: list[int] = field(default_factory=list)   # claimed, not borne out by the truth
-    dock: int | None = None                                # the dock the last truth has it at
-    why: str | None = None                                 # for a stranded robot: what its agent last said
+    goals: list[int] = field(default_factory=list)  # truly reached
+    unconfirmed: list[int] = field(default_factory=list)  # claimed, not borne out by the truth
+    dock: int | None = None  # the dock the last truth has it at
+    why: str | None = None  # for a stranded robot: what its agent last said
 
     @property
     def home(self) -> bool:
@@ -66,10 +66,10 @@ class Truth:
 
     mission: MissionSpec | None
     robots: list[RobotTruth]
-    ticks: int = 0                   # truths logged (one a tick)
-    last_tick: int | None = None     # the last tick they cover
-    until_s: float | None = None     # ... in sim time
-    rejected: int = 0                # truths without one entry per robot of the mission
+    ticks: int = 0  # truths logged (one a tick)
+    last_tick: int | None = None  # the last tick they cover
+    until_s: float | None = None  # ... in sim time
+    rejected: int = 0  # truths without one entry per robot of the mission
 
     def robot(self, k: int) -> RobotTruth:
         """Robot `k`'s verdict; a robot the truth never saw has reached nothing and is not home."""
@@ -106,7 +106,7 @@ class TruthReader:
     def __init__(self) -> None:
         self.mission: MissionSpec | None = None
         self.truths: list[WorldTruth] = []
-        self.tasks: dict[int, list[TaskState]] = defaultdict(list)   # in log order: each agent's own order
+        self.tasks: dict[int, list[TaskState]] = defaultdict(list)  # in log order: each agent's own order
         self.battery: dict[int, BatteryState] = {}
 
     def on_message(self, schema, channel, record) -> None:
@@ -115,7 +115,7 @@ class TruthReader:
             return
         try:
             msg = decode_from(channel.topic, record.data, kind)
-        except DecodeError:   # garbage, or a message speaking for someone else: not evidence
+        except DecodeError:  # garbage, or a message speaking for someone else: not evidence
             return
         if isinstance(msg, WorldTruth):
             self.truths.append(msg)
@@ -128,7 +128,7 @@ class TruthReader:
 
     def verdict(self) -> Truth:
         spec = self.mission
-        if spec is None:   # a world that died before its first tick: nothing to judge by
+        if spec is None:  # a world that died before its first tick: nothing to judge by
             return Truth(None, [])
         n = len(spec.starts)
         truths = sorted((t for t in self.truths if _whole(t, n)), key=lambda t: t.tick)
@@ -145,8 +145,14 @@ class TruthReader:
             r.unconfirmed = sorted(claimed - set(r.goals))
             if r.stranded:
                 r.why = self._why(r.id)
-        return Truth(spec, robots, len(truths), truths[-1].tick if truths else None,
-                     truths[-1].stamp if truths else None, len(self.truths) - len(truths))
+        return Truth(
+            spec,
+            robots,
+            len(truths),
+            truths[-1].tick if truths else None,
+            truths[-1].stamp if truths else None,
+            len(self.truths) - len(truths),
+        )
 
     def _reached(self, k: int, truths: list[WorldTruth], stamps: list[float], spec: MissionSpec) -> set[int]:
         """The goals robot `k` was truly within reach of while heading for them (the module's rule)."""
@@ -156,9 +162,12 @@ class TruthReader:
             if task.phase != "to_goal" or task.goal < 0 or task.goal in out:
                 continue
             end = after.stamp if after is not None else math.inf
-            for t in truths[bisect_left(stamps, task.stamp):bisect_right(stamps, end)]:
-                if (t.goal[k] == task.goal if fixed else math.hypot(t.x[k] - task.target_x, t.y[k] - task.target_y)
-                        <= spec.goal_radius + POSE_SLACK_M):
+            for t in truths[bisect_left(stamps, task.stamp) : bisect_right(stamps, end)]:
+                if (
+                    t.goal[k] == task.goal
+                    if fixed
+                    else math.hypot(t.x[k] - task.target_x, t.y[k] - task.target_y) <= spec.goal_radius + POSE_SLACK_M
+                ):
                     out.add(task.goal)
                     break
         return out

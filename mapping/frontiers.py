@@ -14,18 +14,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from base.platform import WALL_MARGIN
 from mapping.grid import CELL, GridSpec, known_free, known_occupied
 
-SPACING_M = 1.0      # lattice pitch
-EDGE_M = 0.7         # the lattice keeps this far from the walls (world.scenario.WALL_MARGIN)
-CLEAR_M = 0.4        # free radius a goal needs: the robot's footprint and a little
+SPACING_M = 1.0  # lattice pitch
+EDGE_M = WALL_MARGIN  # the lattice keeps this far from the walls
+CLEAR_M = 0.4  # free radius a goal needs: the robot's footprint and a little
 #: No occupied cell this close to a goal: a robot stops up to the goal radius (0.3 m) short of it,
 #: and a forward-only robot must then turn round where it stands (its corners sweep 0.29 m). A goal
 #: 0.48 m from a cylinder (exploring, seed 4) left a robot wedged between it and the walls for 540 s.
 #: Below EDGE_M, so that the walls never close a point.
 ROOM_M = 0.6
-REACH_M = 1.5        # frontier cells this close make a point worth visiting
-MIN_FRONTIER = 8     # ... at least this many (0.4 m of frontier at 5 cm cells)
+REACH_M = 1.5  # frontier cells this close make a point worth visiting
+MIN_FRONTIER = 8  # ... at least this many (0.4 m of frontier at 5 cm cells)
 
 
 def lattice(arena: float, spacing: float = SPACING_M, edge: float = EDGE_M) -> np.ndarray:
@@ -58,7 +59,7 @@ def _disc_counts(mask: np.ndarray, grid: GridSpec, points: np.ndarray, radius: f
     r = int(np.ceil(radius / grid.resolution))
     offs = np.arange(-r, r + 1)
     di, dj = np.meshgrid(offs, offs, indexing="ij")
-    disc = (di ** 2 + dj ** 2) * grid.resolution ** 2 <= radius ** 2
+    disc = (di**2 + dj**2) * grid.resolution**2 <= radius**2
     di, dj = di[disc], dj[disc]
     rows, cols = grid.cell_of(points[:, 0], points[:, 1])
     ii, jj = rows[:, None] + di[None, :], cols[:, None] + dj[None, :]
@@ -73,4 +74,6 @@ def open_points(logodds: np.ndarray, grid: GridSpec, points: np.ndarray, inside:
     free_near, disc = _disc_counts(known_free(logodds), grid, points, CLEAR_M)
     occupied_near, _ = _disc_counts(known_occupied(logodds), grid, points, ROOM_M)
     frontier_near, _ = _disc_counts(frontier_cells(logodds, inside), grid, points, REACH_M)
-    return [int(i) for i in np.flatnonzero((free_near == disc) & (occupied_near == 0) & (frontier_near >= MIN_FRONTIER))]
+    return [
+        int(i) for i in np.flatnonzero((free_near == disc) & (occupied_near == 0) & (frontier_near >= MIN_FRONTIER))
+    ]

@@ -17,14 +17,14 @@ import numpy as np
 
 from protocol.messages import LocalMap
 
-CELL = 0.05           # m per cell (issue: 0.05 m)
-HIT = 9               # log-odds of one hit: p(occupied) = 0.71
-MISS = -4             # log-odds of one pass-through: p(occupied) = 0.40
-LOCAL_LIMIT = 40      # a robot's own map saturates at p = 0.98, so that a moved robot can still be cleared
-FREE_BELOW = -2       # merged log-odds at or below this: known free
-OCCUPIED_ABOVE = 2    # at or above this: known occupied; in between (mostly 0, never seen): unknown
-MARGIN = 0.25         # m of grid beyond the arena's inner walls (the walls are 0.1 m thick)
-BAND_ROWS = 32        # rows per map message: a band stays far below the wire's 64 kB limit
+CELL = 0.05  # m per cell (issue: 0.05 m)
+HIT = 9  # log-odds of one hit: p(occupied) = 0.71
+MISS = -4  # log-odds of one pass-through: p(occupied) = 0.40
+LOCAL_LIMIT = 40  # a robot's own map saturates at p = 0.98, so that a moved robot can still be cleared
+FREE_BELOW = -2  # merged log-odds at or below this: known free
+OCCUPIED_ABOVE = 2  # at or above this: known occupied; in between (mostly 0, never seen): unknown
+MARGIN = 0.25  # m of grid beyond the arena's inner walls (the walls are 0.1 m thick)
+BAND_ROWS = 32  # rows per map message: a band stays far below the wire's 64 kB limit
 
 
 class MapError(ValueError):
@@ -54,8 +54,10 @@ class GridSpec:
 
     def cell_of(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Row and column indices of points (may lie outside the grid)."""
-        return (np.floor((y - self.origin_y) / self.resolution).astype(np.int64),
-                np.floor((x - self.origin_x) / self.resolution).astype(np.int64))
+        return (
+            np.floor((y - self.origin_y) / self.resolution).astype(np.int64),
+            np.floor((x - self.origin_x) / self.resolution).astype(np.int64),
+        )
 
     def centres(self) -> tuple[np.ndarray, np.ndarray]:
         """x and y of every cell centre, each of the grid's shape."""
@@ -70,11 +72,21 @@ class LocalGrid:
     def __init__(self, spec: GridSpec) -> None:
         self.spec = spec
         self.logodds = np.zeros(spec.shape, dtype=np.int8)
-        self._sent = np.zeros(spec.shape, dtype=np.int8)   # what the peers have of each band
+        self._sent = np.zeros(spec.shape, dtype=np.int8)  # what the peers have of each band
         self._next_band = 0
 
-    def integrate(self, x: float, y: float, yaw: float, ranges: np.ndarray, angle_min: float, increment: float,
-                  range_max: float, others: list[tuple[float, float]] = (), other_radius: float = 0.4) -> None:
+    def integrate(
+        self,
+        x: float,
+        y: float,
+        yaw: float,
+        ranges: np.ndarray,
+        angle_min: float,
+        increment: float,
+        range_max: float,
+        others: list[tuple[float, float]] = (),
+        other_radius: float = 0.4,
+    ) -> None:
         """Fuse one scan taken at (x, y, yaw). Rays that read nothing plausible are skipped; a ray that
         reaches `range_max` clears its cells and marks none occupied. A hit within `other_radius` of
         another robot (`others`) is that robot, not the map: its ray clears up to the robot only."""
@@ -99,7 +111,7 @@ class LocalGrid:
         occupied = self._flat(hx, hy, hit)
         update = np.zeros(self.logodds.size, dtype=np.int16)
         update[free] = MISS
-        update[occupied] = HIT   # a hit outweighs a pass in the same scan (a ray grazing the edge)
+        update[occupied] = HIT  # a hit outweighs a pass in the same scan (a ray grazing the edge)
         new = self.logodds.astype(np.int16).ravel() + update
         self.logodds = np.clip(new, -LOCAL_LIMIT, LOCAL_LIMIT).astype(np.int8).reshape(self.spec.shape)
 
@@ -113,22 +125,25 @@ class LocalGrid:
         of one band more in turn: a band whose message was lost reaches the peers again in time."""
         height = self.spec.height
         starts = list(range(0, height, BAND_ROWS))
-        changed = [r for r in starts if not np.array_equal(self.logodds[r:r + BAND_ROWS], self._sent[r:r + BAND_ROWS])]
+        changed = [
+            r for r in starts if not np.array_equal(self.logodds[r : r + BAND_ROWS], self._sent[r : r + BAND_ROWS])
+        ]
         again = starts[self._next_band % len(starts)]
         self._next_band += 1
         out = []
         for r in sorted(set(changed) | {again}):
             rows = min(BAND_ROWS, height - r)
-            self._sent[r:r + rows] = self.logodds[r:r + rows]
-            out.append((r, rows, zlib.compress(self.logodds[r:r + rows].tobytes(), 1)))
+            self._sent[r : r + rows] = self.logodds[r : r + rows]
+            out.append((r, rows, zlib.compress(self.logodds[r : r + rows].tobytes(), 1)))
         return out
 
 
 def decode_band(spec: GridSpec, row0: int, rows: int, width: int, height: int, cells: bytes) -> np.ndarray:
     """The int8 rows of a band message; `MapError` if it does not match `spec` or its own size."""
     if (width, height) != (spec.width, spec.height) or row0 + rows > height:
-        raise MapError(f"band rows {row0}..{row0 + rows} of a {width}x{height} grid do not fit the "
-                       f"{spec.width}x{spec.height} map")
+        raise MapError(
+            f"band rows {row0}..{row0 + rows} of a {width}x{height} grid do not fit the {spec.width}x{spec.height} map"
+        )
     inflate = zlib.decompressobj()
     try:
         raw = inflate.decompress(cells, rows * width + 1)
@@ -145,7 +160,7 @@ class FleetMap:
     def __init__(self, spec: GridSpec) -> None:
         self.spec = spec
         self.maps: dict[int, np.ndarray] = {}
-        self.version = 0   # bumped on every band: a cheap "has it changed" for whoever derives things
+        self.version = 0  # bumped on every band: a cheap "has it changed" for whoever derives things
 
     @classmethod
     def like(cls, band: LocalMap) -> FleetMap:
@@ -154,12 +169,13 @@ class FleetMap:
 
     def receive(self, band: LocalMap) -> None:
         """A robot's band off the wire, merged; `MapError` if it does not fit this grid."""
-        self.update(band.robot, band.row0,
-                    decode_band(self.spec, band.row0, band.rows, band.width, band.height, band.cells))
+        self.update(
+            band.robot, band.row0, decode_band(self.spec, band.row0, band.rows, band.width, band.height, band.cells)
+        )
 
     def update(self, robot: int, row0: int, band: np.ndarray) -> None:
         """Robot `robot`'s rows from `row0` on are now `band`."""
-        self.maps.setdefault(robot, np.zeros(self.spec.shape, dtype=np.int8))[row0:row0 + band.shape[0]] = band
+        self.maps.setdefault(robot, np.zeros(self.spec.shape, dtype=np.int8))[row0 : row0 + band.shape[0]] = band
         self.version += 1
 
     @property

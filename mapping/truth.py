@@ -14,10 +14,9 @@ import math
 
 import numpy as np
 
+from base.platform import WALL_THICKNESS
 from mapping.grid import GridSpec, known_free, known_occupied
 from protocol.messages import MissionSpec
-
-WALL_THICKNESS = 0.1   # as world.core builds them
 
 
 def truth(spec: MissionSpec, grid: GridSpec) -> tuple[np.ndarray, np.ndarray]:
@@ -45,7 +44,7 @@ def _neighbours(mask: np.ndarray, diagonal: bool) -> np.ndarray:
     for di in (-1, 0, 1):
         for dj in (-1, 0, 1):
             if (di or dj) and (diagonal or not (di and dj)):
-                out |= padded[1 + di:1 + di + h, 1 + dj:1 + dj + w]
+                out |= padded[1 + di : 1 + di + h, 1 + dj : 1 + dj + w]
     return out
 
 
@@ -63,5 +62,7 @@ def score(logodds: np.ndarray, spec: MissionSpec, grid: GridSpec) -> dict[str, f
     right = int((mapped & _neighbours(true, diagonal=True)).sum())
     missed = int((true & ~_neighbours(mapped, diagonal=True)).sum())
     total = int(mapped.sum()) + missed
-    return {"coverage": round(float((seen & free).sum() / max(free.sum(), 1)), 4),
-            "map_iou": round(right / total, 4) if total else 0.0}
+    return {
+        "coverage": round(float((seen & free).sum() / max(free.sum(), 1)), 4),
+        "map_iou": round(right / total, 4) if total else 0.0,
+    }

@@ -27,10 +27,19 @@ from protocol.keys import Keys
 WORLD, LOGGER, OPERATOR = "world", "logger", "operator"
 USERS_FILE = "users.txt"
 ACL_FILE = "access.json5"
-_SERVE = ["declare_queryable", "reply"]   # answer queries
+_SERVE = ["declare_queryable", "reply"]  # answer queries
 _LISTEN = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
-_EVERYTHING = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
-               "declare_liveliness_subscriber", "liveliness_query"]
+_EVERYTHING = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+]
 
 
 def agent_user(k: int) -> str:
@@ -53,8 +62,19 @@ def access_control(keys: Keys, robots: int, default: str = "deny") -> dict:
         _rule("listen", _LISTEN, k_all),
         _rule("receive", _EVERYTHING, k_all, flow="egress"),
         _rule("ask-mission", ["query"], [keys.mission]),
-        _rule("world-says", ["put"], [keys.robots("scan"), keys.robots("odom"), keys.clock, keys.mission,
-                                      keys.truth, keys.beacon, keys.report(WORLD)]),
+        _rule(
+            "world-says",
+            ["put"],
+            [
+                keys.robots("scan"),
+                keys.robots("odom"),
+                keys.clock,
+                keys.mission,
+                keys.truth,
+                keys.beacon,
+                keys.report(WORLD),
+            ],
+        ),
         _rule("world-token", ["liveliness_token"], [keys.alive(WORLD)]),
         _rule("world-serves", _SERVE, [keys.mission, keys.ctl(WORLD)]),
         _rule("logger-says", ["put"], [keys.report(LOGGER)]),
@@ -64,18 +84,41 @@ def access_control(keys: Keys, robots: int, default: str = "deny") -> dict:
     ]
     subjects = [{"id": user, "usernames": [user]} for user in users(robots)]
     common = ["listen", "receive"]
-    policies = [{"id": WORLD, "subjects": [WORLD], "rules": common + ["world-says", "world-token", "world-serves"]},
-                {"id": LOGGER, "subjects": [LOGGER],
-                 "rules": common + ["ask-mission", "logger-says", "logger-token", "logger-serves"]},
-                {"id": OPERATOR, "subjects": [OPERATOR], "rules": common + ["operator-asks"]}]
+    policies = [
+        {"id": WORLD, "subjects": [WORLD], "rules": common + ["world-says", "world-token", "world-serves"]},
+        {
+            "id": LOGGER,
+            "subjects": [LOGGER],
+            "rules": common + ["ask-mission", "logger-says", "logger-token", "logger-serves"],
+        },
+        {"id": OPERATOR, "subjects": [OPERATOR], "rules": common + ["operator-asks"]},
+    ]
     for k in range(robots):
         user = agent_user(k)
-        rules += [_rule(f"{user}-says", ["put"], [keys.cmd_vel(k), keys.battery(k), keys.task(k), keys.status(k),
-                                                   keys.map(k), keys.alloc(str(k)), keys.report("agent", k)]),
-                  _rule(f"{user}-token", ["liveliness_token"], [keys.alive("agent", k)]),
-                  _rule(f"{user}-serves", _SERVE, [keys.ctl(f"agent/{k}")])]
-        policies.append({"id": user, "subjects": [user],
-                         "rules": common + ["ask-mission", f"{user}-says", f"{user}-token", f"{user}-serves"]})
+        rules += [
+            _rule(
+                f"{user}-says",
+                ["put"],
+                [
+                    keys.cmd_vel(k),
+                    keys.battery(k),
+                    keys.task(k),
+                    keys.status(k),
+                    keys.map(k),
+                    keys.alloc(str(k)),
+                    keys.report("agent", k),
+                ],
+            ),
+            _rule(f"{user}-token", ["liveliness_token"], [keys.alive("agent", k)]),
+            _rule(f"{user}-serves", _SERVE, [keys.ctl(f"agent/{k}")]),
+        ]
+        policies.append(
+            {
+                "id": user,
+                "subjects": [user],
+                "rules": common + ["ask-mission", f"{user}-says", f"{user}-token", f"{user}-serves"],
+            }
+        )
     return {"enabled": True, "default_permission": default, "rules": rules, "subjects": subjects, "policies": policies}
 
 

@@ -29,15 +29,16 @@ def decode_key_blind(key: str, data: bytes, expected: type[M] | None = None) -> 
 
 
 class Bus:
-    def __init__(self, session: zenoh.Session, keys: Keys, sender: str, *, block_all: bool = False,
-                 trust_payload: bool = False) -> None:
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, sender: str, *, block_all: bool = False, trust_payload: bool = False
+    ) -> None:
         """`block_all` makes best-effort streams (scans, odometry, clock) block instead of drop:
         lockstep runs use it so that nothing is lost and a replay is exact. `trust_payload` believes
         whoever a message says it is from: only for a fault scenario's negative control."""
         self.session = session
         self.keys = keys
         self.sender = sender
-        self.incarnation = time.time_ns()   # a restart of `sender` is told apart from the process before it
+        self.incarnation = time.time_ns()  # a restart of `sender` is told apart from the process before it
         self.block_all = block_all
         self._decode = decode_key_blind if trust_payload else decode_from
         self.published = 0
@@ -62,8 +63,10 @@ class Bus:
         if pub is None:
             block = reliable or self.block_all
             pub = self.session.declare_publisher(
-                key, express=True,
-                congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP)
+                key,
+                express=True,
+                congestion_control=zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP,
+            )
             self._publishers[key] = pub
         return pub
 
@@ -78,9 +81,10 @@ class Bus:
 
     def report(self, role: str, index: int, extra: str = "") -> None:
         """The last message of a process: how many it published, this one included."""
-        self.publish(self.keys.report(role, index),
-                     ProcessReport(role=role, index=index, published=self.published + 1,
-                                   rejected=self.rejected, extra=extra))
+        self.publish(
+            self.keys.report(role, index),
+            ProcessReport(role=role, index=index, published=self.published + 1, rejected=self.rejected, extra=extra),
+        )
 
     # ------------------------------------------------------------ receiving
     def subscribe(self, key: str, msg_type: type[M], callback: Callable[[M], None]) -> None:
@@ -89,13 +93,14 @@ class Bus:
 
         The callback runs on a Zenoh thread: it must be quick and must not call Zenoh.
         """
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             try:
                 callback(self._decode(key, sample.payload.to_bytes(), msg_type))
             except DecodeError as err:
                 self.reject(key, err)
-            except Exception as err:   # a message we could not handle: never into Zenoh's thread
+            except Exception as err:  # a message we could not handle: never into Zenoh's thread
                 self.reject(key, RuntimeError(f"handling it failed: {type(err).__name__}: {err}"))
 
         self._handles.append(self.session.declare_subscriber(key, on_sample))
@@ -115,6 +120,7 @@ class Bus:
     def watch_alive(self, role: str, callback: Callable[[int, bool], None]) -> None:
         """Call `callback(index, alive)` as processes of `role` appear and vanish (past ones included).
         A token of another shape (`alive/agent/x`) is counted as rejected and ignored."""
+
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             try:
@@ -124,8 +130,9 @@ class Bus:
                 return
             callback(k, sample.kind == zenoh.SampleKind.PUT)
 
-        self._handles.append(self.session.liveliness().declare_subscriber(
-            self.keys.alive_all(role), on_sample, history=True))
+        self._handles.append(
+            self.session.liveliness().declare_subscriber(self.keys.alive_all(role), on_sample, history=True)
+        )
 
     def close(self) -> None:
         for handle in reversed(self._handles):

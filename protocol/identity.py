@@ -51,7 +51,7 @@ def check(key: str, msg: Message) -> None:
     if msg.sender != sender:
         raise DecodeError(f"sender {msg.sender[:64]!r} may not speak on {key} (only {sender!r})")
     if robot is not None and getattr(msg, "robot", robot) != robot:
-        raise DecodeError(f"a message about robot {getattr(msg, 'robot')} on robot {robot}'s key {key}")
+        raise DecodeError(f"a message about robot {msg.robot} on robot {robot}'s key {key}")
     parts = key.split("/")
     if isinstance(msg, ProcessReport) and parts[2] == "report" and (msg.role, str(msg.index)) != tuple(parts[3:]):
         raise DecodeError(f"a report of {msg.role[:32]}/{msg.index} on {key}")

@@ -10,7 +10,7 @@ import re
 from dataclasses import dataclass
 
 _RUN_ID = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
-_INDEX = re.compile(r"0|[1-9][0-9]{0,4}")   # a robot or process index as keys spell it: no sign, no padding
+_INDEX = re.compile(r"0|[1-9][0-9]{0,4}")  # a robot or process index as keys spell it: no sign, no padding
 ROLES = ("world", "agent", "logger", "rogue")
 
 

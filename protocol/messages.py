@@ -22,11 +22,13 @@ from typing import Any, ClassVar, TypeVar, get_type_hints
 import msgpack
 import numpy as np
 
+from base.platform import DT
+
 SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 64 * 1024
 MAX_STR = 256
 MAX_ARRAY = 4096
-VERSION_KEY = "_v"   # envelope keys: underscored so that no message field can clash with them
+VERSION_KEY = "_v"  # envelope keys: underscored so that no message field can clash with them
 TYPE_KEY = "_type"
 
 
@@ -57,7 +59,7 @@ class ClockTick(Message):
 
     TYPE: ClassVar[str] = "clock"
     tick: int = field(default=0, metadata=_lim(0, 2**53))
-    dt: float = field(default=0.1, metadata=_lim(1e-4, 10.0))
+    dt: float = field(default=DT, metadata=_lim(1e-4, 10.0))
     lockstep: bool = True
 
 
@@ -191,14 +193,14 @@ class MissionSpec(Message):
     TYPE: ClassVar[str] = "mission"
     seed: int = field(default=0, metadata=_lim(0, 2**63 - 1))
     arena: float = field(default=10.0, metadata=_lim(1.0, 1000.0))
-    dt: float = field(default=0.1, metadata=_lim(1e-4, 10.0))
+    dt: float = field(default=DT, metadata=_lim(1e-4, 10.0))
     obstacles: tuple[Obstacle, ...] = field(default=(), metadata={"max_len": 1024})
     starts: tuple[Pose2D, ...] = field(default=(), metadata={"max_len": 1024})
     goals: tuple[Pose2D, ...] = field(default=(), metadata={"max_len": 1024})
     homes: tuple[Pose2D, ...] = field(default=(), metadata={"max_len": 1024})
     assignment: tuple[int, ...] = field(default=(), metadata=_lim(-1, 1024, max_len=1024))
     goal_radius: float = field(default=0.3, metadata=_lim(0.0, 100.0))
-    tick: int = field(default=0, metadata=_lim(0, 2**53))   # the world's tick when it sent this copy
+    tick: int = field(default=0, metadata=_lim(0, 2**53))  # the world's tick when it sent this copy
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -276,8 +278,21 @@ class GoalBeacon(Message):
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
-    for cls in (ClockTick, LidarScan, Odometry, VelocityCommand, BatteryState, TaskState, LocalMap,
-                RobotStatus, MissionSpec, AllocMessage, ProcessReport, WorldTruth, GoalBeacon)
+    for cls in (
+        ClockTick,
+        LidarScan,
+        Odometry,
+        VelocityCommand,
+        BatteryState,
+        TaskState,
+        LocalMap,
+        RobotStatus,
+        MissionSpec,
+        AllocMessage,
+        ProcessReport,
+        WorldTruth,
+        GoalBeacon,
+    )
 }
 _NESTED: dict[str, type] = {"Obstacle": Obstacle, "Pose2D": Pose2D, "AllocPart": AllocPart}
 
@@ -290,6 +305,7 @@ def _hints(cls: type) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------- encoding
+
 
 def _to_wire(obj: Any) -> Any:
     if not dataclasses.is_dataclass(obj):
@@ -323,8 +339,9 @@ Check = Callable[[str, Any], Any]
 
 def _check_number(name: str, value: Any, kind: type, lo: float | None, hi: float | None) -> Any:
     if isinstance(value, bool) or not isinstance(value, (int, float) if kind is float else int):
-        raise DecodeError(f"{name}: expected {'a number' if kind is float else 'an integer'}, "
-                          f"got {type(value).__name__}")
+        raise DecodeError(
+            f"{name}: expected {'a number' if kind is float else 'an integer'}, got {type(value).__name__}"
+        )
     if kind is float:
         value = float(value)
         if not math.isfinite(value):
@@ -344,6 +361,7 @@ def _of_type(kind: type, what: str) -> Check:
         if not isinstance(value, kind):
             raise DecodeError(f"{name}: expected {what}, got {type(value).__name__}")
         return value
+
     return check
 
 
@@ -361,6 +379,7 @@ def _checker(hint: Any, meta: dict[str, Any]) -> Check:
         def check_bytes(name: str, value: Any) -> bytes:
             _check_len(name, len(is_bytes(name, value)), meta)
             return value
+
         return check_bytes
     if hint is str:
         is_str = _of_type(str, "a string")
@@ -371,6 +390,7 @@ def _checker(hint: Any, meta: dict[str, Any]) -> Check:
             if "choices" in meta and value not in meta["choices"]:
                 raise DecodeError(f"{name}: {_short(value)} is not one of {meta['choices']}")
             return value
+
         return check_str
     if getattr(hint, "__origin__", None) is tuple:
         return _tuple_checker(hint.__args__[0], meta)
@@ -382,6 +402,7 @@ def _checker(hint: Any, meta: dict[str, Any]) -> Check:
 def _tuple_checker(item: Any, meta: dict[str, Any]) -> Check:
     lo, hi = meta.get("lo"), meta.get("hi")
     if item is float:
+
         def check_floats(name: str, value: Any) -> tuple[float, ...]:
             if not isinstance(value, bytes) or len(value) % 4:
                 raise DecodeError(f"{name}: expected packed float32 bytes")
@@ -392,6 +413,7 @@ def _tuple_checker(item: Any, meta: dict[str, Any]) -> Check:
             if arr.size and (lo is not None and arr.min() < lo or hi is not None and arr.max() > hi):
                 raise DecodeError(f"{name}: values outside [{lo}, {hi}]")
             return tuple(arr.tolist())
+
         return check_floats
     each = _checker(item, meta)
 
@@ -399,10 +421,16 @@ def _tuple_checker(item: Any, meta: dict[str, Any]) -> Check:
         if not isinstance(value, list):
             raise DecodeError(f"{name}: expected a list, got {type(value).__name__}")
         _check_len(name, len(value), meta)
-        if item is int and all(type(v) is int for v in value) and (   # the common case, in one pass
-                not value or (lo is None or min(value) >= lo) and (hi is None or max(value) <= hi)):
+        if (
+            item is int
+            and all(type(v) is int for v in value)
+            and (  # the common case, in one pass
+                not value or (lo is None or min(value) >= lo) and (hi is None or max(value) <= hi)
+            )
+        ):
             return tuple(value)
         return tuple(each(f"{name}[{i}]", v) for i, v in enumerate(value))
+
     return check_items
 
 
@@ -435,17 +463,18 @@ def decode(data: bytes, expected: type[M] | None = None) -> M:
     if len(data) > MAX_PAYLOAD_BYTES:
         raise DecodeError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}")
     try:
-        body = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True,
-                               max_bin_len=MAX_PAYLOAD_BYTES, max_str_len=MAX_PAYLOAD_BYTES)
+        body = msgpack.unpackb(
+            bytes(data), raw=False, strict_map_key=True, max_bin_len=MAX_PAYLOAD_BYTES, max_str_len=MAX_PAYLOAD_BYTES
+        )
     except Exception as exc:  # msgpack raises a zoo of types for garbage; fold them into one
         raise DecodeError(f"not msgpack: {type(exc).__name__}: {exc}") from None
     if not isinstance(body, dict):
         raise DecodeError(f"expected a map at the top, got {type(body).__name__}")
     version = body.get(VERSION_KEY)
-    if type(version) is not int or version != SCHEMA_VERSION:   # not True, not 1.0
+    if type(version) is not int or version != SCHEMA_VERSION:  # not True, not 1.0
         raise DecodeError(f"unknown schema version {_short(version)} (this build speaks {SCHEMA_VERSION})")
     type_name = body.get(TYPE_KEY)
-    cls = MESSAGE_TYPES.get(type_name) if isinstance(type_name, str) else None   # a list is unhashable
+    cls = MESSAGE_TYPES.get(type_name) if isinstance(type_name, str) else None  # a list is unhashable
     if cls is None:
         raise DecodeError(f"unknown message type {_short(type_name)}")
     if expected is not None and cls is not expected:
@@ -454,7 +483,7 @@ def decode(data: bytes, expected: type[M] | None = None) -> M:
         return _build(cls.TYPE, cls, body, skip=(VERSION_KEY, TYPE_KEY))
     except DecodeError:
         raise
-    except Exception as exc:   # a hole in the checks above: still bad input to the caller, never a crash
+    except Exception as exc:  # a hole in the checks above: still bad input to the caller, never a crash
         raise DecodeError(f"{cls.TYPE}: malformed ({type(exc).__name__}: {exc})") from exc
 
 

@@ -41,8 +41,13 @@ class ZenohOptions:
 
     #: The options that name a file, and their flags.
     FILE_FLAGS: ClassVar[dict[str, str]] = {
-        "password_file": "--password-file", "users_file": "--users-file", "access_file": "--access",
-        "tls_root_ca": "--tls-root-ca", "tls_cert": "--tls-cert", "tls_key": "--tls-key"}
+        "password_file": "--password-file",
+        "users_file": "--users-file",
+        "access_file": "--access",
+        "tls_root_ca": "--tls-root-ca",
+        "tls_cert": "--tls-cert",
+        "tls_key": "--tls-key",
+    }
 
     def cli_args(self) -> list[str]:
         """The command-line flags that reproduce these options in another process."""
@@ -96,10 +101,18 @@ class ZenohOptions:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("zenoh")
     g.add_argument("--mode", choices=MODES, default="peer", help="Zenoh session mode (default: peer)")
-    g.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; default tcp/127.0.0.1:0)")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help=f"endpoint to connect to, e.g. {DEFAULT_ENDPOINT} (repeatable)")
+    g.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable; default tcp/127.0.0.1:0)",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to, e.g. {DEFAULT_ENDPOINT} (repeatable)",
+    )
     g.add_argument("--multicast", action="store_true", help="turn multicast scouting on (off by default)")
     g.add_argument("--zenoh-config", metavar="PATH", help="a Zenoh json5 config file to start from")
     s = parser.add_argument_group("zenoh security (see docs/security.md)")
@@ -113,11 +126,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def options_from_args(args: argparse.Namespace) -> ZenohOptions:
-    return ZenohOptions(mode=args.mode,
-                        listen=args.listen if args.listen else ["tcp/127.0.0.1:0"],
-                        connect=args.connect or [], multicast=args.multicast,
-                        config_file=args.zenoh_config, user=args.user,
-                        **{name: getattr(args, name) for name in ZenohOptions.FILE_FLAGS})
+    return ZenohOptions(
+        mode=args.mode,
+        listen=args.listen if args.listen else ["tcp/127.0.0.1:0"],
+        connect=args.connect or [],
+        multicast=args.multicast,
+        config_file=args.zenoh_config,
+        user=args.user,
+        **{name: getattr(args, name) for name in ZenohOptions.FILE_FLAGS},
+    )
 
 
 def open_session(options: ZenohOptions) -> zenoh.Session:

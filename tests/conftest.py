@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from dream.runtime import free_port
+from base.runtime import free_port
 from protocol.session import ZenohOptions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -20,15 +20,21 @@ DREAM = [sys.executable, "-m", "dream.cli"]
 def dream_run(tmp_path: Path, *args: str, timeout: float = 240) -> dict:
     """Run `dream run` as a user would and return its summary."""
     summary = tmp_path / "summary.json"
-    proc = subprocess.run(DREAM + ["run", "--quiet", "--out", str(tmp_path / "run.mcap"), "--summary", str(summary),
-                                   *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    proc = subprocess.run(
+        DREAM + ["run", "--quiet", "--out", str(tmp_path / "run.mcap"), "--summary", str(summary), *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
     assert summary.exists(), proc.stderr[-3000:]
     return json.loads(summary.read_text())
 
 
 def spawn(*args: str) -> subprocess.Popen:
-    return subprocess.Popen(DREAM + list(args), cwd=ROOT, stdin=subprocess.DEVNULL,
-                            env={**os.environ, "DREAM_LOG": "WARNING"})
+    return subprocess.Popen(
+        DREAM + list(args), cwd=ROOT, stdin=subprocess.DEVNULL, env={**os.environ, "DREAM_LOG": "WARNING"}
+    )
 
 
 @pytest.fixture

@@ -57,8 +57,13 @@ def test_docks_at_the_starts() -> None:
 def test_conflicting_and_incomplete_plans_are_rejected() -> None:
     inst = random_instance(0, 3, 4)
     Plan((0, 1, 3), (2, 0, 1)).check(inst)
-    for bad in [Plan((0, 0, 1), (0, 1, 2)), Plan((0, 1, 2), (1, 1, 2)), Plan((0, 1, None), (0, 1, 2)),
-                Plan((0, 1), (0, 1)), Plan((0, 1, 4), (0, 1, 2))]:
+    for bad in [
+        Plan((0, 0, 1), (0, 1, 2)),
+        Plan((0, 1, 2), (1, 1, 2)),
+        Plan((0, 1, None), (0, 1, 2)),
+        Plan((0, 1), (0, 1)),
+        Plan((0, 1, 4), (0, 1, 2)),
+    ]:
         with pytest.raises(ValueError):
             bad.check(inst)
 
@@ -132,15 +137,17 @@ def test_node_layer_reproduces_the_full_forward_pass() -> None:
     h = graph.x
     with torch.no_grad():
         for layer in range(2):
-            h = torch.stack([net.node_layer(layer, h[u], h[src[dst == u]], w[dst == u], deg[src[dst == u]])
-                             for u in range(len(h))])
+            h = torch.stack(
+                [net.node_layer(layer, h[u], h[src[dst == u]], w[dst == u], deg[src[dst == u]]) for u in range(len(h))]
+            )
         assert torch.allclose(h, net.embed(graph), atol=1e-5)
         s_rg, s_gd = net.scores(graph, h)
         n, m = inst.n_robots, inst.n_goals
-        goals, docks = h[n:n + m][None], h[n + m:][None]
+        goals, docks = h[n : n + m][None], h[n + m :][None]
         for i in range(n):  # each robot scores its own row from the shared embeddings
-            row_rg, row_gd = net.pair_scores(h[i][None, None], goals, docks, graph.rg[:, i:i + 1],
-                                             graph.gd[:, i:i + 1])
+            row_rg, row_gd = net.pair_scores(
+                h[i][None, None], goals, docks, graph.rg[:, i : i + 1], graph.gd[:, i : i + 1]
+            )
             assert torch.allclose(row_rg[0, 0], s_rg[0, i], atol=1e-5)
             assert torch.allclose(row_gd[0, 0], s_gd[0, i], atol=1e-5)
 
@@ -148,7 +155,7 @@ def test_node_layer_reproduces_the_full_forward_pass() -> None:
 def test_what_each_agent_computes_from_the_exchanged_features_is_the_full_forward_pass() -> None:
     """The robots' layer-1 features (each robot's own, exchanged) -> every score of the team, as in a round."""
     net = GNNAllocator().net
-    inst = with_virtual_goals(random_instance(5, 5, 3))   # fewer goals than robots: virtual ones too
+    inst = with_virtual_goals(random_instance(5, 5, 3))  # fewer goals than robots: virtual ones too
     encoded = encode(inst, FITTED, Costs.of(inst, FITTED))
     local = LocalGraph(net, encoded)
     s_rg, s_gd = local.scores(np.array([local.robot_layer1(i) for i in range(inst.n_robots)]))
@@ -172,8 +179,26 @@ def test_shipped_gnn_is_close_to_the_optimum() -> None:
 
 def test_eval_command_writes_every_method(tmp_path, capsys) -> None:
     out = tmp_path / "eval.json"
-    assert dream(["eval", "allocator", "--robots", "3", "--goals", "4", "--instances", "5", "--seed", "7",
-                  "--json", str(out), "--quiet"]) == 0
+    assert (
+        dream(
+            [
+                "eval",
+                "allocator",
+                "--robots",
+                "3",
+                "--goals",
+                "4",
+                "--instances",
+                "5",
+                "--seed",
+                "7",
+                "--json",
+                str(out),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     results = json.loads(out.read_text())
     assert set(results) == set(METHODS)
     for entry in results.values():
@@ -187,9 +212,34 @@ def test_eval_command_writes_every_method(tmp_path, capsys) -> None:
 
 def test_train_command_writes_weights_and_a_plot(tmp_path) -> None:
     weights = tmp_path / "gnn.pt"
-    assert dream(["train", "allocator", "--steps", "4", "--instances", "4", "--batch-size", "4", "--val-every", "2",
-                  "--val-instances", "3", "--robots", "2,3", "--extra-goals", "0", "--out", str(weights),
-                  "--plot", str(tmp_path / "loss.png"), "--quiet"]) == 0
+    assert (
+        dream(
+            [
+                "train",
+                "allocator",
+                "--steps",
+                "4",
+                "--instances",
+                "4",
+                "--batch-size",
+                "4",
+                "--val-every",
+                "2",
+                "--val-instances",
+                "3",
+                "--robots",
+                "2,3",
+                "--extra-goals",
+                "0",
+                "--out",
+                str(weights),
+                "--plot",
+                str(tmp_path / "loss.png"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "loss.png").stat().st_size > 0
     meta = json.loads(weights.with_suffix(".json").read_text())
     assert meta["seed"] == 0 and math.isfinite(meta["best_val_gap"]) and meta["command"].startswith("dream train")

@@ -14,10 +14,10 @@ import pytest
 from agents import battery_cli
 from agents.battery import CELLS_SERIES, Battery, nominal_current
 from agents.power import K_OMEGA, K_V, P_IDLE, nominal_power, power
+from base.platform import DT, OMEGA_MAX, V_MAX
 from protocol.messages import Pose2D
 from world import scenario
 from world.core import World
-from world.robot import DT, OMEGA_MAX, V_MAX
 from world.scenario import Level
 
 

@@ -7,8 +7,8 @@ import threading
 import time
 
 import zenoh
-
 from conftest import spawn
+
 from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.messages import BatteryState, Odometry, ProcessReport, VelocityCommand, encode
@@ -36,12 +36,12 @@ def test_valid_messages_arrive_in_order_and_garbage_is_counted(hub, endpoint) ->
         ready = threading.Event()
         rx.watch_alive("agent", lambda k, alive: None)
         tx.watch_alive("logger", lambda k, alive: ready.set())
-        rx.declare_alive("logger")          # the token follows the subscriber: routes are in place
+        rx.declare_alive("logger")  # the token follows the subscriber: routes are in place
         assert ready.wait(10)
         for i in range(50):
             tx.publish(KEYS.cmd_vel(1), VelocityCommand(robot=1, tick=i, v=0.1))
             tx_session.put(KEYS.cmd_vel(1), b"\x93garbage" * (i % 5), congestion_control=BLOCK)
-        tx.publish(KEYS.cmd_vel(1), Odometry(robot=1))                   # valid, but not a command
+        tx.publish(KEYS.cmd_vel(1), Odometry(robot=1))  # valid, but not a command
         assert wait_for(lambda: len(got) == 50 and rx.rejected == 51), (len(got), rx.rejected)
         assert [m.tick for m in got] == list(range(50))
         assert [m.seq for m in got] == list(range(50)) and {m.sender for m in got} == {"agent/1"}
@@ -56,8 +56,7 @@ def test_a_killed_process_vanishes_for_its_peers(hub, endpoint) -> None:
         bus = Bus(session, KEYS, "test")
         events: list[tuple[float, int, bool]] = []
         bus.watch_alive("world", lambda k, alive: events.append((time.monotonic(), k, alive)))
-        world = spawn("world", "--run", KEYS.run, "--robots", "1", "--connect", endpoint,
-                      "--startup-timeout", "600")
+        world = spawn("world", "--run", KEYS.run, "--robots", "1", "--connect", endpoint, "--startup-timeout", "600")
         try:
             assert wait_for(lambda: any(alive for _, _, alive in events), 60)
             world.send_signal(signal.SIGKILL)
@@ -87,16 +86,19 @@ def test_identity_comes_from_the_key_not_the_payload(hub, endpoint) -> None:
         robot1.watch_alive("logger", lambda k, alive: ready.set())
         rx.declare_alive("logger")
         assert ready.wait(10)
-        robot1.publish(KEYS.cmd_vel(1), VelocityCommand(robot=2, v=1.0))                 # another robot
-        robot1.publish(KEYS.report("agent", 1), ProcessReport(role="agent", index=2))    # another index
-        robot1.publish(KEYS.report("agent", 1), ProcessReport(role="world", index=1))    # another role
-        forged = encode(VelocityCommand(sender="agent/2", robot=1, v=1.0))              # another sender
+        robot1.publish(KEYS.cmd_vel(1), VelocityCommand(robot=2, v=1.0))  # another robot
+        robot1.publish(KEYS.report("agent", 1), ProcessReport(role="agent", index=2))  # another index
+        robot1.publish(KEYS.report("agent", 1), ProcessReport(role="world", index=1))  # another role
+        forged = encode(VelocityCommand(sender="agent/2", robot=1, v=1.0))  # another sender
         tx_session.put(KEYS.cmd_vel(1), forged, congestion_control=BLOCK)
-        tx_session.put(f"{KEYS.prefix}/robot/x/cmd_vel", encode(VelocityCommand(sender="agent/1", robot=1)),
-                       congestion_control=BLOCK)                                         # a key of no robot
-        robot1.publish(KEYS.battery(1), BatteryState(robot=1))                           # valid; the callback raises
+        tx_session.put(
+            f"{KEYS.prefix}/robot/x/cmd_vel",
+            encode(VelocityCommand(sender="agent/1", robot=1)),
+            congestion_control=BLOCK,
+        )  # a key of no robot
+        robot1.publish(KEYS.battery(1), BatteryState(robot=1))  # valid; the callback raises
         bad_token = tx_session.liveliness().declare_token(f"{KEYS.prefix}/alive/agent/x")
-        robot1.publish(KEYS.cmd_vel(1), VelocityCommand(robot=1, v=0.5))                 # the one to believe
+        robot1.publish(KEYS.cmd_vel(1), VelocityCommand(robot=1, v=0.5))  # the one to believe
         robot1.declare_alive("agent", 1)
         assert wait_for(lambda: rx.rejected == 7 and commands and 1 in tokens), (rx.rejected, commands, tokens)
         time.sleep(0.2)

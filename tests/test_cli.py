@@ -15,11 +15,11 @@ from pathlib import Path
 
 import psutil
 import pytest
-
 from conftest import DREAM, ROOT
+
+from base.runtime import free_port
 from dream import fleet
 from dream.fleet import Fleet, FleetConfig, StartupError, fly, no_room
-from dream.runtime import free_port
 from world.scenario import FLEET, LayoutError, generate
 
 #: "At once": the interpreter and `dream run`'s imports take most of it, 3 s of a quiet machine's wall
@@ -49,11 +49,16 @@ def refused(tmp_path: Path, *args: str) -> tuple[int, str]:
     err = tmp_path / "stderr.txt"
     t0, cpu0 = time.monotonic(), cpu_of_children()
     with err.open("w") as stderr:
-        proc = subprocess.Popen(DREAM + ["run", "--quiet", *args], cwd=ROOT, stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=stderr)
+        proc = subprocess.Popen(
+            DREAM + ["run", "--quiet", *args],
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=stderr,
+        )
     parent = psutil.Process(proc.pid)
     while proc.poll() is None:
-        if children := parent.children(recursive=True):   # (in their own sessions: one by one)
+        if children := parent.children(recursive=True):  # (in their own sessions: one by one)
             for p in [parent, *children]:
                 with contextlib.suppress(psutil.Error):
                     p.kill()
@@ -71,7 +76,7 @@ def test_more_robots_than_fit_are_refused_at_once_saying_how_many_fit(tmp_path: 
     assert code == 2, stderr
     assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
     fit = int(re.search(r"only (\d+) of 1000 robots fit", stderr)[1])
-    generate(fit, 0, FLEET)   # the world would start with these
+    generate(fit, 0, FLEET)  # the world would start with these
     if f"memory holds {fit}" not in stderr:
         with pytest.raises(LayoutError):
             generate(fit + 1, 0, FLEET)
@@ -84,12 +89,21 @@ def test_more_agents_than_memory_holds_are_refused_unless_forced(tmp_path: Path,
     assert re.search(r"only \d+ of 1000 robots fit: memory holds \d+ .*--force", stderr), stderr
     monkeypatch.setattr(fleet, "AGENT_BYTES", psutil.virtual_memory().total)
     assert no_room(FleetConfig(robots=3), force=False).startswith("only 0 of 3 robots fit: memory holds 0")
-    assert no_room(FleetConfig(robots=3), force=True) is None   # --force skips only the memory check
+    assert no_room(FleetConfig(robots=3), force=True) is None  # --force skips only the memory check
     assert "layout" in no_room(FleetConfig(robots=1000), force=True)
 
 
-@pytest.mark.parametrize("args", [("--robots", "0"), ("--robots", "-1"), ("--arena", "-5"), ("--arena", "1"),
-                                  ("--max-sim-time", "0"), ("--seed", "-1")])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("--robots", "0"),
+        ("--robots", "-1"),
+        ("--arena", "-5"),
+        ("--arena", "1"),
+        ("--max-sim-time", "0"),
+        ("--seed", "-1"),
+    ],
+)
 def test_what_cannot_work_is_refused_at_once(tmp_path: Path, args: tuple[str, ...]) -> None:
     code, stderr = refused(tmp_path, *args, "--out", str(tmp_path / "run.mcap"))
     assert code != 0, stderr
@@ -105,7 +119,7 @@ def test_an_unwritable_output_is_refused_at_once(tmp_path: Path, flag: str, wher
     code, stderr = refused(tmp_path, *(a for kv in args.items() for a in kv))
     assert code == 2, stderr
     assert "Traceback" not in stderr and stderr.strip().splitlines() == [stderr.strip()] and path in stderr, stderr
-    assert not (tmp_path / "run.mcap").exists()   # checking did not leave a file
+    assert not (tmp_path / "run.mcap").exists()  # checking did not leave a file
 
 
 def starting(tmp_path: Path, robots: int, monkeypatch, then) -> tuple[FleetConfig, list[str], list[Fleet]]:
@@ -142,7 +156,7 @@ def test_start_up_ends_at_once_at_ctrl_c(tmp_path: Path, monkeypatch) -> None:
     def ctrl_c(fleet: Fleet, role: str) -> None:
         if role == "agent/0":
             os.kill(os.getpid(), signal.SIGINT)
-            time.sleep(0.1)   # for the handler to run
+            time.sleep(0.1)  # for the handler to run
 
     cfg, started, fleets = starting(tmp_path, 4, monkeypatch, ctrl_c)
     with pytest.raises(KeyboardInterrupt):
@@ -152,8 +166,9 @@ def test_start_up_ends_at_once_at_ctrl_c(tmp_path: Path, monkeypatch) -> None:
 
 
 def test_a_logger_that_dies_ends_the_start_up_at_once(tmp_path: Path) -> None:
-    cfg = FleetConfig(robots=1, out=tmp_path / "run.mcap", endpoint=f"tcp/127.0.0.1:{free_port()}",
-                      role_prefix={"logger": ["false"]})
+    cfg = FleetConfig(
+        robots=1, out=tmp_path / "run.mcap", endpoint=f"tcp/127.0.0.1:{free_port()}", role_prefix={"logger": ["false"]}
+    )
     t0 = time.monotonic()
     with pytest.raises(StartupError, match="logger exited with code 1"):
         fly(cfg, progress=False)
@@ -161,8 +176,14 @@ def test_a_logger_that_dies_ends_the_start_up_at_once(tmp_path: Path) -> None:
 
 
 def test_ctrl_c_in_the_imports_is_one_line(tmp_path: Path) -> None:
-    proc = subprocess.Popen(DREAM + ["run", "--quiet", "--out", str(tmp_path / "run.mcap")], cwd=ROOT,
-                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        DREAM + ["run", "--quiet", "--out", str(tmp_path / "run.mcap")],
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
@@ -170,25 +191,37 @@ def test_ctrl_c_in_the_imports_is_one_line(tmp_path: Path) -> None:
 
 
 def test_a_closed_pipe_is_no_traceback() -> None:
-    proc = subprocess.Popen(DREAM + ["run", "--print-commands"], cwd=ROOT, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    proc.stdout.close()   # before it prints
+    proc = subprocess.Popen(
+        DREAM + ["run", "--print-commands"],
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    proc.stdout.close()  # before it prints
     stderr = proc.stderr.read()
     assert proc.wait(timeout=60) == 1 and "Traceback" not in stderr, stderr
 
 
 def test_a_missing_file_is_one_line(tmp_path: Path) -> None:
-    proc = subprocess.run(DREAM + ["log", "info", str(tmp_path / "missing.mcap")], cwd=ROOT, capture_output=True,
-                          text=True, timeout=60)
+    proc = subprocess.run(
+        DREAM + ["log", "info", str(tmp_path / "missing.mcap")], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode != 0 and "Traceback" not in proc.stderr and "missing.mcap" in proc.stderr, proc.stderr
 
 
 def test_ctrl_c_in_a_mission_ends_it_in_order_and_the_summary_says_interrupted(tmp_path: Path) -> None:
     summary, err = tmp_path / "summary.json", tmp_path / "stderr.txt"
     with err.open("w") as stderr:
-        proc = subprocess.Popen(DREAM + ["run", "--quiet", "--robots", "2", "--out", str(tmp_path / "run.mcap"),
-                                         "--summary", str(summary)], cwd=ROOT, stdin=subprocess.DEVNULL,
-                                stdout=subprocess.PIPE, stderr=stderr, text=True)
+        proc = subprocess.Popen(
+            DREAM + ["run", "--quiet", "--robots", "2", "--out", str(tmp_path / "run.mcap"), "--summary", str(summary)],
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=stderr,
+            text=True,
+        )
     deadline = time.monotonic() + 120
     while "mission seed" not in err.read_text() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.1)

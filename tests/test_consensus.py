@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import spawn
 
 from agents.allocation import Allocation, Liveness
 from agents.tasks import TaskFollower
@@ -17,7 +18,6 @@ from allocator.consensus import MAX_ATTEMPTS, Assignment, Consensus, Mission, Pr
 from allocator.energy import fitted_model, paper_model
 from allocator.methods import make_allocator
 from allocator.problem import Costs
-from conftest import spawn
 from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, ProcessReport, TaskState, encode
@@ -29,14 +29,19 @@ def mission_of(robots: int, seed: int, model=None) -> tuple[Mission, dict[int, t
     """A fleet layout as `Mission`, and each robot's state at its start (random charge by seed)."""
     spec = generate(robots, seed)
     rng = np.random.default_rng(seed)
-    mission = Mission(np.array([[g.x, g.y] for g in spec.goals]), np.array([[h.x, h.y] for h in spec.homes]),
-                      model or fitted_model(), spec.arena)
+    mission = Mission(
+        np.array([[g.x, g.y] for g in spec.goals]),
+        np.array([[h.x, h.y] for h in spec.homes]),
+        model or fitted_model(),
+        spec.arena,
+    )
     states = {k: f32([s.x, s.y, s.yaw, rng.uniform(0.15, 1.0)]) for k, s in enumerate(spec.starts)}
     return mission, states
 
 
-def settle(peers: dict[int, Consensus], view: View, states, drop: float = 0.0, seed: int = 0,
-           limit: int = 20_000) -> None:
+def settle(
+    peers: dict[int, Consensus], view: View, states, drop: float = 0.0, seed: int = 0, limit: int = 20_000
+) -> None:
     """Run the rounds with every message delivered to every other peer (or lost with probability `drop`)."""
     rng = np.random.default_rng(seed)
     now = 0.0
@@ -102,10 +107,10 @@ def test_a_rehearsal_runs_the_method_to_a_decision_and_leaves_nothing_behind(met
 
 def test_a_robot_that_cannot_afford_any_goal_is_parked_at_the_nearest_dock() -> None:
     mission, states = mission_of(3, 0)
-    states[1] = f32([*states[1][:3], 0.1])        # below what any journey needs with the margin
+    states[1] = f32([*states[1][:3], 0.1])  # below what any journey needs with the margin
     view = View((0, 1, 2), (0, 1, 2))
     problem = Problem.build(view, states, mission)
-    assert problem.robots == (0, 2) and problem.parked == {1: 1}   # its own dock is where it stands
+    assert problem.robots == (0, 2) and problem.parked == {1: 1}  # its own dock is where it stands
     peers = {k: Consensus(k, make_method("gnn"), mission) for k in range(3)}
     settle(peers, view, states)
     plan = peers[0].agreed
@@ -187,10 +192,10 @@ def test_a_claim_of_a_goal_counts_only_once_its_beacon_saw_the_claimer_there() -
     assert a.view(time.monotonic()).open_goals == (0, 1, 2)
     assert a.claims.unconfirmed() == {"1": [0, 1, 2]}
     a.on_beacon(GoalBeacon(robot=1, goal=0))
-    a.on_beacon(GoalBeacon(robot=2, goal=1))             # robot 2 drove through goal 1, claiming nothing
+    a.on_beacon(GoalBeacon(robot=2, goal=1))  # robot 2 drove through goal 1, claiming nothing
     assert a.view(time.monotonic()).open_goals == (1, 2)
     a.on_message(AllocMessage(robot=2, members=(0, 1, 2), open_goals=(1,)))
-    assert a.view(time.monotonic()).open_goals == (1,)   # goal 2: robots 1 and 2 say it is closed
+    assert a.view(time.monotonic()).open_goals == (1,)  # goal 2: robots 1 and 2 say it is closed
 
 
 def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None:
@@ -202,7 +207,7 @@ def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None
     first = allocations[0]
     assert first.plan is not None and not first.team_follows
     first.on_task(TaskState(robot=1, phase="to_goal"))
-    first.on_task(TaskState(robot=2, phase="waiting"))   # robot 2 has not agreed yet
+    first.on_task(TaskState(robot=2, phase="waiting"))  # robot 2 has not agreed yet
     assert not first.team_follows
     first.on_task(TaskState(robot=2, phase="to_home"))
     assert first.team_follows
@@ -231,11 +236,17 @@ def test_a_round_leaves_out_the_docks_of_the_robots_it_leaves_out() -> None:
     g0 = second[0][0]
     tell(allocations, robot=0, phase="to_home", goals_reached=(g0,), target_x=goals[g0][0], target_y=goals[g0][1])
     third = agree(allocations, {0: (*goals[g0], 0.0, 0.8), 2: on_way(2, second[2][0], 0.7)})
-    assert third[2][1] == 0 and third[0][0] is not None   # robot 2 is moved to robot 0's dock
+    assert third[2][1] == 0 and third[0][0] is not None  # robot 2 is moved to robot 0's dock
     (g2, d2), (_, d0) = third[2], third[0]
     tell(allocations, robot=2, phase="home", goals_reached=(g2,), target_x=spec.homes[d2].x, target_y=spec.homes[d2].y)
-    tell(allocations, robot=0, phase="home", goals_reached=(g0, third[0][0]),
-         target_x=spec.homes[d0].x, target_y=spec.homes[d0].y)
+    tell(
+        allocations,
+        robot=0,
+        phase="home",
+        goals_reached=(g0, third[0][0]),
+        target_x=spec.homes[d0].x,
+        target_y=spec.homes[d0].y,
+    )
     del allocations[2]
     allocations[0].on_alive(Liveness(2, False))
     last = agree(allocations, {0: (spec.homes[d0].x, spec.homes[d0].y, 0.0, 0.7)})
@@ -307,11 +318,25 @@ def test_five_agent_processes_settle_an_assignment_over_zenoh(tmp_path, hub, end
 
     with open_session(hub) as session:
         bus = Bus(session, keys, "test")
-        world = dataclasses.replace(spec, sender="world")   # only the world may answer for the mission
+        world = dataclasses.replace(spec, sender="world")  # only the world may answer for the mission
         queryable = session.declare_queryable(keys.mission, lambda q: q.reply(keys.mission, encode(world)))
         bus.subscribe(keys.reports, ProcessReport, on_report)
-        agents = [spawn("agent", "--id", str(k), "--run", keys.run, "--connect", endpoint, "--soc", "0.9",
-                        "--battery-model", "spm") for k in range(5)]
+        agents = [
+            spawn(
+                "agent",
+                "--id",
+                str(k),
+                "--run",
+                keys.run,
+                "--connect",
+                endpoint,
+                "--soc",
+                "0.9",
+                "--battery-model",
+                "spm",
+            )
+            for k in range(5)
+        ]
         try:
             rounds_seen = threading.Event()
             seen: set[int] = set()
@@ -320,9 +345,10 @@ def test_five_agent_processes_settle_an_assignment_over_zenoh(tmp_path, hub, end
                 seen.add(int(str(sample.key_expr).rsplit("/", 1)[1]))
                 if len(seen) == 5:
                     rounds_seen.set()
+
             sub = session.declare_subscriber(keys.alloc("*"), on_alloc)
             assert rounds_seen.wait(120), f"allocation messages only from {sorted(seen)}"
-            time.sleep(2.0)   # let the round finish
+            time.sleep(2.0)  # let the round finish
             for a in agents:
                 a.send_signal(signal.SIGINT)
             assert done.wait(30), f"reports from {sorted(reports)} only"
@@ -336,7 +362,9 @@ def test_five_agent_processes_settle_an_assignment_over_zenoh(tmp_path, hub, end
     plans = {json.dumps(rs[0]["assignment"], sort_keys=True) for rs in rounds.values()}
     assert len(plans) == 1
     plan = json.loads(plans.pop())
-    assert sorted(g for g, _ in plan.values()) == list(range(5)) and sorted(d for _, d in plan.values()) == list(range(5))
+    assert sorted(g for g, _ in plan.values()) == list(range(5)) and sorted(d for _, d in plan.values()) == list(
+        range(5)
+    )
     assert all(rs[0]["members"] == [0, 1, 2, 3, 4] for rs in rounds.values())
 
 
@@ -363,5 +391,5 @@ def test_an_agent_that_woke_from_a_stop_holds_still_and_the_team_plans_again() -
     allocations[1].woke()
     assert tasks.phase == "waiting" and tasks.target[0] == -1
     assert allocations[1].needs_round(allocations[1].view(time.monotonic()))
-    again = agree(allocations, states)   # its peers follow the raised generation
+    again = agree(allocations, states)  # its peers follow the raised generation
     assert set(again) == {0, 1, 2} and {a.plan_view.generation for a in allocations.values()} == {1}

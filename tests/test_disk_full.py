@@ -29,7 +29,7 @@ def disk() -> Iterator[SmallDisk]:
 
 def write(out: McapLog, first: int, count: int) -> None:
     for i in range(first, first + count):
-        out.write(Record(KEY, os.urandom(200), i, i))   # incompressible: each takes its room
+        out.write(Record(KEY, os.urandom(200), i, i))  # incompressible: each takes its room
 
 
 def test_a_full_disk_ends_the_file_readable_and_counts_what_did_not_fit(disk: SmallDisk) -> None:
@@ -40,21 +40,21 @@ def test_a_full_disk_ends_the_file_readable_and_counts_what_did_not_fit(disk: Sm
     write(out, 200, 1800)
     # kept: the chunks written before the fill, and those that fitted in the last page the file had
     assert out.full and out.written + out.dropped == 2000 and 0 < out.written < 400
-    stats = Logger(out).stats()   # what its ctl query answers
+    stats = Logger(out).stats()  # what its ctl query answers
     assert (stats["written"], stats["dropped"], stats["disk_full"]) == (out.written, out.dropped, True)
     out.close()
-    assert disk.free_bytes() >= BALLAST_BYTES - 4096   # the room kept for the footer, given back
+    assert disk.free_bytes() >= BALLAST_BYTES - 4096  # the room kept for the footer, given back
     info = read_stream(path)
     assert info.complete and info.wire_messages == out.written, info
-    with path.open("rb") as f:   # an indexed reader reads it too: no summary, so it scans the file
+    with path.open("rb") as f:  # an indexed reader reads it too: no summary, so it scans the file
         sequences = [message.sequence for _, _, message in make_reader(f).iter_messages()]
-    assert sequences == list(range(out.written))   # what fitted: the first messages, none missing
+    assert sequences == list(range(out.written))  # what fitted: the first messages, none missing
 
 
 def test_a_disk_full_at_the_last_chunk_still_gets_its_footer(disk: SmallDisk) -> None:
     path = disk.path / "run.mcap"
     out = McapLog(path, chunk_bytes=1 << 20)
-    write(out, 0, 200)   # all in the chunk still open: it finds no room when the file closes
+    write(out, 0, 200)  # all in the chunk still open: it finds no room when the file closes
     disk.fill()
     out.close()
     info = read_stream(path)

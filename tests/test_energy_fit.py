@@ -11,9 +11,12 @@ from world.scenario import generate
 
 
 def row(k: int) -> dict:
-    return {"id": k, "collisions": 0,
-            "journey": {"time_s": 20.0, "distance_m": 7.0, "turn_rad": 4.0, "energy_wh": 0.2},
-            "idle": {"time_s": 10.0, "energy_wh": 0.08}}
+    return {
+        "id": k,
+        "collisions": 0,
+        "journey": {"time_s": 20.0, "distance_m": 7.0, "turn_rad": 4.0, "energy_wh": 0.2},
+        "idle": {"time_s": 10.0, "energy_wh": 0.08},
+    }
 
 
 def test_the_planned_journey_is_start_goal_k_home_k():
@@ -31,8 +34,10 @@ def test_the_planned_journey_is_start_goal_k_home_k():
 
 def test_fit_recovers_a_linear_model_and_prices_waiting():
     rng = np.random.default_rng(0)
-    js = [Journey(0, i, d, t, 0.03 * d + 0.01 * t, 10.0, 0.0833)
-          for i, (d, t) in enumerate(zip(rng.uniform(2, 15, 40), rng.uniform(0, 7, 40)))]
+    js = [
+        Journey(0, i, d, t, 0.03 * d + 0.01 * t, 10.0, 0.0833)
+        for i, (d, t) in enumerate(zip(rng.uniform(2, 15, 40), rng.uniform(0, 7, 40)))
+    ]
     m = fit(js)
     assert (m.per_m, m.per_rad, m.per_s) == pytest.approx((0.03, 0.01, 0.00833))
     s = score(np.array([m.leg(j.plan) for j in js]), np.array([j.drawn_wh for j in js]))
@@ -55,8 +60,16 @@ def test_analysis_scores_on_the_test_missions_and_splits_the_detours(tmp_path):
         return out
 
     (tmp_path / "b.md").write_text("# benchmarks\n")
-    args = argparse.Namespace(fit_missions=4, test_missions=5, robots=3, policy="reactive", save=tmp_path / "fit.json",
-                              out=tmp_path / "b.md", data=tmp_path / "j.json", quiet=True)
+    args = argparse.Namespace(
+        fit_missions=4,
+        test_missions=5,
+        robots=3,
+        policy="reactive",
+        save=tmp_path / "fit.json",
+        out=tmp_path / "b.md",
+        data=tmp_path / "j.json",
+        quiet=True,
+    )
     ef.analyse(journeys(range(1000, 1004)), journeys(range(2000, 2005)), args, "dream bench energy")
     model = json.loads((tmp_path / "fit.json").read_text())
     assert (model["fit_journeys"], model["test_journeys"]) == (12, 15)
@@ -88,7 +101,7 @@ def test_the_robust_fit_shrugs_off_one_long_detour_that_least_squares_follows():
 
     d = np.linspace(5, 15, 30)
     w = 0.025 * d * (1 + 0.01 * np.sin(d))
-    w[-1] *= 1.6   # one journey that detoured
+    w[-1] *= 1.6  # one journey that detoured
     a = d[:, None]
     assert fit_huber(a, w)[0] == pytest.approx(0.025, rel=0.01)
     assert fit_l2(a, w)[0] > 0.026
@@ -102,7 +115,7 @@ def test_cross_validation_holds_out_whole_missions_once_each():
 
     def fitter(a: np.ndarray, w: np.ndarray) -> np.ndarray:
         seeds, counts = np.unique(a[:, 1], return_counts=True)
-        assert (counts == 3).all()   # a mission is in a fold whole, never split
+        assert (counts == 3).all()  # a mission is in a fold whole, never split
         trained_on.append(set(seeds))
         return fit_l2(a, w)
 

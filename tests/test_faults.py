@@ -9,11 +9,11 @@ import subprocess
 import tomllib
 
 import pytest
-
 from conftest import DREAM, ROOT
+
+from dream.faults import nemesis
 from dream.faults.checks import CHECKS, REACTION_TICKS
 from dream.faults.network import NetworkUnavailable
-from dream.faults import nemesis
 from dream.faults.runner import SCENARIOS, run_scenario
 
 SCENARIO_NAMES = sorted(p.stem for p in SCENARIOS.glob("*.toml"))
@@ -77,8 +77,11 @@ def unhandled_charge_kept(record: dict) -> None:
 
 def unhandled_goal_done_by_the_drained_robot(record: dict) -> None:
     f = next(f for f in record["faults"] if f["action"] == "battery")
-    goal = [g for ns, r, phase, g in sorted(record["log"]["tasks"]) if r == f["robot"] and phase == "to_goal"
-            and ns < f["t_wall_ns"]][-1]
+    goal = [
+        g
+        for ns, r, phase, g in sorted(record["log"]["tasks"])
+        if r == f["robot"] and phase == "to_goal" and ns < f["t_wall_ns"]
+    ][-1]
     record["summary"]["reached_by"][str(goal)] = [f["robot"]]
 
 
@@ -95,19 +98,21 @@ def unhandled_drove_while_cut(record: dict) -> None:
 
 def unhandled_no_round_without_it(record: dict) -> None:
     k = next(f for f in record["faults"] if f["action"] == "cut")["robot"]
-    for role, rep in record["summary"]["agent_reports"].items():
+    for rep in record["summary"]["agent_reports"].values():
         rep["allocation"] = [r for r in rep["allocation"] if k in r["members"]]
 
 
 def unhandled_not_back_after_heal(record: dict) -> None:
     f = next(f for f in record["faults"] if f["action"] == "heal")
     for rep in record["summary"]["agent_reports"].values():
-        rep["allocation"] = [r for r in rep["allocation"] if r["started_at"] <= f["t_mono"] or f["robot"] not in r["members"]]
+        rep["allocation"] = [
+            r for r in rep["allocation"] if r["started_at"] <= f["t_mono"] or f["robot"] not in r["members"]
+        ]
 
 
 def unhandled_stale_command(record: dict) -> None:
     f = next(f for f in record["faults"] if f["action"] == "netem")
-    record["log"]["odom"]["0"].append([f["tick"] + 5, 0.4321, 0.0])   # matches no command robot 0 sent
+    record["log"]["odom"]["0"].append([f["tick"] + 5, 0.4321, 0.0])  # matches no command robot 0 sent
 
 
 def unhandled_collision(record: dict) -> None:
@@ -115,7 +120,7 @@ def unhandled_collision(record: dict) -> None:
 
 
 def unhandled_no_truth(record: dict) -> None:
-    record["summary"]["truth"].update(ticks=0, last_tick=None, until_s=None)   # the world logged none
+    record["summary"]["truth"].update(ticks=0, last_tick=None, until_s=None)  # the world logged none
 
 
 def unhandled_no_delay(record: dict) -> None:
@@ -124,7 +129,7 @@ def unhandled_no_delay(record: dict) -> None:
 
 
 def unhandled_intruder_logged(record: dict) -> None:
-    record["log"]["logged_by"]["rogue"] = 1   # one forged message reached the logger
+    record["log"]["logged_by"]["rogue"] = 1  # one forged message reached the logger
 
 
 def unhandled_intruder_joined(record: dict) -> None:
@@ -132,11 +137,13 @@ def unhandled_intruder_joined(record: dict) -> None:
 
 
 def unhandled_intruder_answered(record: dict) -> None:
-    next(f for f in record["faults"] if f["action"] == "intrude")["attempts"]["stolen_credentials"]["ctl_answered"] = True
+    next(f for f in record["faults"] if f["action"] == "intrude")["attempts"]["stolen_credentials"]["ctl_answered"] = (
+        True
+    )
 
 
 def unhandled_no_footer(record: dict) -> None:
-    record["log"]["complete"] = False   # the logger died on the full disk before it could close the file
+    record["log"]["complete"] = False  # the logger died on the full disk before it could close the file
 
 
 def unhandled_logger_died(record: dict) -> None:
@@ -144,7 +151,7 @@ def unhandled_logger_died(record: dict) -> None:
 
 
 def unhandled_drop_uncounted(record: dict) -> None:
-    record["summary"]["logger"]["dropped"] -= 1   # one message that found no room went unsaid
+    record["summary"]["logger"]["dropped"] -= 1  # one message that found no room went unsaid
 
 
 def unhandled_stalled(record: dict) -> None:
@@ -160,7 +167,7 @@ def unhandled_goal_held_twice(record: dict) -> None:
 def unhandled_insider_drove_victim(record: dict) -> None:
     victim = str(next(f for f in record["faults"] if f["action"] == "intrude").get("victim", 2))
     tick = record["log"]["odom"][victim][-1][0] + 1
-    record["log"]["odom"][victim].append([tick, 0.7, 1.0])   # a speed its own agent never asked for
+    record["log"]["odom"][victim].append([tick, 0.7, 1.0])  # a speed its own agent never asked for
 
 
 def _router_kill(record: dict) -> dict:
@@ -168,17 +175,17 @@ def _router_kill(record: dict) -> dict:
 
 
 def unhandled_no_watchdog_stop(record: dict) -> None:
-    record["summary"]["agent_reports"]["agent/1"]["watchdog_trips"] = []   # robot 1 was never stopped
+    record["summary"]["agent_reports"]["agent/1"]["watchdog_trips"] = []  # robot 1 was never stopped
 
 
 def unhandled_clock_ran_on(record: dict) -> None:
     f = _router_kill(record)
-    f["resumed_tick"] = f["tick"] + 1000   # the world stepped its robots on while the fleet was cut off
+    f["resumed_tick"] = f["tick"] + 1000  # the world stepped its robots on while the fleet was cut off
 
 
 def unhandled_left_out_after_restart(record: dict) -> None:
     restart = _router_kill(record)["restart_mono"]
-    for rep in record["summary"]["agent_reports"].values():   # robot 2's liveliness never came back
+    for rep in record["summary"]["agent_reports"].values():  # robot 2's liveliness never came back
         rep["allocation"] = [r for r in rep["allocation"] if r["started_at"] <= restart or 2 not in r["members"]]
 
 
@@ -187,49 +194,85 @@ def unhandled_lost_beyond_outage(record: dict) -> None:
 
 
 #: kill-router, secure and on many hosts alike
-ROUTER_KILLED_UNHANDLED = [unhandled_no_watchdog_stop, unhandled_clock_ran_on, unhandled_left_out_after_restart,
-                           unhandled_lost_beyond_outage, unhandled_goal_never, unhandled_collision]
+ROUTER_KILLED_UNHANDLED = [
+    unhandled_no_watchdog_stop,
+    unhandled_clock_ran_on,
+    unhandled_left_out_after_restart,
+    unhandled_lost_beyond_outage,
+    unhandled_goal_never,
+    unhandled_collision,
+]
 
 
 def unhandled_nothing_dropped(record: dict) -> None:
-    record["network"]["loss"][0]["dropped"]["to_robot"] = 0   # robot 0's rule never dropped a packet
+    record["network"]["loss"][0]["dropped"]["to_robot"] = 0  # robot 0's rule never dropped a packet
 
 
 def unhandled_not_resent(record: dict) -> None:
-    record["network"]["loss"][-1]["retransmitted"]["from_robot"] = 0   # no TCP resend: the loss never hit data
+    record["network"]["loss"][-1]["retransmitted"]["from_robot"] = 0  # no TCP resend: the loss never hit data
 
 
 def unhandled_moved_on_lost_command(record: dict) -> None:
     f = next(f for f in record["faults"] if f["action"] == "loss")
-    record["log"]["odom"]["0"].append([f["tick"] + 5, 0.4321, 0.0])   # matches no command robot 0 sent
+    record["log"]["odom"]["0"].append([f["tick"] + 5, 0.4321, 0.0])  # matches no command robot 0 sent
 
 
 def unhandled_truth_gap(record: dict) -> None:
-    record["summary"]["truth"]["ticks"] = record["summary"]["truth"]["last_tick"]   # one tick's truth missing
+    record["summary"]["truth"]["ticks"] = record["summary"]["truth"]["last_tick"]  # one tick's truth missing
 
 
 #: loss, on the lockstep clock (the realtime world may apply an earlier tick's command: no stale check)
-LOSS_UNHANDLED = [unhandled_nothing_dropped, unhandled_not_resent, unhandled_moved_on_lost_command,
-                  unhandled_lost_message, unhandled_collision, unhandled_goal_never]
+LOSS_UNHANDLED = [
+    unhandled_nothing_dropped,
+    unhandled_not_resent,
+    unhandled_moved_on_lost_command,
+    unhandled_lost_message,
+    unhandled_collision,
+    unhandled_goal_never,
+]
 
 
 #: scenario -> ways the record of a run looks when the fault was not handled
 UNHANDLED = {
-    "kill-agent": [unhandled_goal_twice, unhandled_goal_never, unhandled_lost_message, unhandled_slow_detection,
-                   unhandled_no_truth],
-    "kill-world": [unhandled_kept_driving, unhandled_watchdog_silent, unhandled_lost_message, unhandled_collision,
-                   unhandled_no_truth],
+    "kill-agent": [
+        unhandled_goal_twice,
+        unhandled_goal_never,
+        unhandled_lost_message,
+        unhandled_slow_detection,
+        unhandled_no_truth,
+    ],
+    "kill-world": [
+        unhandled_kept_driving,
+        unhandled_watchdog_silent,
+        unhandled_lost_message,
+        unhandled_collision,
+        unhandled_no_truth,
+    ],
     "kill-logger": [unhandled_lost_chunks, unhandled_goal_never],
     "garbage": [unhandled_uncounted_garbage, unhandled_lost_message],
     "lidar-fault": [unhandled_drove_blind, unhandled_goal_twice, unhandled_said_only_later],
-    "battery-fault": [unhandled_stranded, unhandled_goal_never, unhandled_charge_kept,
-                      unhandled_goal_done_by_the_drained_robot],
+    "battery-fault": [
+        unhandled_stranded,
+        unhandled_goal_never,
+        unhandled_charge_kept,
+        unhandled_goal_done_by_the_drained_robot,
+    ],
     "restart-agent": [unhandled_never_rejoined, unhandled_goal_twice],
-    "partition": [unhandled_drove_while_cut, unhandled_no_round_without_it, unhandled_not_back_after_heal,
-                  unhandled_goal_twice, unhandled_lost_message],
+    "partition": [
+        unhandled_drove_while_cut,
+        unhandled_no_round_without_it,
+        unhandled_not_back_after_heal,
+        unhandled_goal_twice,
+        unhandled_lost_message,
+    ],
     "netem": [unhandled_stale_command, unhandled_collision, unhandled_no_delay, unhandled_lost_message],
-    "rogue": [unhandled_intruder_logged, unhandled_intruder_joined, unhandled_intruder_answered, unhandled_goal_never,
-              unhandled_insider_drove_victim],
+    "rogue": [
+        unhandled_intruder_logged,
+        unhandled_intruder_joined,
+        unhandled_intruder_answered,
+        unhandled_goal_never,
+        unhandled_insider_drove_victim,
+    ],
     "pause-logger": [unhandled_stalled, unhandled_lost_message, unhandled_goal_never],
     "pause-logger-long": [unhandled_stalled, unhandled_lost_message, unhandled_goal_never],
     "disk-full": [unhandled_no_footer, unhandled_logger_died, unhandled_drop_uncounted, unhandled_goal_never],
@@ -237,10 +280,19 @@ UNHANDLED = {
     "pause-world-long": [unhandled_watchdog_silent, unhandled_goal_never],
     "pause-agent": [unhandled_stalled, unhandled_goal_held_twice, unhandled_goal_twice],
     "pause-agent-long": [unhandled_stalled, unhandled_goal_held_twice, unhandled_goal_twice],
-    "kill-router": ROUTER_KILLED_UNHANDLED, "kill-router-hosts": ROUTER_KILLED_UNHANDLED,
-    "loss": LOSS_UNHANDLED, "loss-5": LOSS_UNHANDLED, "loss-20": LOSS_UNHANDLED,
-    "loss-realtime": [unhandled_nothing_dropped, unhandled_not_resent, unhandled_truth_gap, unhandled_lost_message,
-                      unhandled_collision, unhandled_goal_never],
+    "kill-router": ROUTER_KILLED_UNHANDLED,
+    "kill-router-hosts": ROUTER_KILLED_UNHANDLED,
+    "loss": LOSS_UNHANDLED,
+    "loss-5": LOSS_UNHANDLED,
+    "loss-20": LOSS_UNHANDLED,
+    "loss-realtime": [
+        unhandled_nothing_dropped,
+        unhandled_not_resent,
+        unhandled_truth_gap,
+        unhandled_lost_message,
+        unhandled_collision,
+        unhandled_goal_never,
+    ],
 }
 
 
@@ -249,17 +301,34 @@ UNHANDLED = {
 #: partition), ones alike enough to one in `make test` (pause-logger, loss, kill-agent), the
 #: kill-router pair (25 s each), and ones whose handling `tests/test_fleet.py` also shows (the
 #: watchdog when the world dies, a low battery's new plan)
-SLOW_SCENARIOS = ("netem", "partition", "pause-agent", "pause-world", "loss-5", "loss-20", "loss-realtime",
-                  "kill-router-hosts", "kill-router", "restart-agent", "lidar-fault", "kill-world", "battery-fault",
-                  "pause-agent-long", "pause-logger-long", "pause-world-long")
+SLOW_SCENARIOS = (
+    "netem",
+    "partition",
+    "pause-agent",
+    "pause-world",
+    "loss-5",
+    "loss-20",
+    "loss-realtime",
+    "kill-router-hosts",
+    "kill-router",
+    "restart-agent",
+    "lidar-fault",
+    "kill-world",
+    "battery-fault",
+    "pause-agent-long",
+    "pause-logger-long",
+    "pause-world-long",
+)
 
 
-@pytest.fixture(scope="module", params=[pytest.param(name, marks=pytest.mark.slow) if name in SLOW_SCENARIOS
-                                        else name for name in SCENARIO_NAMES])
+@pytest.fixture(
+    scope="module",
+    params=[pytest.param(name, marks=pytest.mark.slow) if name in SLOW_SCENARIOS else name for name in SCENARIO_NAMES],
+)
 def record(request) -> dict:
     try:
         return run_scenario(request.param, seed=None, out=None, progress=False)
-    except NetworkUnavailable as why:   # partition, netem: one network namespace per robot
+    except NetworkUnavailable as why:  # partition, netem: one network namespace per robot
         pytest.skip(f"{request.param} needs Linux network namespaces, which cannot be made here: {why}")
 
 
@@ -317,8 +386,13 @@ def test_the_nemesis_draws_each_fault_on_its_own_target_by_seed() -> None:
 @pytest.mark.slow
 def test_nemesis_command_writes_its_json(tmp_path) -> None:
     out = tmp_path / "nemesis.json"
-    proc = subprocess.run(DREAM + ["faults", "nemesis", "--seeds", "2", "--faults", "3", "--json", str(out), "--quiet"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        DREAM + ["faults", "nemesis", "--seeds", "2", "--faults", "3", "--json", str(out), "--quiet"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     result = json.loads(out.read_text())
     assert set(result) == {"missions", "passed", "total"} and result["total"] == 2
     assert proc.returncode == (0 if result["passed"] == 2 else 1) and "nemesis: " in proc.stdout

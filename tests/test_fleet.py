@@ -12,16 +12,28 @@ from pathlib import Path
 
 import psutil
 import pytest
+from conftest import DREAM, ROOT, dream_run, spawn
 from mcap.reader import make_reader
 
-from conftest import DREAM, ROOT, dream_run, spawn
 from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.messages import RobotStatus, TaskState, VelocityCommand, decode
 from protocol.session import ZenohOptions, open_session
 
-SUMMARY_KEYS = {"robots", "goals_total", "goals_reached", "robots_home", "collisions", "stranded", "sim_time_s",
-                "wall_time_s", "messages_published", "messages_logged", "mcap", "per_robot"}
+SUMMARY_KEYS = {
+    "robots",
+    "goals_total",
+    "goals_reached",
+    "robots_home",
+    "collisions",
+    "stranded",
+    "sim_time_s",
+    "wall_time_s",
+    "messages_published",
+    "messages_logged",
+    "mcap",
+    "per_robot",
+}
 ROBOT_TOPICS = ("scan", "odom", "cmd_vel", "task", "battery")
 
 
@@ -32,8 +44,17 @@ def check_mission(summary: dict, robots: int) -> None:
     assert summary["robots_home"] == robots
     assert summary["collisions"] == 0 and summary["stranded"] == 0
     assert summary["messages_logged"] == summary["messages_published"] > 0
-    assert {"id", "goals_reached", "distance_m", "collisions", "home", "soc_start", "soc_end", "energy_wh",
-            "stranded"} <= set(summary["per_robot"][0])
+    assert {
+        "id",
+        "goals_reached",
+        "distance_m",
+        "collisions",
+        "home",
+        "soc_start",
+        "soc_end",
+        "energy_wh",
+        "stranded",
+    } <= set(summary["per_robot"][0])
     assert all(r["distance_m"] > 1.0 for r in summary["per_robot"])
     assert all(0 < r["soc_end"] < r["soc_start"] and r["energy_wh"] > 0 for r in summary["per_robot"])
     assert summary["energy_wh"] == pytest.approx(sum(r["energy_wh"] for r in summary["per_robot"]), abs=1e-3)
@@ -55,7 +76,7 @@ def check_log(path: Path, keys: Keys, robots: int, expected: int) -> None:
             assert keys.robot(k, topic) in topics
     assert keys.clock in topics and keys.mission in topics
     assert all(t.startswith(keys.prefix + "/") for t in topics)
-    for _, channel, message in messages[:200]:
+    for _, _, message in messages[:200]:
         assert message.log_time >= message.publish_time - 50_000_000  # clocks of one machine
         decode(message.data)  # the exact wire bytes: they decode
 
@@ -69,7 +90,9 @@ def check_first_tick_waits_for_the_plan(path: Path, keys: Keys, robots: int) -> 
         records = sorted(make_reader(f).iter_messages(topics=topics), key=lambda r: r[2].publish_time)
         for _, channel, message in records:
             if channel.topic == keys.clock:
-                assert len(following) == robots, f"tick 0 before robots {set(range(robots)) - set(following)} had a plan"
+                assert len(following) == robots, (
+                    f"tick 0 before robots {set(range(robots)) - set(following)} had a plan"
+                )
                 assert max(following.values()) < message.publish_time
                 return
             msg = decode(message.data)
@@ -100,9 +123,25 @@ def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int) -> None:
 
 def test_printed_commands_start_a_working_fleet(tmp_path: Path, endpoint: str) -> None:
     """`dream run --print-commands` gives command lines that fly the mission when started by hand."""
-    out = subprocess.run(DREAM + ["run", "--print-commands", "--robots", "2", "--seed", "4", "--listen", endpoint,
-                                  "--out", str(tmp_path / "hand.mcap")],
-                         cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        DREAM
+        + [
+            "run",
+            "--print-commands",
+            "--robots",
+            "2",
+            "--seed",
+            "4",
+            "--listen",
+            endpoint,
+            "--out",
+            str(tmp_path / "hand.mcap"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     lines = [shlex.split(line) for line in out.splitlines() if line.startswith("dream ")]
     assert [line[1] for line in lines] == ["world", "logger", "agent", "agent"]
     run = Keys(lines[0][lines[0].index("--run") + 1])
@@ -117,6 +156,7 @@ def test_printed_commands_start_a_working_fleet(tmp_path: Path, endpoint: str) -
                     home.add(t.robot)
                     if len(home) == 2:
                         done.set()
+
             bus = Bus(session, run, "test")
             bus.subscribe(run.robots("task"), TaskState, on_task)
             assert done.wait(120), f"robots home: {sorted(home)}"
@@ -155,7 +195,7 @@ def test_watchdog_stops_the_robot_when_the_world_dies(tmp_path: Path, endpoint: 
             assert after and all(c.v == 0.0 and c.omega == 0.0 for c in after)
             assert agent.poll() is None, "the agent must outlive the world"
         finally:
-            if world.poll() is None:   # the test failed before it killed the world: leave no orphan
+            if world.poll() is None:  # the test failed before it killed the world: leave no orphan
                 world.kill()
                 world.wait()
             agent.send_signal(signal.SIGINT)
@@ -215,9 +255,13 @@ def test_gnn_spares_the_low_robot_that_random_strands(tmp_path: Path, allocator:
 
 def test_no_orphans_when_dream_run_is_killed(tmp_path: Path) -> None:
     """Children watch their parent: a SIGKILLed `dream run` takes its whole fleet down with it."""
-    run = subprocess.Popen(DREAM + ["run", "--quiet", "--robots", "2", "--clock", "realtime", "--out",
-                                    str(tmp_path / "orphan.mcap")], cwd=ROOT, stdin=subprocess.DEVNULL,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run = subprocess.Popen(
+        DREAM + ["run", "--quiet", "--robots", "2", "--clock", "realtime", "--out", str(tmp_path / "orphan.mcap")],
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     parent = psutil.Process(run.pid)
     deadline = time.monotonic() + 90
     while len(parent.children()) < 4 and time.monotonic() < deadline:  # logger, world, 2 agents
@@ -234,13 +278,18 @@ def test_summary_counts_everything_after_a_clean_stop(tmp_path: Path) -> None:
     """An interrupted mission (Ctrl-C) still stops in order: every report in, nothing lost. (In
     lockstep: a realtime world publishes scans and odometry best-effort, and may drop one.)"""
     summary_path = tmp_path / "s.json"
-    run = subprocess.Popen(DREAM + ["run", "--quiet", "--robots", "2", "--out",
-                                    str(tmp_path / "int.mcap"), "--summary", str(summary_path)],
-                           cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run = subprocess.Popen(
+        DREAM
+        + ["run", "--quiet", "--robots", "2", "--out", str(tmp_path / "int.mcap"), "--summary", str(summary_path)],
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     mcap = tmp_path / "int.mcap"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and (not mcap.exists() or mcap.stat().st_size < 64 * 1024):
-        time.sleep(0.2)   # until a few chunks of the mission are on disk: the robots are moving
+        time.sleep(0.2)  # until a few chunks of the mission are on disk: the robots are moving
     run.send_signal(signal.SIGINT)
     assert run.wait(60) == 1, "interrupted before the robots were home: the run reports failure"
     summary = json.loads(summary_path.read_text())

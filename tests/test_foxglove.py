@@ -17,20 +17,32 @@ from typing import Any, NamedTuple
 import jsonschema
 import numpy as np
 import pytest
+from conftest import DREAM, ROOT, dream_run, spawn
 from mcap.records import Channel, Message, Schema
 from mcap_protobuf.decoder import DecoderFactory
 
-from conftest import DREAM, ROOT, dream_run, spawn
+from base.platform import V_MAX
 from logs.foxglove import PATH_STEP_M, SIM_TIME_METADATA, sim_ns
 from logs.replay import replay
 from logs.stream import LogInfo, read_stream
 from mapping.grid import FleetMap, GridSpec, decode_band, occupancy_percent
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import (BatteryState, ClockTick, LidarScan, MissionSpec, Obstacle, Odometry, Pose2D, RobotStatus,
-                               TaskState, DecodeError, decode, encode)
+from protocol.messages import (
+    BatteryState,
+    ClockTick,
+    DecodeError,
+    LidarScan,
+    MissionSpec,
+    Obstacle,
+    Odometry,
+    Pose2D,
+    RobotStatus,
+    TaskState,
+    decode,
+    encode,
+)
 from protocol.session import open_session
-from world.robot import V_MAX
 
 ROBOTS = 2
 LEVELS = {1: "DEBUG", 2: "INFO", 3: "WARNING", 4: "ERROR", 5: "FATAL"}
@@ -132,8 +144,11 @@ def test_map_grid_is_the_merge_of_the_bands_sent(mission) -> None:
         if channel.topic in bands:
             band = decode(msg.data)
             merged = merged or FleetMap(GridSpec(band.origin_x, band.origin_y, band.width, band.height))
-            merged.update(band.robot, band.row0,
-                          decode_band(merged.spec, band.row0, band.rows, band.width, band.height, band.cells))
+            merged.update(
+                band.robot,
+                band.row0,
+                decode_band(merged.spec, band.row0, band.rows, band.width, band.height, band.cells),
+            )
         elif channel.topic == "/map":
             grid = DecoderFactory().decoder_for("protobuf", schema)(msg.data)
             assert grid.frame_id == "map" and grid.cell_size.x == merged.spec.resolution == 0.05
@@ -150,14 +165,22 @@ def test_map_grid_is_the_merge_of_the_bands_sent(mission) -> None:
 def test_plot_map_draws_and_scores_the_logged_map(mission, tmp_path: Path) -> None:
     summary, _ = mission
     png = tmp_path / "map.png"
-    out = json.loads(subprocess.run(DREAM + ["log", "plot-map", summary["mcap"], str(png), "--json"], cwd=ROOT,
-                                    capture_output=True, text=True, check=True).stdout)
+    out = json.loads(
+        subprocess.run(
+            DREAM + ["log", "plot-map", summary["mcap"], str(png), "--json"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+    )
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     assert out["robots"] == list(range(ROBOTS)) and out["complete_file"] and out["rejected"] == 0
     assert out["coverage"] == pytest.approx(summary["coverage"], abs=0.01)
     assert out["map_iou"] == pytest.approx(summary["map_iou"], abs=0.01)
-    missing = subprocess.run(DREAM + ["log", "plot-map", str(tmp_path / "none.mcap"), str(png)], cwd=ROOT,
-                             capture_output=True, text=True)
+    missing = subprocess.run(
+        DREAM + ["log", "plot-map", str(tmp_path / "none.mcap"), str(png)], cwd=ROOT, capture_output=True, text=True
+    )
     assert missing.returncode != 0 and "no such file" in missing.stderr
 
 
@@ -182,8 +205,11 @@ def test_transforms_form_one_tree_rooted_at_map(mission) -> None:
             assert seen[-1] in parent and parent[seen[-1]] not in seen, f"{frame} does not reach map: {seen}"
             seen.append(parent[seen[-1]])
     for k in range(ROBOTS):
-        assert [parent[f"robot_{k}/base_link"], parent[f"robot_{k}/odom"], parent[f"robot_{k}/map"]] == \
-               [f"robot_{k}/odom", f"robot_{k}/map", "map"]
+        assert [parent[f"robot_{k}/base_link"], parent[f"robot_{k}/odom"], parent[f"robot_{k}/map"]] == [
+            f"robot_{k}/odom",
+            f"robot_{k}/map",
+            "map",
+        ]
         scans = {proto_ns(d.value.timestamp) for d in log.messages[f"/robot_{k}/scan"]}
         assert tf_times[f"robot_{k}/base_link"] == scans, "every scan has the robot's pose at its own time"
         for odom in log.wire(keys, k, "odom"):
@@ -203,8 +229,10 @@ def test_scene_holds_the_mission(mission) -> None:
     last = {e.id: e for e in scenes[-1].value.entities}
     assert {"walls", "obstacles", "goals", "homes"} | {f"robot_{k}" for k in range(ROBOTS)} <= set(last)
     assert len(last["walls"].cubes) == 4
-    drawn = sorted([(c.pose.position.x, c.pose.position.y, c.size.x, c.size.y) for c in last["obstacles"].cubes]
-                   + [(c.pose.position.x, c.pose.position.y, c.size.x, c.size.x) for c in last["obstacles"].cylinders])
+    drawn = sorted(
+        [(c.pose.position.x, c.pose.position.y, c.size.x, c.size.y) for c in last["obstacles"].cubes]
+        + [(c.pose.position.x, c.pose.position.y, c.size.x, c.size.x) for c in last["obstacles"].cylinders]
+    )
     assert drawn == sorted((o.x, o.y, o.size_x, o.size_y if o.shape == "box" else o.size_x) for o in spec.obstacles)
     assert len(last["goals"].cylinders) == len(spec.goals) and len(last["homes"].cubes) == len(spec.homes)
     for k in range(ROBOTS):
@@ -215,8 +243,13 @@ def test_scene_holds_the_mission(mission) -> None:
         assert len(path) > 10 and path[0] == odoms[0] and set(path) <= set(odoms), "where the robot was"
         assert all(math.dist(a, b) >= PATH_STEP_M for a, b in zip(path, path[1:]))
         targets = {(t.target_x, t.target_y) for t in log.wire(keys, k, "task") if t.phase == "to_goal"}
-        drawn_targets = {(c.pose.position.x, c.pose.position.y) for d in scenes
-                         for e in d.value.entities if e.id == f"target_{k}" for c in e.cylinders}
+        drawn_targets = {
+            (c.pose.position.x, c.pose.position.y)
+            for d in scenes
+            for e in d.value.entities
+            if e.id == f"target_{k}"
+            for c in e.cylinders
+        }
         assert drawn_targets and drawn_targets <= targets, "the goal the robot was heading for"
         assert math.dist(path[-1], odoms[-1]) < PATH_STEP_M + 0.5 * V_MAX, "at most one scene period behind"
 
@@ -230,7 +263,8 @@ def test_json_channels_validate_and_plot_state_of_charge(mission) -> None:
             assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
             wire = log.wire(keys, k, topic)
             assert [d.value for d in log.messages[f"/robot_{k}/{topic}"]] == [
-                json.loads(json.dumps(m.__dict__)) for m in wire], "the same fields as on the wire"
+                json.loads(json.dumps(m.__dict__)) for m in wire
+            ], "the same fields as on the wire"
         soc = [d.value["soc"] for d in log.messages[f"/robot_{k}/battery"]]
         assert all(0.0 <= s <= 1.0 for s in soc) and soc[-1] < soc[0]
         assert isinstance(log.wire(keys, k, "battery")[0], BatteryState)
@@ -250,7 +284,9 @@ def test_derived_channels_share_the_sim_clock(mission) -> None:
             if isinstance(v, dict):
                 own = log.epoch_ns + sim_ns(v["stamp"])
             else:
-                stamped = v.transforms[0] if hasattr(v, "transforms") else v.entities[0] if hasattr(v, "entities") else v
+                stamped = (
+                    v.transforms[0] if hasattr(v, "transforms") else v.entities[0] if hasattr(v, "entities") else v
+                )
                 own = proto_ns(stamped.timestamp)
             assert d.log_ns == own, topic
 
@@ -266,8 +302,9 @@ def test_a_clean_mission_logs_joins_and_leaves_and_no_error(mission) -> None:
 
 def test_log_info_prints_schema_names(mission) -> None:
     summary, log = mission
-    out = subprocess.run(DREAM + ["log", "info", summary["mcap"]], cwd=ROOT, capture_output=True, text=True,
-                         check=True).stdout
+    out = subprocess.run(
+        DREAM + ["log", "info", summary["mcap"]], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
     rows = {line.split()[0]: line.split()[1:] for line in out.splitlines()[3:]}
     assert rows["/robot_0/scan"][1:] == ["protobuf", "foxglove.LaserScan"]
     assert rows["/tf"][1:] == ["protobuf", "foxglove.FrameTransforms"]
@@ -277,8 +314,11 @@ def test_log_info_prints_schema_names(mission) -> None:
     assert rows["/robot_1/battery"][1:] == ["json", "dream.BatteryState"]
     assert rows[Keys(summary["run"]).scan(0)][1:] == ["msgpack", "-"]
     assert f"{summary['messages_published']} raw in {summary['channels']} wire channels" in out
-    info = json.loads(subprocess.run(DREAM + ["log", "info", summary["mcap"], "--json"], cwd=ROOT,
-                                     capture_output=True, text=True, check=True).stdout)
+    info = json.loads(
+        subprocess.run(
+            DREAM + ["log", "info", summary["mcap"], "--json"], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout
+    )
     assert {c["topic"]: c["schema"] for c in info["channels"]}["/tf"] == "foxglove.FrameTransforms"
     assert info["wire_messages"] == summary["messages_logged"] == summary["messages_published"]
 
@@ -314,9 +354,25 @@ def test_replay_drives_a_fresh_logger_under_a_new_run_id(mission, tmp_path: Path
     path = tmp_path / "replayed.mcap"
     with open_session(hub) as session:
         logger = start_logger(session, new, path, endpoint)
-        out = subprocess.run(DREAM + ["log", "replay", summary["mcap"], "--run", new.run, "--as-fast-as-possible",
-                                      "--expect-logger", "--quiet", "--connect", endpoint],
-                             cwd=ROOT, capture_output=True, text=True, timeout=60)
+        out = subprocess.run(
+            DREAM
+            + [
+                "log",
+                "replay",
+                summary["mcap"],
+                "--run",
+                new.run,
+                "--as-fast-as-possible",
+                "--expect-logger",
+                "--quiet",
+                "--connect",
+                endpoint,
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert out.returncode == 0, out.stderr[-2000:]
         wire = log.info.wire_messages
         assert f"replayed {wire} messages on {log.info.wire_channels} channels as dream/replayed" in out.stdout
@@ -325,7 +381,7 @@ def test_replay_drives_a_fresh_logger_under_a_new_run_id(mission, tmp_path: Path
     assert again.info.wire_messages == wire == summary["messages_published"]
     raw = {t: [d.value for d in ds] for t, ds in log.messages.items() if t.startswith(old.prefix + "/")}
     replayed = {t: [d.value for d in ds] for t, ds in again.messages.items() if t.startswith(new.prefix + "/")}
-    assert replayed == {new.prefix + t[len(old.prefix):]: v for t, v in raw.items()}, "every message, in order"
+    assert replayed == {new.prefix + t[len(old.prefix) :]: v for t, v in raw.items()}, "every message, in order"
     derived = {t: len(ds) for t, ds in log.messages.items() if t.startswith("/") and t != "/log"}
     assert {t: len(ds) for t, ds in again.messages.items() if t.startswith("/") and t != "/log"} == derived
 
@@ -349,8 +405,13 @@ def test_logger_reports_trouble_and_asks_for_a_missed_mission(tmp_path: Path, hu
     """A logger that missed the mission asks the world's queryable for it; a garbage message, a robot
     on watchdog and an agent that vanishes without its report each become a foxglove.Log line."""
     keys, path = Keys("trouble"), tmp_path / "trouble.mcap"
-    spec = MissionSpec(arena=8.0, obstacles=(Obstacle(shape="box", x=1.0, y=2.0), Obstacle(shape="cylinder", x=-2.0)),
-                       starts=(Pose2D(),), goals=(Pose2D(x=3.0),), homes=(Pose2D(y=-3.0),))
+    spec = MissionSpec(
+        arena=8.0,
+        obstacles=(Obstacle(shape="box", x=1.0, y=2.0), Obstacle(shape="cylinder", x=-2.0)),
+        starts=(Pose2D(),),
+        goals=(Pose2D(x=3.0),),
+        homes=(Pose2D(y=-3.0),),
+    )
     with open_session(hub) as session:
         world_spec = dataclasses.replace(spec, sender="world")
         queryable = session.declare_queryable(keys.mission, lambda query: query.reply(keys.mission, encode(world_spec)))
@@ -372,8 +433,10 @@ def test_logger_reports_trouble_and_asks_for_a_missed_mission(tmp_path: Path, hu
     lines = [(LEVELS[d.value.level], d.value.message) for d in log.messages["/log"]]
     assert ("INFO", "agent 5 joined") in lines
     assert ("WARNING", "robot 5: watchdog (no scan)") in lines
-    assert any(level == "WARNING" and text.startswith(f"rejected a message on {keys.robot(5, 'task')}")
-               for level, text in lines)
+    assert any(
+        level == "WARNING" and text.startswith(f"rejected a message on {keys.robot(5, 'task')}")
+        for level, text in lines
+    )
     assert ("ERROR", "agent 5 lost: its liveliness token vanished without a final report") in lines
     [scene] = [d.value for d in log.messages["/scene"]]
     obstacles = {e.id: e for e in scene.entities}["obstacles"]
@@ -386,7 +449,9 @@ def test_layout_shows_channels_the_logger_writes(mission) -> None:
     layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
     panels = layout["configById"]
     paths = [p["value"] for p in panels["Plot!soc"]["paths"]] + [panels["Table!tasks"]["topicPath"]]
-    topics = list(panels["3D!dream"]["topics"]) + [panels["Log!log"]["topicToRender"]] + [p.split(".")[0] for p in paths]
+    topics = (
+        list(panels["3D!dream"]["topics"]) + [panels["Log!log"]["topicToRender"]] + [p.split(".")[0] for p in paths]
+    )
     present = [t for t in topics if not t.startswith("/robot_") or int(t.split("/")[1][6:]) < ROBOTS]
     assert {f"/robot_{k}/battery.soc" for k in range(5)} <= set(paths), "the layout has room for 5 robots"
     assert {f"/robot_{k}/scan" for k in range(5)} <= set(topics)

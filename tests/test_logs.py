@@ -12,6 +12,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from conftest import DREAM, ROOT, dream_run, spawn
+
 from logs.logger import CHUNK_BYTES
 from logs.stream import read_stream
 from protocol.bus import Bus
@@ -57,8 +58,9 @@ def test_killed_logger_loses_at_most_its_last_chunk(tmp_path: Path, hub, endpoin
     info = read_stream(path)
     assert not info.complete
     fixed = tmp_path / "fixed.mcap"
-    out = subprocess.run(DREAM + ["log", "recover", str(path), str(fixed)], cwd=ROOT, capture_output=True,
-                         text=True, check=True).stdout
+    out = subprocess.run(
+        DREAM + ["log", "recover", str(path), str(fixed)], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
     recovered: list[int] = []
 
     def keep_wire(schema, channel, msg) -> None:
@@ -75,8 +77,9 @@ def test_killed_logger_loses_at_most_its_last_chunk(tmp_path: Path, hub, endpoin
 
 def test_log_info_reports_channels_and_completeness(tmp_path: Path) -> None:
     summary = dream_run(tmp_path, "--robots", "1", "--seed", "1")
-    out = subprocess.run(DREAM + ["log", "info", summary["mcap"], "--json"], cwd=ROOT, capture_output=True,
-                         text=True, check=True).stdout
+    out = subprocess.run(
+        DREAM + ["log", "info", summary["mcap"], "--json"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
     info = json.loads(out)
     assert info["complete"] and info["wire_messages"] == summary["messages_logged"] == summary["messages_published"]
     wire = [c for c in info["channels"] if c["encoding"] == "msgpack"]

@@ -10,18 +10,28 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import dream_run
 
 from agents.tasks import TaskFollower
-from conftest import dream_run
+from base.platform import LidarGeometry
 from logs.plot_map import Replayed, plot
 from logs.stream import read_stream
 from mapping.frontiers import ROOM_M, interior, lattice, open_points
-from mapping.grid import (BAND_ROWS, HIT, MISS, FleetMap, GridSpec, LocalGrid, MapError, decode_band, known_free,
-                          known_occupied)
+from mapping.grid import (
+    BAND_ROWS,
+    HIT,
+    MISS,
+    FleetMap,
+    GridSpec,
+    LocalGrid,
+    MapError,
+    decode_band,
+    known_free,
+    known_occupied,
+)
 from mapping.truth import score, surface, truth
 from protocol.messages import Obstacle, Pose2D
 from world.core import World
-from world.robot import LidarGeometry
 from world.scenario import FLEET, generate
 
 LIDAR = LidarGeometry()
@@ -36,8 +46,9 @@ def cell(x: float, y: float) -> tuple[int, int]:
 def one_ray(distance: float, **kw) -> LocalGrid:
     """A lidar whose rays all read `distance`, at the origin facing +x."""
     local = LocalGrid(GRID)
-    local.integrate(0.0, 0.0, 0.0, np.full(LIDAR.rays, distance), LIDAR.angle_min, LIDAR.increment,
-                    LIDAR.range_max, **kw)
+    local.integrate(
+        0.0, 0.0, 0.0, np.full(LIDAR.rays, distance), LIDAR.angle_min, LIDAR.increment, LIDAR.range_max, **kw
+    )
     return local
 
 
@@ -51,9 +62,13 @@ def surveyed(spec, poses) -> LocalGrid:
     return local
 
 
-SPEC = generate(1, 3)   # one robot, the fleet's default arena
-EVERYWHERE = [(x, y, yaw) for x in np.linspace(-4, 4, 7) for y in np.linspace(-4, 4, 7)
-              for yaw in (0.0, math.pi / 2, math.pi, -math.pi / 2)]
+SPEC = generate(1, 3)  # one robot, the fleet's default arena
+EVERYWHERE = [
+    (x, y, yaw)
+    for x in np.linspace(-4, 4, 7)
+    for y in np.linspace(-4, 4, 7)
+    for yaw in (0.0, math.pi / 2, math.pi, -math.pi / 2)
+]
 
 
 # ---------------------------------------------------------------- rays
@@ -61,7 +76,7 @@ def test_a_ray_clears_its_way_and_marks_its_hit() -> None:
     local = one_ray(2.0)
     ahead = local.logodds[cell(1.0, 0.0)]
     assert ahead == MISS, "one pass-through"
-    assert local.logodds[cell(1.99, 0.01)] == HIT   # the rays nearest ahead point 0.5 degrees off
+    assert local.logodds[cell(1.99, 0.01)] == HIT  # the rays nearest ahead point 0.5 degrees off
     assert local.logodds[cell(3.0, 0.0)] == 0, "nothing is known beyond the hit"
     assert local.logodds[cell(-1.0, 0.0)] == 0, "nor behind a 180-degree lidar"
 
@@ -120,7 +135,7 @@ def test_bands_rebuild_the_map_and_a_lost_band_comes_again() -> None:
     for row0, rows, cells in bands:
         received.update(0, row0, decode_band(GRID, row0, rows, GRID.width, GRID.height, cells))
     assert not np.array_equal(received.logodds, local.logodds)
-    for _ in range(math.ceil(GRID.height / BAND_ROWS)):   # unchanged: only the band in turn goes out
+    for _ in range(math.ceil(GRID.height / BAND_ROWS)):  # unchanged: only the band in turn goes out
         for row0, rows, cells in local.bands():
             received.update(0, row0, decode_band(GRID, row0, rows, GRID.width, GRID.height, cells))
     assert lost[0] in range(0, GRID.height, BAND_ROWS)
@@ -131,9 +146,13 @@ def test_bands_rebuild_the_map_and_a_lost_band_comes_again() -> None:
 def test_a_bad_band_is_rejected(case: str) -> None:
     w, h = GRID.width, GRID.height
     good = zlib.compress(bytes(BAND_ROWS * w))
-    args = {"other grid": (0, BAND_ROWS, w + 1, h, good), "past the last row": (h - 1, BAND_ROWS, w, h, good),
-            "not zlib": (0, BAND_ROWS, w, h, b"\x00garbage"), "too short": (0, BAND_ROWS, w, h, zlib.compress(b"\x00")),
-            "too long": (0, BAND_ROWS, w, h, zlib.compress(bytes(10**7)))}[case]
+    args = {
+        "other grid": (0, BAND_ROWS, w + 1, h, good),
+        "past the last row": (h - 1, BAND_ROWS, w, h, good),
+        "not zlib": (0, BAND_ROWS, w, h, b"\x00garbage"),
+        "too short": (0, BAND_ROWS, w, h, zlib.compress(b"\x00")),
+        "too long": (0, BAND_ROWS, w, h, zlib.compress(bytes(10**7))),
+    }[case]
     with pytest.raises(MapError):
         decode_band(GRID, *args)
 
@@ -220,8 +239,9 @@ def test_exploration_succeeds_on_more_seeds(tmp_path: Path, seed: int) -> None:
 def test_a_low_battery_calls_its_robot_home_early(tmp_path: Path) -> None:
     """Robot 0 starts with 14 % charge (about 0.5 Wh above cut-off, some 17 m of driving): the
     allocation stops giving it frontiers while it can still get back, and the others explore on."""
-    summary = dream_run(tmp_path, "--mission", "explore", "--robots", "3", "--seed", "0", "--soc", "0.14,1,1",
-                        timeout=600)
+    summary = dream_run(
+        tmp_path, "--mission", "explore", "--robots", "3", "--seed", "0", "--soc", "0.14,1,1", timeout=600
+    )
     check_exploration(summary)
     low, *others = summary["per_robot"]
     assert low["home"] and not low["stranded"] and low["goals_reached"] >= 1

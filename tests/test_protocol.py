@@ -11,35 +11,112 @@ from hypothesis import strategies as st
 
 from dream.faults.mutants import mutants
 from protocol.keys import Keys
-from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, AllocMessage, AllocPart,
-                               BatteryState, ClockTick,
-                               DecodeError, GoalBeacon, LidarScan, LocalMap, MESSAGE_TYPES, MissionSpec, Obstacle, Odometry, Pose2D,
-                               ProcessReport, RobotStatus, TaskState, VelocityCommand, WorldTruth, decode, encode)
+from protocol.messages import (
+    MAX_PAYLOAD_BYTES,
+    MESSAGE_TYPES,
+    SCHEMA_VERSION,
+    TYPE_KEY,
+    VERSION_KEY,
+    AllocMessage,
+    AllocPart,
+    BatteryState,
+    ClockTick,
+    DecodeError,
+    GoalBeacon,
+    LidarScan,
+    LocalMap,
+    MissionSpec,
+    Obstacle,
+    Odometry,
+    Pose2D,
+    ProcessReport,
+    RobotStatus,
+    TaskState,
+    VelocityCommand,
+    WorldTruth,
+    decode,
+    encode,
+)
 
 HEADER = dict(sender="agent/2", incarnation=1_797_000_000_123_456_789, seq=41, stamp=12.5)
 SAMPLES = [
     ClockTick(**HEADER, tick=125, dt=0.1, lockstep=True),
-    LidarScan(**HEADER, robot=2, tick=125, angle_min=-1.5620696, angle_increment=0.0174533, range_max=5.0,
-              ranges=tuple(0.25 * (i % 20) for i in range(180))),
+    LidarScan(
+        **HEADER,
+        robot=2,
+        tick=125,
+        angle_min=-1.5620696,
+        angle_increment=0.0174533,
+        range_max=5.0,
+        ranges=tuple(0.25 * (i % 20) for i in range(180)),
+    ),
     Odometry(**HEADER, robot=2, tick=125, x=1.25, y=-3.5, yaw=0.75, v=0.5, omega=-0.25, collisions=1),
     VelocityCommand(**HEADER, robot=2, tick=125, v=0.25, omega=1.0),
     BatteryState(**HEADER, robot=2, soc=0.5, voltage=24.5, current=2.25, energy_wh=3.5, depleted=False),
-    TaskState(**HEADER, robot=2, phase="to_home", goal=-1, target_x=1.0, target_y=2.0, goals_reached=(2, 0),
-              goals_dropped=(5,), distance_m=7.25, turn_rad=3.5, energy_wh=0.25),
+    TaskState(
+        **HEADER,
+        robot=2,
+        phase="to_home",
+        goal=-1,
+        target_x=1.0,
+        target_y=2.0,
+        goals_reached=(2, 0),
+        goals_dropped=(5,),
+        distance_m=7.25,
+        turn_rad=3.5,
+        energy_wh=0.25,
+    ),
     RobotStatus(**HEADER, robot=2, state="watchdog", rejected=3, detail="no scan"),
-    MissionSpec(**HEADER, seed=7, arena=10.0, dt=0.1,
-                obstacles=(Obstacle(shape="box", x=1.0, y=2.0, yaw=0.5, size_x=0.5, size_y=0.75),
-                           Obstacle(shape="cylinder", x=-1.0, y=0.0, size_x=0.5, size_y=0.5)),
-                starts=(Pose2D(x=1.0, y=1.0, yaw=0.0),), goals=(Pose2D(x=2.0, y=2.0),),
-                homes=(Pose2D(x=1.0, y=1.0),), assignment=(0,), goal_radius=0.3),
-    AllocMessage(**HEADER, robot=2, view="3f2a", attempt=1, members=(0, 2, 4), open_goals=(1, 3),
-                 parts=(AllocPart(values=(1.5, -2.0, 0.25, 0.75, 2.0)), AllocPart(values=(0.5,) * 128))),
+    MissionSpec(
+        **HEADER,
+        seed=7,
+        arena=10.0,
+        dt=0.1,
+        obstacles=(
+            Obstacle(shape="box", x=1.0, y=2.0, yaw=0.5, size_x=0.5, size_y=0.75),
+            Obstacle(shape="cylinder", x=-1.0, y=0.0, size_x=0.5, size_y=0.5),
+        ),
+        starts=(Pose2D(x=1.0, y=1.0, yaw=0.0),),
+        goals=(Pose2D(x=2.0, y=2.0),),
+        homes=(Pose2D(x=1.0, y=1.0),),
+        assignment=(0,),
+        goal_radius=0.3,
+    ),
+    AllocMessage(
+        **HEADER,
+        robot=2,
+        view="3f2a",
+        attempt=1,
+        members=(0, 2, 4),
+        open_goals=(1, 3),
+        parts=(AllocPart(values=(1.5, -2.0, 0.25, 0.75, 2.0)), AllocPart(values=(0.5,) * 128)),
+    ),
     ProcessReport(**HEADER, role="agent", index=2, published=1234, rejected=5, extra='{"a": 1}'),
-    WorldTruth(**HEADER, tick=125, x=(1.25, -3.5), y=(0.5, 2.0), yaw=(0.75, -0.25), collisions=(0, 1),
-               in_contact=(1,), goal=(2, -1), dock=(-1, 0)),
+    WorldTruth(
+        **HEADER,
+        tick=125,
+        x=(1.25, -3.5),
+        y=(0.5, 2.0),
+        yaw=(0.75, -0.25),
+        collisions=(0, 1),
+        in_contact=(1,),
+        goal=(2, -1),
+        dock=(-1, 0),
+    ),
     GoalBeacon(**HEADER, tick=125, robot=2, goal=1),
-    LocalMap(**HEADER, robot=2, tick=125, resolution=0.05, origin_x=-5.25, origin_y=-5.25,
-             width=210, height=210, row0=32, rows=32, cells=bytes(range(256)) * 3),
+    LocalMap(
+        **HEADER,
+        robot=2,
+        tick=125,
+        resolution=0.05,
+        origin_x=-5.25,
+        origin_y=-5.25,
+        width=210,
+        height=210,
+        row0=32,
+        rows=32,
+        cells=bytes(range(256)) * 3,
+    ),
 ]
 MAP = SAMPLES[-1]
 
@@ -134,7 +211,7 @@ def test_mutated_messages_raise_only_decode_error(data) -> None:
         pass
 
 
-POISON = bytes.fromhex("82a25f7601a55f7479706590")   # {"_v": 1, "_type": []}: it once escaped as a TypeError
+POISON = bytes.fromhex("82a25f7601a55f7479706590")  # {"_v": 1, "_type": []}: it once escaped as a TypeError
 
 
 def test_the_unhashable_type_name_is_a_decode_error() -> None:

@@ -10,19 +10,19 @@ RANGES = [5.0] * 180
 def test_the_fallback_drives_after_a_stall_and_hands_back() -> None:
     calls = []
 
-    def dither(ranges, d, a, v, w):   # a primary caught in a limit cycle: turns left and right in place
+    def dither(ranges, d, a, v, w):  # a primary caught in a limit cycle: turns left and right in place
         calls.append(d)
         return 0.0, 1.0 if len(calls) % 2 else -1.0
 
     act = Recovering(dither, lambda *_: (0.3, 0.0), stall_ticks=10, handover_ticks=5)
     out = [act(RANGES, 3.0, 0.5, 0.0, 0.0) for _ in range(20)]
     assert [v for v, _ in out] == [0.0] * 10 + [0.3] * 5 + [0.0] * 5
-    assert act.handovers == 1 and len(calls) == 20   # the primary is asked every tick
+    assert act.handovers == 1 and len(calls) == 20  # the primary is asked every tick
 
 
 def test_progress_or_a_new_target_keeps_the_primary_driving() -> None:
     act = Recovering(lambda *_: (0.5, 0.0), lambda *_: (0.0, 0.0), stall_ticks=10, handover_ticks=5)
-    distances = [5.0 - 0.05 * k for k in range(60)]              # 0.5 m/s: 0.05 m a tick
+    distances = [5.0 - 0.05 * k for k in range(60)]  # 0.5 m/s: 0.05 m a tick
     distances += [8.0] * 9 + [7.5 - 0.05 * k for k in range(30)]  # a new, further target, then on
     assert all(act(RANGES, d, 0.0, 0.5, 0.0) == (0.5, 0.0) for d in distances)
     assert act.handovers == 0

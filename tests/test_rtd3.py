@@ -17,8 +17,6 @@ from pettingzoo.test import parallel_api_test
 
 from agents.observation import Observation
 from agents.policy_api import DEFAULT_WEIGHTS, load_actor, load_policy
-from agents.shield import SafetyShield
-from agents.turn_first import TurnFirst
 from agents.rtd3 import evaluate as rtd3_eval
 from agents.rtd3 import train
 from agents.rtd3.buffers import CategorizedReplayBuffer, ReplayBuffer, balanced_split, proportional_split
@@ -26,6 +24,8 @@ from agents.rtd3.env import COLLISION_REWARD, GOAL_REWARD, NavEnv, step_limit
 from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import build, parameter_counts, to_command
 from agents.rtd3.td3 import TD3
+from agents.shield import SafetyShield
+from agents.turn_first import TurnFirst
 from world.scenario import Level
 
 torch.set_num_threads(1)
@@ -57,7 +57,7 @@ def test_lone_robot_reaches_goal_and_wall_is_a_collision() -> None:
     assert info["outcome"] == "goal" and reward == GOAL_REWARD
     assert info["path_length"] >= info["start_distance"] - env.mission.goal_radius
     env.reset(options={"layout_seed": 3})
-    while True:   # full speed ahead, no turning: the wall comes, at the latest
+    while True:  # full speed ahead, no turning: the wall comes, at the latest
         _, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0]))
         if terminated or truncated:
             break
@@ -68,14 +68,15 @@ def test_lone_robot_reaches_goal_and_wall_is_a_collision() -> None:
 def test_peers_drive_with_their_policy_and_stop_when_done() -> None:
     """Training with peers: they get the policy's actions for their own observations, stand still
     once at their goal or in contact; the learner is left to its own actions."""
-    def toward_goal(obs: np.ndarray) -> np.ndarray:   # obs[:, 31] is the goal angle over pi
+
+    def toward_goal(obs: np.ndarray) -> np.ndarray:  # obs[:, 31] is the goal angle over pi
         return np.stack([np.ones(len(obs)), np.clip(4 * obs[:, 31], -1, 1)], axis=1)
 
     env = NavEnv(Level(obstacles=0, goal_distance=(2.0, 4.0)), peers=3, peer_policy=toward_goal)
     check_env(env, skip_render_check=True)
     env.reset(seed=2)
     starts = [(r.x, r.y) for r in env.world.robots]
-    for _ in range(300):   # the learner stands still; the peers drive to their goals and stop
+    for _ in range(300):  # the learner stands still; the peers drive to their goals and stop
         env.step(np.array([-1.0, 0.0]))
         if not env._moving:
             break
@@ -111,10 +112,10 @@ def test_step_limit_scales_with_far_goals() -> None:
 
 
 def test_proportional_split_arithmetic() -> None:
-    assert proportional_split((3, 5, 2), 64) == (19, 32, 13)          # 19.2 -> 19, 32 -> 32, rest 13
+    assert proportional_split((3, 5, 2), 64) == (19, 32, 13)  # 19.2 -> 19, 32 -> 32, rest 13
     assert proportional_split((10, 80, 10), 100) == (10, 80, 10)
     assert proportional_split((0, 7, 0), 32) == (0, 32, 0)
-    assert proportional_split((1, 2, 0), 2) == (0, 2, 0)              # B- empty: its remainder goes to B0
+    assert proportional_split((1, 2, 0), 2) == (0, 2, 0)  # B- empty: its remainder goes to B0
     for sizes in [(1, 1000, 3), (17, 5, 900), (0, 1, 1)]:
         n = proportional_split(sizes, 256)
         assert sum(n) == 256 and all(k == 0 for k, s in zip(n, sizes) if s == 0)
@@ -159,7 +160,7 @@ def test_every_critic_parameter_gets_a_gradient_and_trains(arch: str) -> None:
     rng = np.random.default_rng(0)
     for _ in range(32):
         batch.add(rng.random(34), rng.uniform(-1, 1, 2), rng.normal(), rng.random(34), False)
-    for _ in range(2):    # the actor moves on every 2nd critic update
+    for _ in range(2):  # the actor moves on every 2nd critic update
         agent.update(batch.sample(32, rng))
     for name, p in critic.named_parameters():
         assert not torch.equal(p, before[name]), f"critic {name} did not change"
@@ -178,9 +179,28 @@ def test_actor_is_at_most_a_quarter_of_td3() -> None:
 def _train_args(tmp_path, *more: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
     train.build_parser(parser)
-    argv = ["--steps", "300", "--seed", "3", "--out", str(tmp_path), "--learning-starts", "100",
-            "--batch-size", "32", "--eval-every", "150", "--eval-episodes", "2", "--warmup", "reactive",
-            "--warmup-steps", "150", "--shaping", "10"]
+    argv = [
+        "--steps",
+        "300",
+        "--seed",
+        "3",
+        "--out",
+        str(tmp_path),
+        "--learning-starts",
+        "100",
+        "--batch-size",
+        "32",
+        "--eval-every",
+        "150",
+        "--eval-episodes",
+        "2",
+        "--warmup",
+        "reactive",
+        "--warmup-steps",
+        "150",
+        "--shaping",
+        "10",
+    ]
     return parser.parse_args(argv + list(more))
 
 
@@ -204,7 +224,7 @@ def test_policy_api_agrees_with_the_observation_code_path(tmp_path) -> None:
     torch.save({"arch": "rtd3", "state_dict": actor.state_dict()}, tmp_path / "a.pt")
     bare = load_policy(tmp_path / "a.pt", shield=False, turn_first=False)
     shielded = load_policy(tmp_path / "a.pt", turn_first=False)
-    driven, align = load_policy(tmp_path / "a.pt"), TurnFirst()   # as the agents drive: turn first, shield
+    driven, align = load_policy(tmp_path / "a.pt"), TurnFirst()  # as the agents drive: turn first, shield
     actor.eval()
     rng = np.random.default_rng(0)
     for _ in range(5):
@@ -220,17 +240,19 @@ def test_policy_api_agrees_with_the_observation_code_path(tmp_path) -> None:
 
 
 def test_policy_api_imports_without_pybullet_or_zenoh() -> None:
-    code = ("import sys, agents.policy_api; "
-            "sys.exit(any(m in sys.modules for m in ('pybullet', 'zenoh', 'world.core')))")
+    code = "import sys, agents.policy_api; sys.exit(any(m in sys.modules for m in ('pybullet', 'zenoh', 'world.core')))"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
 def test_eval_seeds_are_disjoint_from_training_and_validation() -> None:
     from agents.rtd3.env import EVAL_SEED_BASE, VALIDATION_SEED_BASE
+
     assert min(rtd3_eval.eval_seeds(0, 10)) >= EVAL_SEED_BASE > VALIDATION_SEED_BASE
     assert set(rtd3_eval.eval_seeds(0, 200)).isdisjoint(rtd3_eval.eval_seeds(1, 200))
     validation = rtd3_eval.eval_seeds(0, 300, "validation")
-    assert min(validation) == VALIDATION_SEED_BASE and max(rtd3_eval.eval_seeds(999, 300, "validation")) < EVAL_SEED_BASE
+    assert (
+        min(validation) == VALIDATION_SEED_BASE and max(rtd3_eval.eval_seeds(999, 300, "validation")) < EVAL_SEED_BASE
+    )
 
 
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="no shipped weights yet")

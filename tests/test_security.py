@@ -14,12 +14,14 @@ from pathlib import Path
 
 import pytest
 import zenoh
-
 from conftest import DREAM, ROOT
-from dream.runtime import free_port, wait_listening
+
+from base.runtime import free_port, wait_listening
 from protocol.session import ZenohOptions, open_session
 
-needs_openssl = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command to make certificates")
+needs_openssl = pytest.mark.skipif(
+    shutil.which("openssl") is None, reason="needs the openssl command to make certificates"
+)
 
 
 def openssl(*args: str, cwd: Path) -> None:
@@ -28,18 +30,63 @@ def openssl(*args: str, cwd: Path) -> None:
 
 def make_authority(directory: Path, name: str) -> Path:
     """A certificate authority of our own: its key and self-signed certificate."""
-    openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-days", "2",
-            "-subj", f"/CN={name}", "-keyout", f"{name}.key", "-out", f"{name}.pem", cwd=directory)
+    openssl(
+        "req",
+        "-x509",
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+        "-days",
+        "2",
+        "-subj",
+        f"/CN={name}",
+        "-keyout",
+        f"{name}.key",
+        "-out",
+        f"{name}.pem",
+        cwd=directory,
+    )
     return directory / f"{name}.pem"
 
 
 def make_router_certificate(directory: Path, authority: str) -> tuple[Path, Path]:
     """The router's key, and its certificate for 127.0.0.1 signed by `authority`."""
-    openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-subj", "/CN=localhost",
-            "-keyout", "router.key", "-out", "router.csr", cwd=directory)
+    openssl(
+        "req",
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+        "-subj",
+        "/CN=localhost",
+        "-keyout",
+        "router.key",
+        "-out",
+        "router.csr",
+        cwd=directory,
+    )
     (directory / "san.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
-    openssl("x509", "-req", "-in", "router.csr", "-CA", f"{authority}.pem", "-CAkey", f"{authority}.key",
-            "-CAcreateserial", "-days", "2", "-extfile", "san.cnf", "-out", "router.pem", cwd=directory)
+    openssl(
+        "x509",
+        "-req",
+        "-in",
+        "router.csr",
+        "-CA",
+        f"{authority}.pem",
+        "-CAkey",
+        f"{authority}.key",
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-extfile",
+        "san.cnf",
+        "-out",
+        "router.pem",
+        cwd=directory,
+    )
     return directory / "router.pem", directory / "router.key"
 
 
@@ -48,8 +95,11 @@ def tls_router(tmp_path: Path):
     ca = make_authority(tmp_path, "dream-ca")
     cert, key = make_router_certificate(tmp_path, "dream-ca")
     port = free_port()
-    router = subprocess.Popen(DREAM + ["router", "--listen", f"tls/127.0.0.1:{port}", "--tls-cert", str(cert),
-                                       "--tls-key", str(key)], cwd=ROOT, stdin=subprocess.DEVNULL)
+    router = subprocess.Popen(
+        DREAM + ["router", "--listen", f"tls/127.0.0.1:{port}", "--tls-cert", str(cert), "--tls-key", str(key)],
+        cwd=ROOT,
+        stdin=subprocess.DEVNULL,
+    )
     try:
         wait_listening(port, {"router": router})
         yield f"tls/127.0.0.1:{port}", ca
@@ -59,8 +109,13 @@ def tls_router(tmp_path: Path):
 
 
 def client(endpoint: str, ca: Path | None) -> ZenohOptions:
-    return ZenohOptions(mode="client", listen=[], connect=[endpoint], tls_root_ca=str(ca) if ca else None,
-                        extra=[("connect/timeout_ms", "3000")])
+    return ZenohOptions(
+        mode="client",
+        listen=[],
+        connect=[endpoint],
+        tls_root_ca=str(ca) if ca else None,
+        extra=[("connect/timeout_ms", "3000")],
+    )
 
 
 @needs_openssl
@@ -69,7 +124,7 @@ def test_clients_that_trust_the_authority_talk_over_tls(tls_router) -> None:
     got = threading.Event()
     with open_session(client(endpoint, ca)) as sub_side, open_session(client(endpoint, ca)) as pub_side:
         sub = sub_side.declare_subscriber("tls-test/**", lambda s: got.set() if s.payload.to_bytes() == b"hi" else None)
-        for _ in range(50):   # until the subscription has reached the publisher's side
+        for _ in range(50):  # until the subscription has reached the publisher's side
             pub_side.put("tls-test/x", b"hi")
             if got.wait(0.1):
                 break
@@ -89,13 +144,22 @@ def test_a_client_without_the_authority_or_with_another_is_refused(tls_router, t
 
 
 def test_credentials_command_writes_private_files_that_its_commands_name(tmp_path: Path) -> None:
-    out = subprocess.run(DREAM + ["credentials", str(tmp_path), "--run", "demo", "--robots", "2"], cwd=ROOT,
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        DREAM + ["credentials", str(tmp_path), "--run", "demo", "--robots", "2"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     commands = [shlex.split(line) for line in out.splitlines() if not line.startswith("#")]
     assert [c[1] for c in commands] == ["router", "world", "logger", "agent", "agent"]
-    named = {Path(c[i + 1]) for c in commands for i, a in enumerate(c)
-             if a in ("--password-file", "--users-file", "--access")}
-    assert len(named) == 2 + 4   # the router's list and rules, a password for each of the 4 processes
+    named = {
+        Path(c[i + 1])
+        for c in commands
+        for i, a in enumerate(c)
+        if a in ("--password-file", "--users-file", "--access")
+    }
+    assert len(named) == 2 + 4  # the router's list and rules, a password for each of the 4 processes
     for path in named:
         assert stat.S_IMODE(path.stat().st_mode) == 0o600
     users = dict(line.split(":", 1) for line in (tmp_path / "users.txt").read_text().split())

@@ -13,10 +13,19 @@ from agents.observation import Observation
 from agents.rtd3.env import NavEnv, resolve_level
 from agents.rtd3.evaluate import from_command
 from agents.shield import TURN_SLACK, SafetyShield, clearance_to_turn
+from base.platform import (
+    LIDAR_RANGE,
+    LIDAR_RAYS,
+    OMEGA_MAX,
+    ROBOT_LENGTH,
+    ROBOT_RADIUS,
+    ROBOT_WIDTH,
+    V_MAX,
+    LidarGeometry,
+    wrap_angle,
+)
 from protocol.messages import Pose2D
 from world.core import World
-from world.robot import (LIDAR_RANGE, LIDAR_RAYS, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX,
-                         LidarGeometry, wrap_angle)
 from world.scenario import generate
 
 
@@ -43,7 +52,7 @@ def reckless_collisions(shield: bool, arenas: int = 8, ticks: int = 200) -> int:
 
 
 def test_a_reckless_driver_behind_the_shield_never_touches_anything() -> None:
-    assert reckless_collisions(shield=False) >= 4   # the same driver without it: the test can fail
+    assert reckless_collisions(shield=False) >= 4  # the same driver without it: the test can fail
     assert reckless_collisions(shield=True) == 0
 
 
@@ -52,11 +61,17 @@ def test_two_robots_met_in_a_narrow_passage_both_get_out_untouched() -> None:
     # and the east wall onto robot 0, which had to turn round; each had the other's corner about
     # 1 cm outside the circle its own corners sweep, and both stood for 450 s (and do so here with
     # the half-margin rule alone: the test can fail)
-    spec = replace(generate(3, 0), goals=(), assignment=(),
-                   starts=(Pose2D(x=4.176627449322804, y=3.075646128240054, yaw=1.6920692359202167),   # as logged
-                           Pose2D(x=4.0883696576703, y=3.774498069657339, yaw=-2.0337180356054834)))
+    spec = replace(
+        generate(3, 0),
+        goals=(),
+        assignment=(),
+        starts=(
+            Pose2D(x=4.176627449322804, y=3.075646128240054, yaw=1.6920692359202167),  # as logged
+            Pose2D(x=4.0883696576703, y=3.774498069657339, yaw=-2.0337180356054834),
+        ),
+    )
     homes = [(1.178, -1.980), (0.917, 1.974)]
-    drivers = [make_policy("rtd3") for _ in homes]   # as the agents drive
+    drivers = [make_policy("rtd3") for _ in homes]  # as the agents drive
     with World(spec) as world:
         for _ in range(400):
             commands = {}
@@ -93,7 +108,7 @@ def test_a_clear_command_passes_unchanged() -> None:
 
 
 def test_a_wall_ahead_turns_the_robot_instead_of_driving_it_into_the_wall() -> None:
-    wall = np.minimum((ROBOT_LENGTH / 2 + 0.1) / np.cos(ANGLES), LIDAR_RANGE)   # 10 cm ahead of the bumper
+    wall = np.minimum((ROBOT_LENGTH / 2 + 0.1) / np.cos(ANGLES), LIDAR_RANGE)  # 10 cm ahead of the bumper
     shield = SafetyShield()
     v, w = shield.filter(_obs(wall), V_MAX, 0.0)
     assert v == 0.0 and w != 0.0 and shield.vetoes == 1
@@ -102,9 +117,9 @@ def test_a_wall_ahead_turns_the_robot_instead_of_driving_it_into_the_wall() -> N
 
 def test_a_robot_already_too_close_may_still_turn_away() -> None:
     ranges = np.full(LIDAR_RAYS, LIDAR_RANGE)
-    ranges[:10] = 0.22   # something at its right side, closer than the margin
+    ranges[:10] = 0.22  # something at its right side, closer than the margin
     shield = SafetyShield()
-    v, w = shield.filter(_obs(ranges), 0.2, 0.8)   # drive on, turning left: away from it
+    v, w = shield.filter(_obs(ranges), 0.2, 0.8)  # drive on, turning left: away from it
     assert (v, w) != (0.0, 0.0)
     px, py = shield.returns(_obs(ranges))
     assert shield.clearance(px, py, v, w) >= shield.clearance(px, py, 0.0, 0.0) - 1e-9
@@ -119,18 +134,18 @@ def test_what_is_ahead_keeps_out_of_the_turning_circle_and_what_is_beside_need_n
 
 def test_turning_in_place_sweeps_the_corners() -> None:
     shield = SafetyShield()
-    px, py = shield.returns(_obs(_points((0.262, 0.1835))))   # just off the front-left corner
+    px, py = shield.returns(_obs(_points((0.262, 0.1835))))  # just off the front-left corner
     still = shield.clearance(px, py, 0.0, 0.0)
-    assert shield.clearance(px, py, 0.0, -OMEGA_MAX) < still - 0.005   # turning right swings the corner at it
-    assert shield.clearance(px, py, 0.0, OMEGA_MAX) >= still             # turning left swings it away
+    assert shield.clearance(px, py, 0.0, -OMEGA_MAX) < still - 0.005  # turning right swings the corner at it
+    assert shield.clearance(px, py, 0.0, OMEGA_MAX) >= still  # turning left swings it away
 
 
 def test_what_went_out_of_view_is_remembered() -> None:
-    beside = _points((0.01, 0.215))         # 2.5 cm off its left side, and behind it after a tick of driving on
+    beside = _points((0.01, 0.215))  # 2.5 cm off its left side, and behind it after a tick of driving on
     empty = np.full(LIDAR_RAYS, LIDAR_RANGE)
     shield = SafetyShield()
     assert shield.filter(_obs(beside), V_MAX, 0.0) == (V_MAX, 0.0)
-    turn_right = (0.0, -OMEGA_MAX)          # would swing its rear-left corner into what it passed
+    turn_right = (0.0, -OMEGA_MAX)  # would swing its rear-left corner into what it passed
     later = _obs(empty, v=V_MAX)
-    assert SafetyShield().filter(later, *turn_right) == turn_right   # a shield that never saw it
+    assert SafetyShield().filter(later, *turn_right) == turn_right  # a shield that never saw it
     assert shield.filter(later, *turn_right) != turn_right

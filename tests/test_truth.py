@@ -11,16 +11,26 @@ import dataclasses
 import time
 from pathlib import Path
 
+from conftest import dream_run
 from mcap.reader import make_reader
 
 from agents.tasks import TaskFollower
-from conftest import dream_run
 from logs.logger import McapLog, Record
 from logs.stream import read_stream
 from logs.truth import TruthReader, judge
 from protocol.keys import Keys
-from protocol.messages import (BatteryState, Message, MissionSpec, Obstacle, Odometry, Pose2D, TaskState, WorldTruth,
-                               decode, encode)
+from protocol.messages import (
+    BatteryState,
+    Message,
+    MissionSpec,
+    Obstacle,
+    Odometry,
+    Pose2D,
+    TaskState,
+    WorldTruth,
+    decode,
+    encode,
+)
 from world.core import World
 
 KEYS = Keys("truth")
@@ -40,13 +50,28 @@ class Log:
 
     def task(self, k: int, follower: TaskFollower, stamp: float) -> None:
         goal, tx, ty = follower.target
-        self.put(KEYS.task(k), f"agent/{k}", TaskState(stamp=stamp, robot=k, phase=follower.phase, goal=goal,
-                                                        target_x=tx, target_y=ty,
-                                                        goals_reached=tuple(follower.reached)))
+        self.put(
+            KEYS.task(k),
+            f"agent/{k}",
+            TaskState(
+                stamp=stamp,
+                robot=k,
+                phase=follower.phase,
+                goal=goal,
+                target_x=tx,
+                target_y=ty,
+                goals_reached=tuple(follower.reached),
+            ),
+        )
 
 
-def fly(path: Path, spec: MissionSpec, commands: dict[int, tuple[float, float]], ticks: int,
-        followers: dict[int, TaskFollower] | None = None) -> Log:
+def fly(
+    path: Path,
+    spec: MissionSpec,
+    commands: dict[int, tuple[float, float]],
+    ticks: int,
+    followers: dict[int, TaskFollower] | None = None,
+) -> Log:
     """Step a real world `ticks` times under fixed `commands`, logging the mission, the world's truth
     of each tick and, for the robots with a task follower (the agent's), their task states on every
     change, as an agent sends them; such a robot stops once its follower has no goal left."""
@@ -66,11 +91,19 @@ def fly(path: Path, spec: MissionSpec, commands: dict[int, tuple[float, float]],
     return log
 
 
-def spec_of(starts: list[tuple[float, float]], goals: list[tuple[float, float]],
-            obstacles: tuple[Obstacle, ...] = ()) -> MissionSpec:
+def spec_of(
+    starts: list[tuple[float, float]], goals: list[tuple[float, float]], obstacles: tuple[Obstacle, ...] = ()
+) -> MissionSpec:
     poses = tuple(Pose2D(x=x, y=y) for x, y in starts)
-    return MissionSpec(arena=10.0, dt=0.1, obstacles=obstacles, starts=poses, homes=poses,
-                       goals=tuple(Pose2D(x=x, y=y) for x, y in goals), assignment=tuple(range(len(goals))))
+    return MissionSpec(
+        arena=10.0,
+        dt=0.1,
+        obstacles=obstacles,
+        starts=poses,
+        homes=poses,
+        goals=tuple(Pose2D(x=x, y=y) for x, y in goals),
+        assignment=tuple(range(len(goals))),
+    )
 
 
 def test_driving_through_a_goal_or_claiming_one_is_not_reaching_it(tmp_path: Path) -> None:
@@ -80,10 +113,13 @@ def test_driving_through_a_goal_or_claiming_one_is_not_reaching_it(tmp_path: Pat
     follower = TaskFollower.for_robot(spec, 0)
     path = tmp_path / "through.mcap"
     log = fly(path, spec, {0: (0.5, 0.0)}, ticks=60, followers={0: follower})
-    log.put(KEYS.task(1), "agent/1", TaskState(stamp=1.0, robot=1, phase="to_home", goal=-1, target_x=3.0,
-                                                target_y=3.0, goals_reached=(1,)))
+    log.put(
+        KEYS.task(1),
+        "agent/1",
+        TaskState(stamp=1.0, robot=1, phase="to_home", goal=-1, target_x=3.0, target_y=3.0, goals_reached=(1,)),
+    )
     log.out.close()
-    assert follower.reached == [0]   # the agent's own rule: it claims goal 0 when it gets there
+    assert follower.reached == [0]  # the agent's own rule: it claims goal 0 when it gets there
     reader = TruthReader()
     read_stream(path, reader.on_message)
     assert any(t.goal[0] == 1 for t in reader.truths), "robot 0 did pass through goal 1's area"
@@ -121,11 +157,14 @@ def test_a_world_killed_mid_run_is_judged_by_its_truth_up_to_the_kill(tmp_path: 
     follower = TaskFollower.for_robot(spec, 0)
     log = fly(tmp_path / "whole.mcap", spec, {0: (0.5, 0.0)}, ticks=20, followers={0: follower})
     assert follower.reached == []
-    log.put(KEYS.task(0), "agent/0", TaskState(stamp=4.0, robot=0, phase="to_home", goal=-1, target_x=-3.0,
-                                                target_y=0.0, goals_reached=(0,)))
-    for _ in range(300):   # more of the agent's chatter, so that the claim is in a chunk on disk
+    log.put(
+        KEYS.task(0),
+        "agent/0",
+        TaskState(stamp=4.0, robot=0, phase="to_home", goal=-1, target_x=-3.0, target_y=0.0, goals_reached=(0,)),
+    )
+    for _ in range(300):  # more of the agent's chatter, so that the claim is in a chunk on disk
         log.put(KEYS.battery(0), "agent/0", BatteryState(stamp=4.0, robot=0, soc=0.5))
-    log.out._file.flush()   # what a logger killed now leaves on disk: its written chunks, no footer
+    log.out._file.flush()  # what a logger killed now leaves on disk: its written chunks, no footer
     path = tmp_path / "killed.mcap"
     path.write_bytes(log.out.path.read_bytes())
     log.out.close()
@@ -145,7 +184,7 @@ def test_a_real_run_is_judged_by_the_truth_the_world_logged(tmp_path: Path) -> N
     truths: list[WorldTruth] = []
     odom: dict[tuple[int, int], Odometry] = {}
     with path.open("rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(topics=[keys.truth, keys.odom(0), keys.odom(1)]):
+        for _, _, message in make_reader(f).iter_messages(topics=[keys.truth, keys.odom(0), keys.odom(1)]):
             msg = decode(message.data)
             if isinstance(msg, WorldTruth):
                 truths.append(msg)

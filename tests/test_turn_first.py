@@ -12,12 +12,12 @@ from agents.agent import make_policy
 from agents.observation import Observation
 from agents.policy_api import load_policy
 from agents.turn_first import TurnFirst
+from base.platform import LIDAR_RAYS, OMEGA_MAX, wrap_angle
 from protocol.messages import Pose2D
 from world.core import World
-from world.robot import LIDAR_RAYS, OMEGA_MAX, wrap_angle
 from world.scenario import generate
 
-POLICY = (0.4, 0.2)   # what a policy asked for
+POLICY = (0.4, 0.2)  # what a policy asked for
 
 
 def seen(goal_distance: float, goal_angle: float) -> Observation:
@@ -26,24 +26,24 @@ def seen(goal_distance: float, goal_angle: float) -> Observation:
 
 def test_a_new_target_behind_is_turned_to_in_place_then_the_policy_drives() -> None:
     align = TurnFirst()
-    assert align(seen(5.0, 2.5), POLICY) == (0.0, OMEGA_MAX)     # a target behind, to the left: turn left
-    assert align(seen(5.0, 0.5), POLICY) == (0.0, OMEGA_MAX)     # still turning until within 0.3 rad
-    assert align(seen(5.0, 0.2), POLICY) == POLICY               # then the policy drives
-    assert align(seen(6.0, -1.5), POLICY) == (0.0, -OMEGA_MAX)   # a new target, to the right: turn right
+    assert align(seen(5.0, 2.5), POLICY) == (0.0, OMEGA_MAX)  # a target behind, to the left: turn left
+    assert align(seen(5.0, 0.5), POLICY) == (0.0, OMEGA_MAX)  # still turning until within 0.3 rad
+    assert align(seen(5.0, 0.2), POLICY) == POLICY  # then the policy drives
+    assert align(seen(6.0, -1.5), POLICY) == (0.0, -OMEGA_MAX)  # a new target, to the right: turn right
 
 
 def test_mid_leg_the_target_is_turned_to_once_per_leg_after_the_policy_drove_a_while() -> None:
     align = TurnFirst()
     assert align(seen(5.0, 0.2), POLICY) == POLICY
     for _ in range(align.rest - 1):
-        assert align(seen(4.5, 1.5), POLICY) == POLICY           # off the bearing: its detour, for now
-    assert align(seen(4.5, 1.5), POLICY) == (0.0, OMEGA_MAX)     # then it is turned to the target
+        assert align(seen(4.5, 1.5), POLICY) == POLICY  # off the bearing: its detour, for now
+    assert align(seen(4.5, 1.5), POLICY) == (0.0, OMEGA_MAX)  # then it is turned to the target
     assert align(seen(4.5, 0.2), POLICY) == POLICY
     for _ in range(3 * align.rest):
-        assert align(seen(4.4, 1.5), POLICY) == POLICY           # once per leg: then the policy's detour
-    assert align(seen(0.6, 1.5), POLICY) == (0.0, OMEGA_MAX)     # near the target: turn to it at once
+        assert align(seen(4.4, 1.5), POLICY) == POLICY  # once per leg: then the policy's detour
+    assert align(seen(0.6, 1.5), POLICY) == (0.0, OMEGA_MAX)  # near the target: turn to it at once
     assert align(seen(0.6, 0.2), POLICY) == POLICY
-    assert align(seen(6.0, 0.2), POLICY) == POLICY               # a new leg: one mid-leg turn again
+    assert align(seen(6.0, 0.2), POLICY) == POLICY  # a new leg: one mid-leg turn again
     for _ in range(align.rest):
         align(seen(5.5, 0.2), POLICY)
     assert align(seen(5.5, 1.5), POLICY) == (0.0, OMEGA_MAX)
@@ -52,10 +52,10 @@ def test_mid_leg_the_target_is_turned_to_once_per_leg_after_the_policy_drove_a_w
 def test_a_turn_that_gets_nowhere_is_given_up_and_the_policy_drives_a_while() -> None:
     align = TurnFirst()
     for _ in range(align.max_turn + 1):
-        assert align(seen(0.6, -1.4), POLICY) == (0.0, -OMEGA_MAX)   # vetoed: the angle never closes
+        assert align(seen(0.6, -1.4), POLICY) == (0.0, -OMEGA_MAX)  # vetoed: the angle never closes
     for _ in range(1 + align.rest):
-        assert align(seen(0.6, -1.4), POLICY) == POLICY              # given up: the policy finds a way
-    assert align(seen(0.6, -1.4), POLICY) == (0.0, -OMEGA_MAX)       # then it may try again
+        assert align(seen(0.6, -1.4), POLICY) == POLICY  # given up: the policy finds a way
+    assert align(seen(0.6, -1.4), POLICY) == (0.0, -OMEGA_MAX)  # then it may try again
 
 
 def journey(seed: int, k: int, turn_first: bool, ticks: int = 900) -> tuple[float, int]:
@@ -88,7 +88,7 @@ def test_turning_first_drives_the_planned_legs_where_the_actor_alone_arcs_round(
     first, first_ticks = journey(2008, 0, turn_first=True)
     arc, arc_ticks = journey(2008, 0, turn_first=False)
     assert first < planned
-    assert arc > first + 1.5 and arc_ticks > first_ticks   # the test can fail
+    assert arc > first + 1.5 and arc_ticks > first_ticks  # the test can fail
 
 
 def test_a_robot_beside_an_obstacle_that_hides_its_target_gets_there_untouched() -> None:
@@ -98,7 +98,7 @@ def test_a_robot_beside_an_obstacle_that_hides_its_target_gets_there_untouched()
     layout = generate(3, 0)
     spec = replace(layout, goals=(), assignment=(), starts=(Pose2D(x=2.366, y=4.01, yaw=-0.135),))
     gx, gy = 4.3, 3.344
-    act = make_policy("rtd3")   # as the agents drive
+    act = make_policy("rtd3")  # as the agents drive
     with World(spec) as world:
         r = world.robots[0]
         for _ in range(300):
@@ -108,4 +108,3 @@ def test_a_robot_beside_an_obstacle_that_hides_its_target_gets_there_untouched()
             world.step({0: act(world.scans([0])[0], math.hypot(gx - r.x, gy - r.y), angle, r.v, r.omega)})
         assert math.hypot(gx - r.x, gy - r.y) < spec.goal_radius, (r.x, r.y)
         assert r.collisions == 0
-

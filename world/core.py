@@ -16,12 +16,19 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as pb
 
+from base.platform import (
+    LIDAR_HEIGHT,
+    OMEGA_MAX,
+    ROBOT_HEIGHT,
+    ROBOT_LENGTH,
+    ROBOT_WIDTH,
+    V_MAX,
+    WALL_THICKNESS,
+    LidarGeometry,
+    wrap_angle,
+)
 from protocol.messages import MissionSpec, Obstacle, Pose2D, WorldTruth
 
-from world.robot import (LIDAR_HEIGHT, OMEGA_MAX, ROBOT_HEIGHT, ROBOT_LENGTH, ROBOT_WIDTH, V_MAX,
-                         LidarGeometry, wrap_angle)
-
-WALL_THICKNESS = 0.1
 OBSTACLE_HEIGHT = 0.5
 
 
@@ -47,8 +54,8 @@ class World:
         self.tick = 0
         self.client = pb.connect(pb.DIRECT)
         self._robot_shape = pb.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=[ROBOT_LENGTH / 2, ROBOT_WIDTH / 2, ROBOT_HEIGHT / 2],
-            physicsClientId=self.client)
+            pb.GEOM_BOX, halfExtents=[ROBOT_LENGTH / 2, ROBOT_WIDTH / 2, ROBOT_HEIGHT / 2], physicsClientId=self.client
+        )
         self._build_walls(spec.arena)
         self.obstacle_ids = [self._add_obstacle(ob) for ob in spec.obstacles]
         self.robots: list[RobotState] = []
@@ -60,26 +67,38 @@ class World:
 
     # ------------------------------------------------------------ scene
     def _body(self, shape: int, x: float, y: float, z: float, yaw: float = 0.0, mass: float = 0.0) -> int:
-        return pb.createMultiBody(baseMass=mass, baseCollisionShapeIndex=shape, basePosition=[x, y, z],
-                                  baseOrientation=pb.getQuaternionFromEuler([0, 0, yaw]),
-                                  physicsClientId=self.client)
+        return pb.createMultiBody(
+            baseMass=mass,
+            baseCollisionShapeIndex=shape,
+            basePosition=[x, y, z],
+            baseOrientation=pb.getQuaternionFromEuler([0, 0, yaw]),
+            physicsClientId=self.client,
+        )
 
     def _build_walls(self, arena: float) -> None:
         h, t = arena / 2, WALL_THICKNESS
-        long = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[h + t, t / 2, OBSTACLE_HEIGHT / 2],
-                                       physicsClientId=self.client)
-        for x, y, yaw in ((0, h + t / 2, 0), (0, -h - t / 2, 0), (h + t / 2, 0, math.pi / 2),
-                          (-h - t / 2, 0, math.pi / 2)):
+        long = pb.createCollisionShape(
+            pb.GEOM_BOX, halfExtents=[h + t, t / 2, OBSTACLE_HEIGHT / 2], physicsClientId=self.client
+        )
+        for x, y, yaw in (
+            (0, h + t / 2, 0),
+            (0, -h - t / 2, 0),
+            (h + t / 2, 0, math.pi / 2),
+            (-h - t / 2, 0, math.pi / 2),
+        ):
             self._body(long, x, y, OBSTACLE_HEIGHT / 2, yaw)
 
     def _add_obstacle(self, ob: Obstacle) -> int:
         if ob.shape == "cylinder":
-            shape = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=ob.size_x / 2, height=OBSTACLE_HEIGHT,
-                                            physicsClientId=self.client)
+            shape = pb.createCollisionShape(
+                pb.GEOM_CYLINDER, radius=ob.size_x / 2, height=OBSTACLE_HEIGHT, physicsClientId=self.client
+            )
         else:
-            shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[ob.size_x / 2, ob.size_y / 2,
-                                                                       OBSTACLE_HEIGHT / 2],
-                                            physicsClientId=self.client)
+            shape = pb.createCollisionShape(
+                pb.GEOM_BOX,
+                halfExtents=[ob.size_x / 2, ob.size_y / 2, OBSTACLE_HEIGHT / 2],
+                physicsClientId=self.client,
+            )
         return self._body(shape, ob.x, ob.y, OBSTACLE_HEIGHT / 2, ob.yaw)
 
     def add_robot(self, pose: Pose2D) -> int:
@@ -95,9 +114,12 @@ class World:
 
     def _sync(self, k: int) -> None:
         r = self.robots[k]
-        pb.resetBasePositionAndOrientation(self.robot_ids[k], [r.x, r.y, ROBOT_HEIGHT / 2],
-                                           pb.getQuaternionFromEuler([0, 0, r.yaw]),
-                                           physicsClientId=self.client)
+        pb.resetBasePositionAndOrientation(
+            self.robot_ids[k],
+            [r.x, r.y, ROBOT_HEIGHT / 2],
+            pb.getQuaternionFromEuler([0, 0, r.yaw]),
+            physicsClientId=self.client,
+        )
 
     # ------------------------------------------------------------ stepping
     def step(self, commands: dict[int, tuple[float, float]]) -> list[int]:
@@ -119,7 +141,7 @@ class World:
             r.yaw = wrap_angle(r.yaw + r.omega * self.dt)
             self._sync(k)
         hit = self._in_contact()
-        for k in hit:   # blocked: the drive into the obstacle is undone, the turn kept where it is free
+        for k in hit:  # blocked: the drive into the obstacle is undone, the turn kept where it is free
             r = self.robots[k]
             r.x, r.y = old[k][:2]
             r.v = 0.0
@@ -141,7 +163,9 @@ class World:
 
     def _in_contact(self) -> list[int]:
         pb.performCollisionDetection(physicsClientId=self.client)
-        return [k for k, body in enumerate(self.robot_ids) if pb.getContactPoints(bodyA=body, physicsClientId=self.client)]
+        return [
+            k for k, body in enumerate(self.robot_ids) if pb.getContactPoints(bodyA=body, physicsClientId=self.client)
+        ]
 
     @property
     def sim_time(self) -> float:
@@ -161,11 +185,17 @@ class World:
     def truth(self) -> WorldTruth:
         """Where every robot really is now, and what it has hit: what a run is judged by."""
         rs, radius = self.robots, self.spec.goal_radius
-        return WorldTruth(stamp=self.sim_time, tick=self.tick, x=tuple(r.x for r in rs), y=tuple(r.y for r in rs),
-                          yaw=tuple(r.yaw for r in rs), collisions=tuple(r.collisions for r in rs),
-                          in_contact=tuple(k for k, r in enumerate(rs) if r.in_contact),
-                          goal=tuple(self.within(self.spec.goals, radius)),
-                          dock=tuple(self.within(self.spec.homes, radius)))
+        return WorldTruth(
+            stamp=self.sim_time,
+            tick=self.tick,
+            x=tuple(r.x for r in rs),
+            y=tuple(r.y for r in rs),
+            yaw=tuple(r.yaw for r in rs),
+            collisions=tuple(r.collisions for r in rs),
+            in_contact=tuple(k for k, r in enumerate(rs) if r.in_contact),
+            goal=tuple(self.within(self.spec.goals, radius)),
+            dock=tuple(self.within(self.spec.homes, radius)),
+        )
 
     # ------------------------------------------------------------ sensing
     def scans(self, robots: list[int] | None = None) -> np.ndarray:

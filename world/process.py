@@ -2,10 +2,11 @@
 
 Each tick it publishes the clock, every robot's odometry and scan and, last (no agent waits for
 it), its truth (`WorldTruth`, what the run is judged by: reliably, in realtime too, so that no
-verdict hangs on a dropped tick) and the goals' beacons (`GoalBeacon`: who has just come within reach
-of which goal, the only word agents take for a goal reached), then applies each robot's latest command. In `lockstep` it waits
-for every live agent's answer to the tick (with a timeout, so that a dead or slow agent cannot stall
-the others), and holds the clock while none is live; in `realtime` it ticks on the wall clock at
+verdict hangs on a dropped tick) and the goals' beacons (`GoalBeacon`: who has just come within
+reach of which goal, the only word agents take for a goal reached), then applies each robot's
+latest command. In `lockstep` it waits for every live agent's answer to the tick (with a timeout,
+so that a dead or slow agent cannot stall the others), and holds the clock while none is live; in
+`realtime` it ticks on the wall clock at
 10 Hz and counts the ticks it could not finish in time.
 
 Tick 0 waits for the fleet to be up and, in a goals mission, for the agents' first allocation round:
@@ -29,12 +30,20 @@ import time
 
 import zenoh
 
-from dream.runtime import stop_event
-from dream.stats import percentiles
+from base.runtime import stop_event
+from base.stats import percentiles
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import (ClockTick, GoalBeacon, LidarScan, MissionSpec, Odometry, TaskState, VelocityCommand,
-                               encode)
+from protocol.messages import (
+    ClockTick,
+    GoalBeacon,
+    LidarScan,
+    MissionSpec,
+    Odometry,
+    TaskState,
+    VelocityCommand,
+    encode,
+)
 from protocol.session import add_arguments, open_session, options_from_args
 from world.core import World
 from world.scenario import DOCKS, FLEET, generate
@@ -42,12 +51,13 @@ from world.scenario import DOCKS, FLEET, generate
 log = logging.getLogger(__name__)
 STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
 LIDAR_FAULTS = {"nan": float("nan"), "inf": float("inf"), "zeros": 0.0}
-PLAN_WAIT_S = 1.0      # at most this long (wall time) for the first plan before tick 0
+PLAN_WAIT_S = 1.0  # at most this long (wall time) for the first plan before tick 0
 
 
 class WorldNode:
-    def __init__(self, bus: Bus, world: World, clock: str = "lockstep", lockstep_timeout: float = 0.5,
-                 fresh_only: bool = True) -> None:
+    def __init__(
+        self, bus: Bus, world: World, clock: str = "lockstep", lockstep_timeout: float = 0.5, fresh_only: bool = True
+    ) -> None:
         """`fresh_only`: a lockstep tick applies only commands for that tick, and stops a robot whose
         answer is late; off (a negative control only), it applies each robot's latest command."""
         self.bus, self.world, self.keys = bus, world, bus.keys
@@ -60,15 +70,15 @@ class WorldNode:
         self._received_at: dict[int, float] = {}
         self.live: set[int] = set()
         self.logger_live = False
-        self.following: set[int] = set()      # agents whose task state has left "waiting": they have a plan
+        self.following: set[int] = set()  # agents whose task state has left "waiting": they have a plan
         self.late_ticks = 0
         self.timeouts = 0
         self.tick_ms: list[float] = []
-        self.latency_ms: list[float] = []     # scan published -> that tick's command received
+        self.latency_ms: list[float] = []  # scan published -> that tick's command received
         self._scan_sent: dict[int, float] = {}
         self.wall_s = 0.0
-        self.lidar_faults: dict[int, tuple[float, int]] = {}   # robot -> (reading, last faulty tick)
-        self._at_goal: dict[int, int] = {}    # robot -> the goal it was within reach of at the last truth
+        self.lidar_faults: dict[int, tuple[float, int]] = {}  # robot -> (reading, last faulty tick)
+        self._at_goal: dict[int, int] = {}  # robot -> the goal it was within reach of at the last truth
 
     # ------------------------------------------------------------ inputs (Zenoh threads)
     def on_command(self, cmd: VelocityCommand) -> None:
@@ -98,8 +108,14 @@ class WorldNode:
             self._cond.notify_all()
 
     def on_query(self, query: zenoh.Query) -> None:
-        query.reply(self.keys.mission, encode(dataclasses.replace(
-            self.world.spec, sender=self.bus.sender, incarnation=self.bus.incarnation, tick=self.world.tick)))
+        query.reply(
+            self.keys.mission,
+            encode(
+                dataclasses.replace(
+                    self.world.spec, sender=self.bus.sender, incarnation=self.bus.incarnation, tick=self.world.tick
+                )
+            ),
+        )
 
     def on_ctl(self, query: zenoh.Query) -> None:
         """`{"lidar_fault": {"robot": K, "mode": "nan"|"inf"|"zeros", "ticks": N}}`: break robot K's lidar."""
@@ -126,8 +142,12 @@ class WorldNode:
                 if len(self.live) == self.n and (self.logger_live or not expect_logger):
                     return
                 self._cond.wait(0.1)
-        log.warning("starting with agents %s of %d%s", sorted(self.live), self.n,
-                    "" if self.logger_live or not expect_logger else ", without the logger")
+        log.warning(
+            "starting with agents %s of %d%s",
+            sorted(self.live),
+            self.n,
+            "" if self.logger_live or not expect_logger else ", without the logger",
+        )
 
     def wait_for_plans(self, stop: threading.Event, timeout: float = PLAN_WAIT_S) -> None:
         """Hold tick 0 until no live agent is still waiting for its first plan (see the module's docstring)."""
@@ -152,24 +172,38 @@ class WorldNode:
 
     def publish_tick(self) -> None:
         w, t, stamp = self.world, self.world.tick, self.world.sim_time
-        self.bus.publish(self.keys.clock, ClockTick(stamp=stamp, tick=t, dt=w.dt, lockstep=self.lockstep),
-                         reliable=False)
+        self.bus.publish(
+            self.keys.clock, ClockTick(stamp=stamp, tick=t, dt=w.dt, lockstep=self.lockstep), reliable=False
+        )
         scans = w.scans()
         lidar = w.lidar
         for k, r in enumerate(w.robots):
-            self.bus.publish(self.keys.odom(k), Odometry(stamp=stamp, robot=k, tick=t, x=r.x, y=r.y, yaw=r.yaw,
-                                                         v=r.v, omega=r.omega, collisions=r.collisions),
-                             reliable=False)
+            self.bus.publish(
+                self.keys.odom(k),
+                Odometry(
+                    stamp=stamp, robot=k, tick=t, x=r.x, y=r.y, yaw=r.yaw, v=r.v, omega=r.omega, collisions=r.collisions
+                ),
+                reliable=False,
+            )
             with self._cond:
                 self._scan_sent[k] = time.monotonic()
             ranges = tuple(scans[k])
             fault = self.lidar_faults.get(k)
             if fault is not None and t <= fault[1]:
                 ranges = (fault[0],) * len(ranges)
-            self.bus.publish(self.keys.scan(k), LidarScan(stamp=stamp, robot=k, tick=t, angle_min=lidar.angle_min,
-                                                          angle_increment=lidar.increment,
-                                                          range_max=lidar.range_max, ranges=ranges),
-                             reliable=False)
+            self.bus.publish(
+                self.keys.scan(k),
+                LidarScan(
+                    stamp=stamp,
+                    robot=k,
+                    tick=t,
+                    angle_min=lidar.angle_min,
+                    angle_increment=lidar.increment,
+                    range_max=lidar.range_max,
+                    ranges=ranges,
+                ),
+                reliable=False,
+            )
         self.publish_truth()
 
     def publish_truth(self) -> None:
@@ -185,20 +219,28 @@ class WorldNode:
     def commands_for_tick(self, tick: int, deadline: float) -> dict[int, tuple[float, float]]:
         with self._cond:
             if self.lockstep:
+
                 def answered() -> bool:
                     return all(k in self._commands and self._commands[k].tick >= tick for k in self.live)
+
                 while not answered():
                     left = deadline - time.monotonic()
                     if left <= 0:
                         self.timeouts += 1
                         break
                     self._cond.wait(left)
-                fresh = {k: c for k, c in self._commands.items()
-                         if (c.tick >= tick or not self.fresh_only) and k in self.live}
+                fresh = {
+                    k: c
+                    for k, c in self._commands.items()
+                    if (c.tick >= tick or not self.fresh_only) and k in self.live
+                }
             else:
                 now = time.monotonic()
-                fresh = {k: c for k, c in self._commands.items()
-                         if k in self.live and now - self._received_at[k] < STALE_COMMAND_S}
+                fresh = {
+                    k: c
+                    for k, c in self._commands.items()
+                    if k in self.live and now - self._received_at[k] < STALE_COMMAND_S
+                }
         return {k: (c.v, c.omega) for k, c in fresh.items()}
 
     def run(self, stop: threading.Event) -> None:
@@ -224,11 +266,19 @@ class WorldNode:
         self.wall_s = time.monotonic() - t0
 
     def summary(self) -> dict:
-        return {"ticks": self.world.tick, "sim_time_s": round(self.world.sim_time, 3), "wall_s": round(self.wall_s, 3),
-                "late_ticks": self.late_ticks, "lockstep_timeouts": self.timeouts,
-                "tick_ms": percentiles(self.tick_ms), "scan_to_command_ms": percentiles(self.latency_ms),
-                "per_robot": [{"id": k, "collisions": r.collisions, "distance_m": round(r.distance, 3)}
-                              for k, r in enumerate(self.world.robots)]}
+        return {
+            "ticks": self.world.tick,
+            "sim_time_s": round(self.world.sim_time, 3),
+            "wall_s": round(self.wall_s, 3),
+            "late_ticks": self.late_ticks,
+            "lockstep_timeouts": self.timeouts,
+            "tick_ms": percentiles(self.tick_ms),
+            "scan_to_command_ms": percentiles(self.latency_ms),
+            "per_robot": [
+                {"id": k, "collisions": r.collisions, "distance_m": round(r.distance, 3)}
+                for k, r in enumerate(self.world.robots)
+            ],
+        }
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
@@ -237,20 +287,35 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="layout seed")
     parser.add_argument("--obstacles", type=int, default=FLEET.obstacles, help="number of random obstacles")
     parser.add_argument("--arena", type=float, default=10.0, help="side of the square arena (m)")
-    parser.add_argument("--docks", choices=DOCKS, default="start",
-                        help="home docks at the robots' starts, or placed apart by seed")
-    parser.add_argument("--mission", choices=("goals", "explore"), default="goals",
-                        help="explore: the layout without goals (the robots find their own)")
+    parser.add_argument(
+        "--docks", choices=DOCKS, default="start", help="home docks at the robots' starts, or placed apart by seed"
+    )
+    parser.add_argument(
+        "--mission",
+        choices=("goals", "explore"),
+        default="goals",
+        help="explore: the layout without goals (the robots find their own)",
+    )
     parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    parser.add_argument("--lockstep-timeout", type=float, default=0.5,
-                        help="seconds of wall time to wait for an agent's answer before ticking without it")
-    parser.add_argument("--startup-timeout", type=float, default=60.0,
-                        help="seconds to wait for every agent before the first tick")
+    parser.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=0.5,
+        help="seconds of wall time to wait for an agent's answer before ticking without it",
+    )
+    parser.add_argument(
+        "--startup-timeout", type=float, default=60.0, help="seconds to wait for every agent before the first tick"
+    )
     parser.add_argument("--expect-logger", action="store_true", help="hold the first tick until the logger is up")
-    parser.add_argument("--disable", action="append", choices=("identity", "freshness"), default=[],
-                        help="for a fault scenario's negative control only: believe a command's robot field, "
-                             "not the key it came on (identity); apply a late answer to a lockstep tick "
-                             "instead of a stop (freshness)")
+    parser.add_argument(
+        "--disable",
+        action="append",
+        choices=("identity", "freshness"),
+        default=[],
+        help="for a fault scenario's negative control only: believe a command's robot field, "
+        "not the key it came on (identity); apply a late answer to a lockstep tick "
+        "instead of a stop (freshness)",
+    )
     add_arguments(parser)
 
 
@@ -270,18 +335,29 @@ def main(args: argparse.Namespace) -> int:
         bus.subscribe(keys.robots("task"), TaskState, node.on_task)
         bus.watch_alive("agent", node.on_agent)
         bus.watch_alive("logger", node.on_logger)
-        for key in [keys.clock, keys.mission, keys.truth, keys.beacon, *(keys.odom(k) for k in range(args.robots)),
-                    *(keys.scan(k) for k in range(args.robots))]:
+        for key in [
+            keys.clock,
+            keys.mission,
+            keys.truth,
+            keys.beacon,
+            *(keys.odom(k) for k in range(args.robots)),
+            *(keys.scan(k) for k in range(args.robots)),
+        ]:
             bus.declare(key, reliable=key in (keys.mission, keys.truth, keys.beacon))
         bus.declare_alive("world")
         node.wait_for_fleet(args.expect_logger, args.startup_timeout, stop)
         if args.mission != "explore":
             node.wait_for_plans(stop)
         bus.publish(keys.mission, spec)
-        log.info("mission seed %d: %d robots, %d obstacles, clock %s", spec.seed, len(spec.starts),
-                 len(spec.obstacles), args.clock)
+        log.info(
+            "mission seed %d: %d robots, %d obstacles, clock %s",
+            spec.seed,
+            len(spec.starts),
+            len(spec.obstacles),
+            args.clock,
+        )
         node.run(stop)
-        node.publish_truth()   # where the last step left the robots: no tick published that
+        node.publish_truth()  # where the last step left the robots: no tick published that
         bus.report("world", 0, extra=json.dumps(node.summary()))
         ctl.undeclare()
         queryable.undeclare()

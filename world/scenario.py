@@ -11,10 +11,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from base.platform import DT, WALL_MARGIN
 from protocol.messages import MissionSpec, Obstacle, Pose2D
 
 ROBOT_CLEARANCE = 0.75  # free radius kept around starts, goals and homes (m)
-WALL_MARGIN = 0.7       # how close to a wall a start, goal or home may lie (m)
 
 
 @dataclass(frozen=True)
@@ -22,10 +22,10 @@ class Level:
     """One rung of the curriculum (and the fleet's default arena)."""
 
     obstacles: int = 6
-    size: tuple[float, float] = (0.2, 1.0)      # obstacle width range (m)
+    size: tuple[float, float] = (0.2, 1.0)  # obstacle width range (m)
     goal_distance: tuple[float, float] = (3.0, 8.0)
-    gap: float = 0.9                            # free space kept between obstacles (m)
-    fixed_layout: bool = False                  # the same obstacles whatever the seed
+    gap: float = 0.9  # free space kept between obstacles (m)
+    fixed_layout: bool = False  # the same obstacles whatever the seed
 
 
 #: The fleet's default (`dream run`): sparse obstacles, far goals, gaps wide enough for two robots.
@@ -62,8 +62,16 @@ class LayoutError(RuntimeError):
 DOCKS = ("start", "apart")
 
 
-def generate(robots: int, seed: int, level: Level = FLEET, arena: float = 10.0,
-             dt: float = 0.1, goal_radius: float = 0.3, tries: int = 20_000, docks: str = "start") -> MissionSpec:
+def generate(
+    robots: int,
+    seed: int,
+    level: Level = FLEET,
+    arena: float = 10.0,
+    dt: float = DT,
+    goal_radius: float = 0.3,
+    tries: int = 20_000,
+    docks: str = "start",
+) -> MissionSpec:
     """A random layout with `robots` starts and one goal per robot; the home docks are the starts, or
     (`docks="apart"`) points of their own, drawn last so that the rest of the layout is the same.
 
@@ -102,19 +110,30 @@ def generate(robots: int, seed: int, level: Level = FLEET, arena: float = 10.0,
             ob = _random_obstacle(rng, level, arena)
             r = obstacle_radius(ob)
             if all(math.hypot(ob.x - px, ob.y - py) >= r + ROBOT_CLEARANCE for px, py in points) and all(
-                    math.hypot(ob.x - o.x, ob.y - o.y) >= r + obstacle_radius(o) + level.gap for o in obstacles):
+                math.hypot(ob.x - o.x, ob.y - o.y) >= r + obstacle_radius(o) + level.gap for o in obstacles
+            ):
                 obstacles.append(ob)
                 break
         else:
             raise LayoutError(f"no room for {level.obstacles} obstacles in a {arena} m arena")
     homes = starts
     if docks == "apart":
+
         def clear(x: float, y: float) -> bool:
             return all(math.hypot(x - o.x, y - o.y) >= obstacle_radius(o) + ROBOT_CLEARANCE for o in obstacles)
+
         homes = [Pose2D(x=x, y=y, yaw=0.0) for x, y in (free_point(clear) for _ in range(robots))]
-    return MissionSpec(seed=seed, arena=arena, dt=dt, obstacles=tuple(obstacles), starts=tuple(starts),
-                       goals=tuple(goals), homes=tuple(homes), assignment=tuple(range(robots)),
-                       goal_radius=goal_radius)
+    return MissionSpec(
+        seed=seed,
+        arena=arena,
+        dt=dt,
+        obstacles=tuple(obstacles),
+        starts=tuple(starts),
+        goals=tuple(goals),
+        homes=tuple(homes),
+        assignment=tuple(range(robots)),
+        goal_radius=goal_radius,
+    )
 
 
 def _random_obstacle(rng: np.random.Generator, level: Level, arena: float) -> Obstacle:
@@ -124,5 +143,11 @@ def _random_obstacle(rng: np.random.Generator, level: Level, arena: float) -> Ob
     if rng.random() < 0.5:
         d = float(rng.uniform(lo, hi))
         return Obstacle(shape="cylinder", x=float(x), y=float(y), size_x=d, size_y=d)
-    return Obstacle(shape="box", x=float(x), y=float(y), yaw=float(rng.uniform(-math.pi, math.pi)),
-                    size_x=float(rng.uniform(lo, hi)), size_y=float(rng.uniform(lo, hi)))
+    return Obstacle(
+        shape="box",
+        x=float(x),
+        y=float(y),
+        yaw=float(rng.uniform(-math.pi, math.pi)),
+        size_x=float(rng.uniform(lo, hi)),
+        size_y=float(rng.uniform(lo, hi)),
+    )

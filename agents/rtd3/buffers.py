@@ -16,11 +16,11 @@ import torch
 
 
 class Batch(NamedTuple):
-    obs: torch.Tensor         # (b, obs_dim) float32
-    actions: torch.Tensor     # (b, act_dim) float32
-    rewards: torch.Tensor     # (b,) float32
-    next_obs: torch.Tensor    # (b, obs_dim) float32
-    dones: torch.Tensor       # (b,) float32, 1 where the episode terminated (not a time-out)
+    obs: torch.Tensor  # (b, obs_dim) float32
+    actions: torch.Tensor  # (b, act_dim) float32
+    rewards: torch.Tensor  # (b,) float32
+    next_obs: torch.Tensor  # (b, obs_dim) float32
+    dones: torch.Tensor  # (b,) float32, 1 where the episode terminated (not a time-out)
 
 
 _FIELDS = ("obs", "actions", "rewards", "next_obs", "dones")
@@ -42,8 +42,15 @@ class ReplayBuffer:
     def __len__(self) -> int:
         return self.size
 
-    def add(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray, done: bool,
-            key: float | None = None) -> None:
+    def add(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        done: bool,
+        key: float | None = None,
+    ) -> None:
         """Store a transition (`key` is for the categorized buffer's interface and ignored here)."""
         i = self.pos
         self.obs[i], self.actions[i], self.rewards[i] = obs, action, reward
@@ -119,8 +126,15 @@ def balanced_split(sizes: tuple[int, int, int], b: int) -> tuple[int, int, int]:
 class CategorizedReplayBuffer:
     """B+, B0, B- by reward (`reward > high`, in between, `reward < low`), each its own ring buffer."""
 
-    def __init__(self, capacity: int, obs_dim: int, act_dim: int, split: str = "proportional",
-                 high: float = 1.0, low: float = -1.0) -> None:
+    def __init__(
+        self,
+        capacity: int,
+        obs_dim: int,
+        act_dim: int,
+        split: str = "proportional",
+        high: float = 1.0,
+        low: float = -1.0,
+    ) -> None:
         if split not in ("proportional", "balanced"):
             raise ValueError(f"split must be 'proportional' or 'balanced', not {split!r}")
         self.parts = tuple(ReplayBuffer(capacity, obs_dim, act_dim) for _ in range(3))
@@ -137,8 +151,15 @@ class CategorizedReplayBuffer:
         """0 for B+, 1 for B0, 2 for B-."""
         return 0 if reward > self.high else 2 if reward < self.low else 1
 
-    def add(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray, done: bool,
-            key: float | None = None) -> None:
+    def add(
+        self,
+        obs: np.ndarray,
+        action: np.ndarray,
+        reward: float,
+        next_obs: np.ndarray,
+        done: bool,
+        key: float | None = None,
+    ) -> None:
         """Store a transition in the buffer of `key`, by default its reward (with reward shaping on,
         pass the unshaped reward: the categories are goal, collision and the rest)."""
         self.parts[self.category(reward if key is None else key)].add(obs, action, reward, next_obs, done)
@@ -157,7 +178,7 @@ class CategorizedReplayBuffer:
 
 
 def make_buffer(kind: str, capacity: int, obs_dim: int, act_dim: int) -> ReplayBuffer | CategorizedReplayBuffer:
-    """"uniform", "categorized" (the paper's proportional split) or "balanced"."""
+    """ "uniform", "categorized" (the paper's proportional split) or "balanced"."""
     if kind == "uniform":
         return ReplayBuffer(capacity, obs_dim, act_dim)
     if kind == "categorized":

@@ -31,9 +31,9 @@ import numpy as np
 
 from agents.observation import SECTORS, Observation, goal_polar
 from agents.rtd3.networks import to_command
+from base.platform import DT, V_MAX
 from protocol.messages import MissionSpec
 from world.core import World
-from world.robot import DT, V_MAX
 from world.scenario import CLUTTER, CURRICULUM, Level, generate
 
 GOAL_REWARD = 200.0
@@ -117,10 +117,19 @@ class NavEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, level: int | str | Level = 0, *, collision: str = "contact",
-                 collision_distance: float = 0.35, max_steps: int = MAX_STEPS, scale_steps: bool = True,
-                 arena: float = 10.0, shaping: float = 0.0, peers: int = 0,
-                 peer_policy: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
+    def __init__(
+        self,
+        level: int | str | Level = 0,
+        *,
+        collision: str = "contact",
+        collision_distance: float = 0.35,
+        max_steps: int = MAX_STEPS,
+        scale_steps: bool = True,
+        arena: float = 10.0,
+        shaping: float = 0.0,
+        peers: int = 0,
+        peer_policy: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
         if collision not in ("contact", "lidar"):
             raise ValueError(f"collision must be 'contact' or 'lidar', not {collision!r}")
         if peers and peer_policy is None:
@@ -133,7 +142,7 @@ class NavEnv(gym.Env):
         self.arena = arena
         self.shaping = shaping
         self.peers, self.peer_policy = peers, peer_policy
-        self._moving: list[int] = []     # the peers still driving
+        self._moving: list[int] = []  # the peers still driving
         self.observation_space = observation_space()
         self.action_space = action_space()
         self._cache = WorldCache()
@@ -164,8 +173,9 @@ class NavEnv(gym.Env):
         r, g = self.world.robots[k], self.mission.goals[k]
         return math.hypot(g.x - r.x, g.y - r.y) <= self.mission.goal_radius
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}
         if "level" in options:
@@ -212,8 +222,12 @@ class NavEnv(gym.Env):
         truncated = not terminated and self.steps >= self.limit
         if truncated:
             outcome = "timeout"
-        info = {"outcome": outcome, "paper_reward": paper_reward, "path_length": self.world.robots[0].distance,
-                "start_distance": self.start_distance}
+        info = {
+            "outcome": outcome,
+            "paper_reward": paper_reward,
+            "path_length": self.world.robots[0].distance,
+            "start_distance": self.start_distance,
+        }
         return obs.vector(), float(reward), terminated, truncated, info
 
     def close(self) -> None:

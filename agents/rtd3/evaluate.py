@@ -22,8 +22,7 @@ from agents.policy_api import load_actor, observation_policy
 from agents.rtd3.env import EVAL_SEED_BASE, VALIDATION_SEED_BASE, NavEnv, resolve_level
 from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
-from world.robot import OMEGA_MAX, V_MAX
-
+from base.platform import OMEGA_MAX, V_MAX
 
 #: obs vector -> action in [-1, 1]^2; a fresh one per robot and episode (controllers may keep state).
 Controller = Callable[[np.ndarray], np.ndarray]
@@ -35,9 +34,11 @@ def actor_controller(actor: torch.nn.Module, shield: bool = False, turn_first: b
     """A deterministic controller from an actor network (in eval mode: no dropout); with `turn_first`
     and `shield`, it turns to a target well off its heading first and its commands pass the safety
     shield, as in the agents."""
+
     def make(raw: Callable[[], Observation]) -> Controller:
         command = observation_policy(actor, shield, turn_first)
         return lambda obs: from_command(*command(raw()))
+
     return make
 
 
@@ -53,7 +54,9 @@ def reactive_controller() -> Factory:
 
         def control(obs: np.ndarray) -> np.ndarray:
             return from_command(*policy.act(raw()))
+
         return control
+
     return make
 
 
@@ -69,8 +72,12 @@ def run_episode(env: NavEnv, control: Controller, layout_seed: int) -> dict:
         obs, _, terminated, truncated, info = env.step(control(obs))
         if terminated or truncated:
             break
-    return {"layout_seed": layout_seed, "outcome": info["outcome"], "steps": env.steps,
-            "path_ratio": info["path_length"] / max(info["start_distance"], 1e-9)}
+    return {
+        "layout_seed": layout_seed,
+        "outcome": info["outcome"],
+        "steps": env.steps,
+        "path_ratio": info["path_length"] / max(info["start_distance"], 1e-9),
+    }
 
 
 def run_multi_episode(env: MultiNavEnv, make: Factory, layout_seed: int) -> list[dict]:
@@ -81,8 +88,10 @@ def run_multi_episode(env: MultiNavEnv, make: Factory, layout_seed: int) -> list
     while env.agents:
         obs, _, terms, truncs, _ = env.step({a: controls[a](obs[a]) for a in env.agents})
         steps.update({a: env.steps for a in terms if terms[a] or truncs[a]})
-    return [{"layout_seed": layout_seed, "outcome": env.outcomes[a], "steps": steps[a],
-             "path_ratio": env.path_ratio(k)} for k, a in enumerate(env.possible_agents)]
+    return [
+        {"layout_seed": layout_seed, "outcome": env.outcomes[a], "steps": steps[a], "path_ratio": env.path_ratio(k)}
+        for k, a in enumerate(env.possible_agents)
+    ]
 
 
 def evaluate(env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int]) -> dict:
@@ -94,9 +103,14 @@ def evaluate(env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int]) -> dict
     n = len(runs)
     rate = {k: sum(r["outcome"] == k for r in runs) / n for k in ("goal", "collision", "timeout")}
     ratios = [r["path_ratio"] for r in runs if r["outcome"] == "goal"]
-    return {"episodes": n, "success_rate": rate["goal"], "collision_rate": rate["collision"],
-            "timeout_rate": rate["timeout"], "mean_steps": float(np.mean([r["steps"] for r in runs])),
-            "mean_path_ratio": float(np.mean(ratios)) if ratios else float("nan")}
+    return {
+        "episodes": n,
+        "success_rate": rate["goal"],
+        "collision_rate": rate["collision"],
+        "timeout_rate": rate["timeout"],
+        "mean_steps": float(np.mean([r["steps"] for r in runs])),
+        "mean_path_ratio": float(np.mean(ratios)) if ratios else float("nan"),
+    }
 
 
 def eval_seeds(seed: int, episodes: int, split: str = "eval") -> list[int]:
@@ -111,25 +125,49 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--weights", type=Path, default=None, help="actor file (default: the shipped RTD3 weights)")
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0, help="picks the set of unseen arenas")
-    parser.add_argument("--split", choices=("eval", "validation"), default="eval",
-                        help="eval: arenas training never saw; validation: training's progress-check arenas "
-                             "(to choose a checkpoint without touching the eval arenas)")
+    parser.add_argument(
+        "--split",
+        choices=("eval", "validation"),
+        default="eval",
+        help="eval: arenas training never saw; validation: training's progress-check arenas "
+        "(to choose a checkpoint without touching the eval arenas)",
+    )
     parser.add_argument("--level", default=None, help="curriculum level index (default: the top level)")
-    parser.add_argument("--setting", choices=("top", "clutter"), default="top",
-                        help="top: the curriculum's last level; clutter: 30 obstacles")
+    parser.add_argument(
+        "--setting",
+        choices=("top", "clutter"),
+        default="top",
+        help="top: the curriculum's last level; clutter: 30 obstacles",
+    )
     parser.add_argument("--obstacles", type=int, default=None, help="override the number of obstacles")
     parser.add_argument("--policy", choices=("rtd3", "reactive"), default="rtd3")
-    parser.add_argument("--shield", action=argparse.BooleanOptionalAction, default=True,
-                        help="rtd3: pass the actor's commands through the safety shield (agents.shield), as "
-                             "the agents do; --no-shield evaluates the bare actor")
-    parser.add_argument("--turn-first", action=argparse.BooleanOptionalAction, default=True,
-                        help="rtd3: turn on the spot to a goal more than 1 rad off the heading before the "
-                             "actor drives (agents.turn_first), as the agents do")
-    parser.add_argument("--robots", type=int, default=1,
-                        help="robots per arena; more than 1 runs the policy on each in the ParallelEnv, "
-                             "where the others are moving obstacles (rates are per robot-episode)")
-    parser.add_argument("--collision", choices=("contact", "lidar"), default="contact",
-                        help="what ends an episode as a collision (see agents.rtd3.env)")
+    parser.add_argument(
+        "--shield",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="rtd3: pass the actor's commands through the safety shield (agents.shield), as "
+        "the agents do; --no-shield evaluates the bare actor",
+    )
+    parser.add_argument(
+        "--turn-first",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="rtd3: turn on the spot to a goal more than 1 rad off the heading before the "
+        "actor drives (agents.turn_first), as the agents do",
+    )
+    parser.add_argument(
+        "--robots",
+        type=int,
+        default=1,
+        help="robots per arena; more than 1 runs the policy on each in the ParallelEnv, "
+        "where the others are moving obstacles (rates are per robot-episode)",
+    )
+    parser.add_argument(
+        "--collision",
+        choices=("contact", "lidar"),
+        default="contact",
+        help="what ends an episode as a collision (see agents.rtd3.env)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
 
 
@@ -150,14 +188,30 @@ def main(args: argparse.Namespace) -> int:
     env = NavEnv(level, collision=args.collision) if args.robots == 1 else MultiNavEnv(args.robots, level)
     try:
         rates = evaluate(env, make, eval_seeds(args.seed, args.episodes, args.split))
-        result = {"policy": args.policy, "shield": args.policy == "rtd3" and args.shield,
-                  "turn_first": args.policy == "rtd3" and args.turn_first, "seed": args.seed,
-                  "split": args.split, "robots": args.robots, "arenas": args.episodes, "level": vars(level),
-                  **rates, **counts}
+        result = {
+            "policy": args.policy,
+            "shield": args.policy == "rtd3" and args.shield,
+            "turn_first": args.policy == "rtd3" and args.turn_first,
+            "seed": args.seed,
+            "split": args.split,
+            "robots": args.robots,
+            "arenas": args.episodes,
+            "level": vars(level),
+            **rates,
+            **counts,
+        }
     finally:
         env.close()
-    for key in ("episodes", "success_rate", "collision_rate", "timeout_rate", "mean_steps", "mean_path_ratio",
-                "actor_params", "critic_params"):
+    for key in (
+        "episodes",
+        "success_rate",
+        "collision_rate",
+        "timeout_rate",
+        "mean_steps",
+        "mean_path_ratio",
+        "actor_params",
+        "critic_params",
+    ):
         print(f"{key:16s} {result[key]:.4g}" if isinstance(result[key], float) else f"{key:16s} {result[key]}")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

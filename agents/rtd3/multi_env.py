@@ -8,7 +8,6 @@ to the rest; the episode ends when every robot is done or at the step limit of t
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any
 
@@ -17,12 +16,25 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from agents.observation import Observation, goal_polar
-from agents.rtd3.env import (COLLISION_REWARD, GOAL_REWARD, MAX_STEPS, VALIDATION_SEED_BASE, WorldCache,
-                             action_space, observation_space, resolve_level, step_limit, step_reward)
+from agents.rtd3.env import (
+    COLLISION_REWARD,
+    GOAL_REWARD,
+    MAX_STEPS,
+    VALIDATION_SEED_BASE,
+    WorldCache,
+    action_space,
+    observation_space,
+    resolve_level,
+    step_limit,
+    step_reward,
+)
 from agents.rtd3.networks import to_command
 from protocol.messages import MissionSpec
 from world.core import World
 from world.scenario import Level, generate
+
+# one object each for every robot: PettingZoo expects the same space back on every call
+OBSERVATION_SPACE, ACTION_SPACE = observation_space(), action_space()
 
 
 class MultiNavEnv(ParallelEnv):
@@ -33,8 +45,15 @@ class MultiNavEnv(ParallelEnv):
 
     metadata = {"name": "dream_multi_nav_v0", "render_modes": []}
 
-    def __init__(self, robots: int = 4, level: int | str | Level = "top", *, max_steps: int = MAX_STEPS,
-                 scale_steps: bool = True, arena: float = 10.0) -> None:
+    def __init__(
+        self,
+        robots: int = 4,
+        level: int | str | Level = "top",
+        *,
+        max_steps: int = MAX_STEPS,
+        scale_steps: bool = True,
+        arena: float = 10.0,
+    ) -> None:
         self.n = robots
         self.level = resolve_level(level)
         self.max_steps = max_steps
@@ -50,13 +69,11 @@ class MultiNavEnv(ParallelEnv):
         self._ranges = np.zeros((robots, 0))
         self.outcomes: dict[str, str] = {}
 
-    @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> gym.spaces.Box:
-        return observation_space()
+        return OBSERVATION_SPACE
 
-    @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> gym.spaces.Box:
-        return action_space()
+        return ACTION_SPACE
 
     @property
     def world(self) -> World:
@@ -73,8 +90,9 @@ class MultiNavEnv(ParallelEnv):
         s, g = self.mission.starts[k], self.mission.goals[k]
         return self.world.robots[k].distance / max(math.hypot(g.x - s.x, g.y - s.y), 1e-9)
 
-    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None
-              ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         options = options or {}

@@ -11,7 +11,7 @@ import torch
 from torch import nn
 
 from agents.observation import SECTORS
-from world.robot import OMEGA_MAX, V_MAX
+from base.platform import OMEGA_MAX, V_MAX
 
 OBS_DIM = SECTORS + 4
 ACT_DIM = 2
@@ -29,9 +29,16 @@ class Actor(nn.Module):
     def __init__(self, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM, dropout: float = 0.2) -> None:
         super().__init__()
         self.net = nn.Sequential(
-            nn.Linear(obs_dim, 256), nn.LayerNorm(256), nn.ReLU(), nn.Dropout(dropout),
-            nn.Linear(256, 128), nn.LayerNorm(128), nn.ReLU(), nn.Dropout(dropout),
-            nn.Linear(128, act_dim), nn.Tanh(),
+            nn.Linear(obs_dim, 256),
+            nn.LayerNorm(256),
+            nn.ReLU(),
+            nn.Dropout(dropout),
+            nn.Linear(256, 128),
+            nn.LayerNorm(128),
+            nn.ReLU(),
+            nn.Dropout(dropout),
+            nn.Linear(128, act_dim),
+            nn.Tanh(),
         )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -70,8 +77,9 @@ class TD3Actor(nn.Module):
 
     def __init__(self, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(obs_dim, 800), nn.ReLU(), nn.Linear(800, 600), nn.ReLU(),
-                                 nn.Linear(600, act_dim), nn.Tanh())
+        self.net = nn.Sequential(
+            nn.Linear(obs_dim, 800), nn.ReLU(), nn.Linear(800, 600), nn.ReLU(), nn.Linear(600, act_dim), nn.Tanh()
+        )
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.net(obs)
@@ -82,8 +90,9 @@ class TD3QHead(nn.Module):
 
     def __init__(self, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> None:
         super().__init__()
-        self.net = nn.Sequential(nn.Linear(obs_dim + act_dim, 800), nn.ReLU(), nn.Linear(800, 600), nn.ReLU(),
-                                 nn.Linear(600, 1))
+        self.net = nn.Sequential(
+            nn.Linear(obs_dim + act_dim, 800), nn.ReLU(), nn.Linear(800, 600), nn.ReLU(), nn.Linear(600, 1)
+        )
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([obs, act], dim=-1))

@@ -32,28 +32,37 @@ from world.scenario import CURRICULUM
 
 log = logging.getLogger(__name__)
 
-CURVE_FIELDS = ("env_steps", "episodes", "level", "success_rate", "val_success_rate", "val_collision_rate",
-                "wall_s")
+CURVE_FIELDS = ("env_steps", "episodes", "level", "success_rate", "val_success_rate", "val_collision_rate", "wall_s")
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--steps", type=int, default=150_000, help="environment steps in total (a resumed run "
-                                                                   "continues up to this)")
+    parser.add_argument(
+        "--steps", type=int, default=150_000, help="environment steps in total (a resumed run continues up to this)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("runs/policy"), help="output directory")
-    parser.add_argument("--buffer", choices=("categorized", "balanced", "uniform"), default="uniform",
-                        help="replay: the paper's proportional split, an equal share per category, or uniform "
-                             "(the default: measured best, docs/policy.md 'Ablation')")
+    parser.add_argument(
+        "--buffer",
+        choices=("categorized", "balanced", "uniform"),
+        default="uniform",
+        help="replay: the paper's proportional split, an equal share per category, or uniform "
+        "(the default: measured best, docs/policy.md 'Ablation')",
+    )
     parser.add_argument("--arch", choices=("rtd3", "td3"), default="rtd3", help="td3: the plain 800/600 baseline")
-    parser.add_argument("--no-curriculum", dest="curriculum", action="store_false",
-                        help="train at the top level from the start")
+    parser.add_argument(
+        "--no-curriculum", dest="curriculum", action="store_false", help="train at the top level from the start"
+    )
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--buffer-size", type=int, default=300_000)
     parser.add_argument("--learning-starts", type=int, default=2_000, help="steps before the first update")
-    parser.add_argument("--warmup", choices=("random", "reactive"), default="random",
-                        help="who acts in the first --warmup-steps: uniform random actions, or the reactive "
-                             "controller with exploration noise (its episodes seed the replay buffer)")
+    parser.add_argument(
+        "--warmup",
+        choices=("random", "reactive"),
+        default="random",
+        help="who acts in the first --warmup-steps: uniform random actions, or the reactive "
+        "controller with exploration noise (its episodes seed the replay buffer)",
+    )
     parser.add_argument("--warmup-steps", type=int, default=None, help="default: --learning-starts")
     parser.add_argument("--utd", type=float, default=1.0, help="gradient updates per environment step")
     parser.add_argument("--expl-noise", type=float, default=0.3, help="action noise std at the start")
@@ -65,11 +74,19 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eval-every", type=int, default=5_000, help="steps between validations")
     parser.add_argument("--eval-episodes", type=int, default=30, help="validation episodes (top level)")
     parser.add_argument("--collision", choices=("contact", "lidar"), default="contact")
-    parser.add_argument("--shaping", type=float, default=0.0,
-                        help="reward per metre of progress toward the goal (0: the paper's reward alone)")
-    parser.add_argument("--peers", type=int, default=0,
-                        help="other robots in each training arena, driven by the learner's own actor: moving "
-                             "obstacles, as team mates are in a fleet (validation stays one robot alone)")
+    parser.add_argument(
+        "--shaping",
+        type=float,
+        default=0.0,
+        help="reward per metre of progress toward the goal (0: the paper's reward alone)",
+    )
+    parser.add_argument(
+        "--peers",
+        type=int,
+        default=0,
+        help="other robots in each training arena, driven by the learner's own actor: moving "
+        "obstacles, as team mates are in a fleet (validation stays one robot alone)",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
 
 
@@ -85,24 +102,36 @@ class Run:
         self.rng = np.random.default_rng(args.seed)
         self.top = len(CURRICULUM) - 1
         self.level = 0 if args.curriculum else self.top
-        self.env = NavEnv(self.level, collision=args.collision, shaping=args.shaping, peers=args.peers,
-                          peer_policy=self.peer_actions)
+        self.env = NavEnv(
+            self.level, collision=args.collision, shaping=args.shaping, peers=args.peers, peer_policy=self.peer_actions
+        )
         self.env.reset(seed=args.seed)
         self.step = self.episode = 0
         self.window: deque[bool] = deque(maxlen=args.window)
-        self.best = (-1.0, 0.0)          # (validation success, -collision rate) of actor.pt
-        self.wall = 0.0                  # training seconds before this process (resumed runs)
+        self.best = (-1.0, 0.0)  # (validation success, -collision rate) of actor.pt
+        self.wall = 0.0  # training seconds before this process (resumed runs)
 
     def peer_actions(self, obs: np.ndarray) -> np.ndarray:
         """The peers drive with the learner's current actor, without exploration noise."""
         return self.agent.act(torch.from_numpy(obs.astype(np.float32))).numpy()
 
     def state_dict(self) -> dict:
-        return {"agent": self.agent.state_dict(), "buffer": self.buffer.state_dict(), "step": self.step,
-                "episode": self.episode, "level": self.level, "window": list(self.window),
-                "best": list(self.best), "wall": self.wall, "rng": self.rng.bit_generator.state,
-                "env_rng": self.env.np_random.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                "arch": self.args.arch, "buffer_kind": self.args.buffer, "eval_episodes": self.args.eval_episodes}
+        return {
+            "agent": self.agent.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "step": self.step,
+            "episode": self.episode,
+            "level": self.level,
+            "window": list(self.window),
+            "best": list(self.best),
+            "wall": self.wall,
+            "rng": self.rng.bit_generator.state,
+            "env_rng": self.env.np_random.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "arch": self.args.arch,
+            "buffer_kind": self.args.buffer,
+            "eval_episodes": self.args.eval_episodes,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         if (state["arch"], state["buffer_kind"]) != (self.args.arch, self.args.buffer):
@@ -135,14 +164,27 @@ def save(obj: dict, path: Path) -> None:
 
 
 def save_actor(run: Run, path: Path, val: dict) -> None:
-    save({"arch": run.args.arch, "state_dict": run.agent.actor.state_dict(),
-          "meta": {"env_steps": run.step, "episodes": run.episode, "level": run.level, "seed": run.args.seed,
-                   "buffer": run.args.buffer, "val_success_rate": val["success_rate"],
-                   "val_collision_rate": val["collision_rate"]}}, path)
+    save(
+        {
+            "arch": run.args.arch,
+            "state_dict": run.agent.actor.state_dict(),
+            "meta": {
+                "env_steps": run.step,
+                "episodes": run.episode,
+                "level": run.level,
+                "seed": run.args.seed,
+                "buffer": run.args.buffer,
+                "val_success_rate": val["success_rate"],
+                "val_collision_rate": val["collision_rate"],
+            },
+        },
+        path,
+    )
 
 
 def plot_curve(csv_path: Path, png_path: Path) -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -212,18 +254,18 @@ def main(args: argparse.Namespace) -> int:
             bar.update(1)
             if terminated or truncated:
                 run.episode += 1
-                if run.step > warmup_steps:   # the curriculum follows the learner, not the warm-up controller
+                if run.step > warmup_steps:  # the curriculum follows the learner, not the warm-up controller
                     run.window.append(info["outcome"] == "goal")
-                if (run.level < run.top and len(run.window) == args.window
-                        and np.mean(run.window) >= args.promote):
+                if run.level < run.top and len(run.window) == args.window and np.mean(run.window) >= args.promote:
                     run.level += 1
                     run.window.clear()
                     run.env.set_level(run.level)
                     log.info("step %d: promoted to level %d", run.step, run.level)
                 obs, _ = run.env.reset()
                 warmup = reactive(run.env.raw_observation) if reactive else None
-                bar.set_postfix(ep=run.episode, succ=f"{np.mean(run.window) if run.window else 0:.2f}",
-                                lvl=run.level, refresh=False)
+                bar.set_postfix(
+                    ep=run.episode, succ=f"{np.mean(run.window) if run.window else 0:.2f}", lvl=run.level, refresh=False
+                )
             if run.step >= args.learning_starts:
                 credit += args.utd
                 while credit >= 1.0:
@@ -233,16 +275,26 @@ def main(args: argparse.Namespace) -> int:
                 val = validate(run, val_env)
                 wall = run.wall + time.perf_counter() - t0
                 with curve.open("a", newline="") as f:
-                    csv.writer(f).writerow([run.step, run.episode, run.level,
-                                            f"{np.mean(run.window) if run.window else 0:.4f}",
-                                            f"{val['success_rate']:.4f}", f"{val['collision_rate']:.4f}", f"{wall:.1f}"])
+                    csv.writer(f).writerow(
+                        [
+                            run.step,
+                            run.episode,
+                            run.level,
+                            f"{np.mean(run.window) if run.window else 0:.4f}",
+                            f"{val['success_rate']:.4f}",
+                            f"{val['collision_rate']:.4f}",
+                            f"{wall:.1f}",
+                        ]
+                    )
                 plot_curve(curve, out / "curve.png")
                 score = (val["success_rate"], -val["collision_rate"])
                 if score > run.best:
                     run.best = score
                     save_actor(run, out / "actor.pt", val)
-                bar.write(f"step {run.step}: level {run.level}, validation success {val['success_rate']:.2f}, "
-                          f"collisions {val['collision_rate']:.2f} (best {run.best[0]:.2f})")
+                bar.write(
+                    f"step {run.step}: level {run.level}, validation success {val['success_rate']:.2f}, "
+                    f"collisions {val['collision_rate']:.2f} (best {run.best[0]:.2f})"
+                )
                 run.wall, t0 = wall, time.perf_counter()
                 save(run.state_dict(), last)
     finally:

@@ -13,18 +13,21 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from world.robot import OMEGA_MAX, V_MAX
+from base.platform import OMEGA_MAX, V_MAX
 
 #: How long after an injected fault a robot may still be moving, in ticks: its answer to the first
 #: bad tick takes effect in the step after it.
 REACTION_TICKS = 2
-FAULT_EFFECT_S = 2.0   # wall seconds within which an injected battery fault must show in the robot's readings
+FAULT_EFFECT_S = 2.0  # wall seconds within which an injected battery fault must show in the robot's readings
 
 
 def dead_robots(record: dict) -> set[int]:
     """Robots whose agent was killed and not started again."""
-    return {int(f["target"].split("/")[1]) for f in record["faults"]
-            if f["action"] == "kill" and f["target"].startswith("agent/")}
+    return {
+        int(f["target"].split("/")[1])
+        for f in record["faults"]
+        if f["action"] == "kill" and f["target"].startswith("agent/")
+    }
 
 
 def common(record: dict) -> dict:
@@ -36,19 +39,31 @@ def common(record: dict) -> dict:
     reached = s["reached_by"]
     once = all(len(reached.get(str(g), [])) == 1 for g in range(s["goals_total"]))
     final = (s["allocation"] or {}).get("final_assignment") or {}
-    with_dead = sorted(g for r, (g, _) in final.items() if int(r) in dead and g is not None
-                       and str(g) not in reached)
+    with_dead = sorted(g for r, (g, _) in final.items() if int(r) in dead and g is not None and str(g) not in reached)
     home = all(r["home"] for r in s["per_robot"] if r["id"] not in dead)
     stranded = [r["id"] for r in s["per_robot"] if r["stranded"] and r["id"] not in dead]
     log = record["log"]
     logger_killed = any(f["action"] == "kill" and f["target"] == "logger" for f in record["faults"])
     # unless the scenario kills the logger, the log is whole: complete, with every process's report
     whole = logger_killed or (log["complete"] and all(role in log["published"] for role in s["reports"]))
-    verdict = {"mission_complete": once and home, "collisions": s["collisions"], "stranded": stranded,
-               "goals": {"reached_by": reached, "every_goal_once": once, "left_with_dead_robots": with_dead},
-               "lost": log["lost"], "log_whole": whole, "truth_ticks": s["truth"]["ticks"]}
-    verdict["passed"] = (verdict["mission_complete"] and not s["collisions"] and not stranded
-                         and not with_dead and not verdict["lost"] and whole and s["truth"]["ticks"] > 0)
+    verdict = {
+        "mission_complete": once and home,
+        "collisions": s["collisions"],
+        "stranded": stranded,
+        "goals": {"reached_by": reached, "every_goal_once": once, "left_with_dead_robots": with_dead},
+        "lost": log["lost"],
+        "log_whole": whole,
+        "truth_ticks": s["truth"]["ticks"],
+    }
+    verdict["passed"] = (
+        verdict["mission_complete"]
+        and not s["collisions"]
+        and not stranded
+        and not with_dead
+        and not verdict["lost"]
+        and whole
+        and s["truth"]["ticks"] > 0
+    )
     return verdict
 
 
@@ -66,8 +81,13 @@ def kill_agent(record: dict) -> dict:
     v["detected_ms"] = None if None in seen or not seen else round(1e3 * (max(seen) - t_kill), 1)
     v["reallocated_ms"] = None if None in agreed or not agreed else round(1e3 * (max(agreed) - t_kill), 1)
     limits = record["check"]
-    v["passed"] = bool(v["passed"] and v["detected_ms"] is not None and v["detected_ms"] <= limits["detected_ms"]
-                       and v["reallocated_ms"] is not None and v["reallocated_ms"] <= limits["reallocated_ms"])
+    v["passed"] = bool(
+        v["passed"]
+        and v["detected_ms"] is not None
+        and v["detected_ms"] <= limits["detected_ms"]
+        and v["reallocated_ms"] is not None
+        and v["reallocated_ms"] <= limits["reallocated_ms"]
+    )
     return v
 
 
@@ -75,8 +95,13 @@ def watchdog_reported(record: dict, fault: dict) -> dict[int, bool]:
     """Per robot: whether its agent's `watchdog` status is in the log within the watchdog's timeout
     (and `slack_s`) of `fault`."""
     limit_ns = fault["t_wall_ns"] + int(1e9 * (record["check"]["watchdog_s"] + record["check"]["slack_s"]))
-    return {k: any(st["robot"] == k and st["state"] == "watchdog" and fault["t_wall_ns"] <= st["log_ns"] <= limit_ns
-                   for st in record["log"]["statuses"]) for k in range(record["summary"]["robots"])}
+    return {
+        k: any(
+            st["robot"] == k and st["state"] == "watchdog" and fault["t_wall_ns"] <= st["log_ns"] <= limit_ns
+            for st in record["log"]["statuses"]
+        )
+        for k in range(record["summary"]["robots"])
+    }
 
 
 def kill_world(record: dict) -> dict:
@@ -87,17 +112,31 @@ def kill_world(record: dict) -> dict:
     fault = next(f for f in record["faults"] if f["action"] == "kill")
     robots = range(s["robots"])
     tripped = watchdog_reported(record, fault)
-    stopped = {k: bool(log["commands"].get(str(k))) and log["commands"][str(k)][-1][1:3] == [0.0, 0.0]
-               for k in robots}
+    stopped = {k: bool(log["commands"].get(str(k))) and log["commands"][str(k)][-1][1:3] == [0.0, 0.0] for k in robots}
     clean = all(code == 0 for role, code in s["exit_codes"].items() if role != "world")
     reports = all(f"agent/{k}" in s["reports"] for k in robots)
     # the truth must reach the tick the world was killed in (it may not have sent that tick's truth)
     truth_to_kill = s["truth"]["last_tick"] is not None and s["truth"]["last_tick"] >= fault["tick"] - 1
-    v = {"watchdog_reported": tripped, "last_command_zero": stopped, "clean_exit": clean,
-         "every_agent_reported": reports, "collisions": s["collisions"], "truth_until_tick": s["truth"]["last_tick"],
-         "truth_to_kill": truth_to_kill, "lost": log["lost"], "mission_complete": False}
-    v["passed"] = all(tripped.values()) and all(stopped.values()) and clean and reports and not log["lost"] \
-        and not s["collisions"] and truth_to_kill
+    v = {
+        "watchdog_reported": tripped,
+        "last_command_zero": stopped,
+        "clean_exit": clean,
+        "every_agent_reported": reports,
+        "collisions": s["collisions"],
+        "truth_until_tick": s["truth"]["last_tick"],
+        "truth_to_kill": truth_to_kill,
+        "lost": log["lost"],
+        "mission_complete": False,
+    }
+    v["passed"] = (
+        all(tripped.values())
+        and all(stopped.values())
+        and clean
+        and reports
+        and not log["lost"]
+        and not s["collisions"]
+        and truth_to_kill
+    )
     return v
 
 
@@ -121,22 +160,32 @@ def garbage(record: dict) -> dict:
     sent: dict[str, int] = next(f for f in record["faults"] if f["action"] == "garbage")["sent"]
 
     def on(topic: str, robot: str = "*") -> int:
-        return sum(n for key, n in sent.items() if key.endswith(f"/{topic}") and
-                   (robot == "*" or f"/robot/{robot}/" in key))
+        return sum(
+            n for key, n in sent.items() if key.endswith(f"/{topic}") and (robot == "*" or f"/robot/{robot}/" in key)
+        )
 
     alloc = sum(n for key, n in sent.items() if "/alloc/" in key)
     # an agent hears its own scans and odometry, every task state and allocation message; exploring,
     # also every robot's odometry and map bands
     explore = s.get("mission") == "explore"
-    expected = {f"agent/{k}": on("scan", str(k)) + (on("odom") + on("map") if explore else on("odom", str(k)))
-                + on("task") + alloc for k in range(s["robots"])}
-    expected["world"] = on("cmd_vel") + on("task")   # the task states: tick 0 waits for the first plan
+    expected = {
+        f"agent/{k}": on("scan", str(k))
+        + (on("odom") + on("map") if explore else on("odom", str(k)))
+        + on("task")
+        + alloc
+        for k in range(s["robots"])
+    }
+    expected["world"] = on("cmd_vel") + on("task")  # the task states: tick 0 waits for the first plan
     rejected = log["rejected"]
     v["sent"] = sum(sent.values())
     v["rejected"] = {p: {"expected": n, "counted": rejected.get(p)} for p, n in expected.items()}
     v["crashed"] = sorted(role for role, code in s["exit_codes"].items() if code != 0)
-    v["passed"] = bool(v["passed"] and not v["crashed"] and v["sent"] >= record["check"]["min_sent"]
-                       and all(rejected.get(p) == n for p, n in expected.items()))
+    v["passed"] = bool(
+        v["passed"]
+        and not v["crashed"]
+        and v["sent"] >= record["check"]["min_sent"]
+        and all(rejected.get(p) == n for p, n in expected.items())
+    )
     return v
 
 
@@ -147,18 +196,25 @@ def rogue(record: dict) -> dict:
     v = common(record)
     attempts = next(f for f in record["faults"] if f["action"] == "intrude")["attempts"]
     stolen = attempts.get("stolen_credentials", {})
-    v["refused"] = {name: not attempts.get(name, {"connected": True})["connected"]
-                    for name in ("no_credentials", "wrong_password")}
+    v["refused"] = {
+        name: not attempts.get(name, {"connected": True})["connected"] for name in ("no_credentials", "wrong_password")
+    }
     v["sent_as_victim"] = sum(stolen.get("sent", {}).values())
     v["logged_from_intruder"] = record["log"]["logged_by"].get("rogue", 0)
     v["ctl_answered"] = stolen.get("ctl_answered")
     insider = attempts.get("insider", {})
     v["sent_inside"] = sum(insider.get("sent", {}).values())
     v["victim_moved_by_others"] = moved_unbidden(record["log"], stolen.get("victim", 2))
-    v["passed"] = bool(v["passed"] and all(v["refused"].values()) and stolen.get("connected")
-                       and v["sent_as_victim"] >= record["check"]["min_sent"] and v["logged_from_intruder"] == 0
-                       and v["ctl_answered"] is False and v["sent_inside"] >= record["check"]["min_sent"]
-                       and not v["victim_moved_by_others"])
+    v["passed"] = bool(
+        v["passed"]
+        and all(v["refused"].values())
+        and stolen.get("connected")
+        and v["sent_as_victim"] >= record["check"]["min_sent"]
+        and v["logged_from_intruder"] == 0
+        and v["ctl_answered"] is False
+        and v["sent_inside"] >= record["check"]["min_sent"]
+        and not v["victim_moved_by_others"]
+    )
     return v
 
 
@@ -174,8 +230,12 @@ def moved_unbidden(log: dict, robot: int) -> list[int]:
     """Ticks (the first 20) at which the world moved `robot` in a way none of its own agent's
     commands for the tick before asked for (lockstep: a command acts in the step after its tick)."""
     asked = commands_by_tick(log, robot)
-    return [t for t, speed, turn in log["odom"].get(str(robot), []) if (speed, turn) != (0.0, 0.0)
-            and not any(abs(speed - a) < 1e-6 and abs(turn - b) < 1e-6 for a, b in asked.get(t - 1, []))][:20]
+    return [
+        t
+        for t, speed, turn in log["odom"].get(str(robot), [])
+        if (speed, turn) != (0.0, 0.0)
+        and not any(abs(speed - a) < 1e-6 and abs(turn - b) < 1e-6 for a, b in asked.get(t - 1, []))
+    ][:20]
 
 
 def lidar_fault(record: dict) -> dict:
@@ -186,17 +246,26 @@ def lidar_fault(record: dict) -> dict:
     windows = []
     for f in (f for f in record["faults"] if f["action"] == "lidar"):
         k, first, last = f["robot"], f["first_tick"], f["last_tick"]
-        moving = [t for t, speed, turn in log["odom"].get(str(k), [])
-                  if first + REACTION_TICKS <= t <= last and (speed != 0.0 or turn != 0.0)]
+        moving = [
+            t
+            for t, speed, turn in log["odom"].get(str(k), [])
+            if first + REACTION_TICKS <= t <= last and (speed != 0.0 or turn != 0.0)
+        ]
         # said so while its lidar was broken: logged from the tick before the fault (the logger may have
         # a robot's status before the world's clock of the tick it answers) to REACTION_TICKS after it
         # (a NaN scan is rejected, so the robot goes on watchdog, stamped with its last good scan)
         since = log["clock"].get(str(first - 1), math.inf)
-        until = log["clock"].get(str(last + REACTION_TICKS), math.inf)   # (the mission may end first)
-        said = sorted({st["state"] for st in log["statuses"] if st["robot"] == k and st["state"] in ("sensor", "watchdog")
-                       and since <= st["log_ns"] <= until})
-        windows.append({"robot": k, "mode": f["mode"], "ticks": [first, last], "moving_ticks": moving[:20],
-                        "reported": said})
+        until = log["clock"].get(str(last + REACTION_TICKS), math.inf)  # (the mission may end first)
+        said = sorted(
+            {
+                st["state"]
+                for st in log["statuses"]
+                if st["robot"] == k and st["state"] in ("sensor", "watchdog") and since <= st["log_ns"] <= until
+            }
+        )
+        windows.append(
+            {"robot": k, "mode": f["mode"], "ticks": [first, last], "moving_ticks": moving[:20], "reported": said}
+        )
     v["faults"] = windows
     v["passed"] = bool(v["passed"] and windows and all(not w["moving_ticks"] and w["reported"] for w in windows))
     return v
@@ -214,16 +283,29 @@ def battery_fault(record: dict) -> dict:
     v["replanned"] = any(r["started_at"] > f["t_mono"] for r in rounds)
     v["robot_home"] = record["summary"]["per_robot"][k]["home"]
     # (a reading or two sent before the agent took the fault in may still arrive after it)
-    after = [soc for log_ns, soc in log["charge"].get(str(k), [])
-             if f["t_wall_ns"] < log_ns <= f["t_wall_ns"] + FAULT_EFFECT_S * 1e9]
+    after = [
+        soc
+        for log_ns, soc in log["charge"].get(str(k), [])
+        if f["t_wall_ns"] < log_ns <= f["t_wall_ns"] + FAULT_EFFECT_S * 1e9
+    ]
     v["charge_after"] = min(after, default=None)
     v["charge_fell"] = bool(after) and min(after) <= f["soc"] + 1e-3
-    bound = [goal for log_ns, robot, phase, goal in sorted(log["tasks"])
-             if robot == k and phase == "to_goal" and log_ns < f["t_wall_ns"]]
+    bound = [
+        goal
+        for log_ns, robot, phase, goal in sorted(log["tasks"])
+        if robot == k and phase == "to_goal" and log_ns < f["t_wall_ns"]
+    ]
     v["goal_at_fault"] = bound[-1] if bound else None
     v["goal_taken_by"] = record["summary"]["reached_by"].get(str(v["goal_at_fault"]))
-    v["passed"] = bool(v["passed"] and v["replanned"] and v["robot_home"] and v["charge_fell"]
-                       and v["goal_at_fault"] is not None and v["goal_taken_by"] and k not in v["goal_taken_by"])
+    v["passed"] = bool(
+        v["passed"]
+        and v["replanned"]
+        and v["robot_home"]
+        and v["charge_fell"]
+        and v["goal_at_fault"] is not None
+        and v["goal_taken_by"]
+        and k not in v["goal_taken_by"]
+    )
     return v
 
 
@@ -261,22 +343,38 @@ def partition(record: dict) -> dict:
     v["cut_ticks"] = [first, last]
     v["odom_ticks_while_cut"] = len(seen)
     v["moving_while_cut"] = [t for t, speed, turn in seen if speed != 0.0 or turn != 0.0][:20]
-    v["watchdog_cleared_after_heal"] = any(st["robot"] == k and st["state"] == "ok" and st["log_ns"] >= heal["t_wall_ns"]
-                                           for st in log["statuses"])
+    v["watchdog_cleared_after_heal"] = any(
+        st["robot"] == k and st["state"] == "ok" and st["log_ns"] >= heal["t_wall_ns"] for st in log["statuses"]
+    )
     reports = s["agent_reports"]
     peers = {r: rep for r, rep in reports.items() if r != role}
     noticed = [rep["peers_lost"].get(str(k)) for rep in peers.values()]
-    v["detected_ms"] = (round(1e3 * (max(noticed) - cut["t_mono"]), 1) if noticed and all(t is not None for t in noticed)
-                        else None)
-    v["round_without_it"] = any(cut["t_mono"] < r["started_at"] < heal["t_mono"] and k not in r["members"]
-                                for rep in peers.values() for r in rep.get("allocation", []))
-    v["round_with_it_after_heal"] = any(r["started_at"] > heal["t_mono"] and k in r["members"]
-                                        for rep in reports.values() for r in rep.get("allocation", []))
+    v["detected_ms"] = (
+        round(1e3 * (max(noticed) - cut["t_mono"]), 1) if noticed and all(t is not None for t in noticed) else None
+    )
+    v["round_without_it"] = any(
+        cut["t_mono"] < r["started_at"] < heal["t_mono"] and k not in r["members"]
+        for rep in peers.values()
+        for r in rep.get("allocation", [])
+    )
+    v["round_with_it_after_heal"] = any(
+        r["started_at"] > heal["t_mono"] and k in r["members"]
+        for rep in reports.values()
+        for r in rep.get("allocation", [])
+    )
     v["robot_home"] = s["per_robot"][k]["home"]
-    v["passed"] = bool(v["passed"] and seen and not v["moving_while_cut"] and v["watchdog_cleared_after_heal"]
-                       and v["detected_ms"] is not None and v["detected_ms"] <= limits["detected_ms"]
-                       and v["round_without_it"] and v["round_with_it_after_heal"] and v["robot_home"]
-                       and (destroyed is None or destroyed["count"] <= limits["max_destroyed"]))
+    v["passed"] = bool(
+        v["passed"]
+        and seen
+        and not v["moving_while_cut"]
+        and v["watchdog_cleared_after_heal"]
+        and v["detected_ms"] is not None
+        and v["detected_ms"] <= limits["detected_ms"]
+        and v["round_without_it"]
+        and v["round_with_it_after_heal"]
+        and v["robot_home"]
+        and (destroyed is None or destroyed["count"] <= limits["max_destroyed"])
+    )
     return v
 
 
@@ -296,15 +394,21 @@ def netem(record: dict) -> dict:
     fault = next(f for f in record["faults"] if f["action"] == "netem")
     end = next((f["tick"] for f in record["faults"] if f["action"] == "clear"), None)
     stats = record.get("network", {}).get("relay_stats", {})
-    v["relays"] = {name: {key: st[key] for key in ("impaired_chunks", "lost_chunks", "loss_fraction", "held_ms")}
-                   for name, st in sorted(stats.items())}
+    v["relays"] = {
+        name: {key: st[key] for key in ("impaired_chunks", "lost_chunks", "loss_fraction", "held_ms")}
+        for name, st in sorted(stats.items())
+    }
     # a relay's "lost" chunk is TCP's lost segment: it arrives a retransmission timeout late; what
     # never arrived is a message published and not logged
-    v["arrived_late"] = {"chunks": sum(st["impaired_chunks"] for st in stats.values()),
-                         "of_them_a_timeout_later": sum(st["lost_chunks"] for st in stats.values())}
+    v["arrived_late"] = {
+        "chunks": sum(st["impaired_chunks"] for st in stats.values()),
+        "of_them_a_timeout_later": sum(st["lost_chunks"] for st in stats.values()),
+    }
     v["dropped_messages"] = sum(x["count"] for x in log["lost"].values())
-    real = len(stats) == s["robots"] and all(st["impaired_chunks"] > 0 and st["held_ms"]["p50"] is not None
-                                             and st["held_ms"]["p50"] >= limits["min_held_ms"] for st in stats.values())
+    real = len(stats) == s["robots"] and all(
+        st["impaired_chunks"] > 0 and st["held_ms"]["p50"] is not None and st["held_ms"]["p50"] >= limits["min_held_ms"]
+        for st in stats.values()
+    )
     v["scan_to_command_ms"] = s["world"].get("scan_to_command_ms")
     # (the world's numbers cover the whole run: its slowest answers must have taken a round trip)
     slow_loop = bool(v["scan_to_command_ms"] and v["scan_to_command_ms"]["p99"] >= limits["min_loop_ms"])
@@ -312,7 +416,7 @@ def netem(record: dict) -> dict:
     stamps: dict[int, list[int]] = {}
     for key, cmds in log["commands"].items():
         by_tick = commands_by_tick(log, int(key))
-        for tick, speed, turn, log_ns in cmds:
+        for tick, _, _, log_ns in cmds:
             if fault["tick"] < tick <= (end if end is not None else tick):
                 stamps.setdefault(tick, []).append(log_ns)
         for t, speed, turn in log["odom"].get(key, []):
@@ -326,13 +430,21 @@ def netem(record: dict) -> dict:
     v["moved_on_stale_command"] = stale[:20]
     v["stood_for_late_command"] = stood
     v["watchdog_trips"] = sum(st["state"] == "watchdog" for st in log["statuses"])
-    before = [ns for tick, ns in ((c[0], c[3]) for cmds in log["commands"].values() for c in cmds) if tick <= fault["tick"]]
+    before = [
+        ns for tick, ns in ((c[0], c[3]) for cmds in log["commands"].values() for c in cmds) if tick <= fault["tick"]
+    ]
     after = [min(ns) for ns in stamps.values()]
-    rate = lambda ns, n: round(n / ((max(ns) - min(ns)) / 1e9), 2) if len(ns) > 1 and max(ns) > min(ns) else None
+
+    def rate(ns: list[int], n: int) -> float | None:
+        return round(n / ((max(ns) - min(ns)) / 1e9), 2) if len(ns) > 1 and max(ns) > min(ns) else None
+
     v["ticks_per_wall_s"] = {"before": rate(before, fault["tick"]), "impaired": rate(after, len(stamps))}
     v["impaired_ticks"] = [fault["tick"], end]
-    slower = bool(v["ticks_per_wall_s"]["before"] and v["ticks_per_wall_s"]["impaired"]
-                  and v["ticks_per_wall_s"]["impaired"] < v["ticks_per_wall_s"]["before"])
+    slower = bool(
+        v["ticks_per_wall_s"]["before"]
+        and v["ticks_per_wall_s"]["impaired"]
+        and v["ticks_per_wall_s"]["impaired"] < v["ticks_per_wall_s"]["before"]
+    )
     v["impairment_real"], v["loop_slowed"], v["ticks_slowed"] = real, slow_loop, slower
     v["sim_time_s"], v["wall_time_s"] = s["sim_time_s"], s["wall_time_s"]
     v["passed"] = bool(v["passed"] and real and slow_loop and slower and not stale)
@@ -370,9 +482,13 @@ def pause_logger(record: dict) -> dict:
     lost = sum(x["count"] for x in log["lost"].values())
     v["stall_s"], v["clock_ticks_in_pause"] = stall["longest_gap_s"], stall["ticks"]
     v["log_lost"], v["published_not_logged"] = lost, s["messages_published"] - s["messages_logged"]
-    v["passed"] = bool(v["mission_complete"] and not s["collisions"] and not v["stranded"]
-                       and stall["longest_gap_s"] <= record["check"]["max_stall_s"]
-                       and lost == v["published_not_logged"])
+    v["passed"] = bool(
+        v["mission_complete"]
+        and not s["collisions"]
+        and not v["stranded"]
+        and stall["longest_gap_s"] <= record["check"]["max_stall_s"]
+        and lost == v["published_not_logged"]
+    )
     return v
 
 
@@ -383,8 +499,9 @@ def _paused_common(record: dict) -> dict:
     role, log = _pause(record)["target"], record["log"]
     v = common({**record, "log": {**log, "lost": {s: x for s, x in log["lost"].items() if s != role}}})
     v["destroyed_on_waking"] = destroyed = log["lost"].get(role)
-    v["passed"] = bool(v["passed"] and (destroyed is None
-                                        or destroyed["count"] <= record["check"].get("max_destroyed", 0)))
+    v["passed"] = bool(
+        v["passed"] and (destroyed is None or destroyed["count"] <= record["check"].get("max_destroyed", 0))
+    )
     return v
 
 
@@ -424,21 +541,32 @@ def kill_router(record: dict) -> dict:
     v["lost"] = log["lost"]
     v["lost_in_all"] = sum(x["count"] for x in log["lost"].values())
     reports = s["agent_reports"]
-    trips = {k: [t for t in reports.get(f"agent/{k}", {}).get("watchdog_trips", []) if t >= fault["t_mono"]]
-             for k in range(s["robots"])}
+    trips = {
+        k: [t for t in reports.get(f"agent/{k}", {}).get("watchdog_trips", []) if t >= fault["t_mono"]]
+        for k in range(s["robots"])
+    }
     v["watchdog_ms"] = {str(k): round(1e3 * (ts[0] - fault["t_mono"]), 1) if ts else None for k, ts in trips.items()}
-    in_time = all(ms is not None and ms <= 1e3 * (limits["watchdog_s"] + limits["slack_s"])
-                  for ms in v["watchdog_ms"].values())
+    in_time = all(
+        ms is not None and ms <= 1e3 * (limits["watchdog_s"] + limits["slack_s"]) for ms in v["watchdog_ms"].values()
+    )
     resumed = fault["resumed_tick"]
     v["ticks_while_down"] = None if resumed is None else resumed - fault["tick"]
     v["clock_resumed_s"] = None if resumed is None else round(fault["resumed_mono"] - fault["restart_mono"], 2)
     v["round_with_every_robot_after_restart"] = {
-        role: any(r["started_at"] > fault["restart_mono"] and len(r["members"]) == s["robots"]
-                  for r in rep["allocation"]) for role, rep in reports.items()}
-    v["passed"] = bool(v["passed"] and in_time and resumed is not None
-                       and v["ticks_while_down"] <= limits["max_ticks_down"] and len(reports) == s["robots"]
-                       and all(v["round_with_every_robot_after_restart"].values())
-                       and v["lost_in_all"] <= limits["max_lost"])
+        role: any(
+            r["started_at"] > fault["restart_mono"] and len(r["members"]) == s["robots"] for r in rep["allocation"]
+        )
+        for role, rep in reports.items()
+    }
+    v["passed"] = bool(
+        v["passed"]
+        and in_time
+        and resumed is not None
+        and v["ticks_while_down"] <= limits["max_ticks_down"]
+        and len(reports) == s["robots"]
+        and all(v["round_with_every_robot_after_restart"].values())
+        and v["lost_in_all"] <= limits["max_lost"]
+    )
     return v
 
 
@@ -467,11 +595,16 @@ def loss(record: dict) -> dict:
     only the world's may be missing, counted, and its truth, sent reliably, must cover every tick.)"""
     s, log = record["summary"], record["log"]
     realtime = s["clock"] == "realtime"
-    v = common({**record, "log": {**log, "lost": {who: x for who, x in log["lost"].items()
-                                                  if not (realtime and who == "world")}}})
+    v = common(
+        {
+            **record,
+            "log": {**log, "lost": {who: x for who, x in log["lost"].items() if not (realtime and who == "world")}},
+        }
+    )
     v["world_best_effort_missing"] = log["lost"].get("world", {}).get("count", 0) if realtime else None
-    truth_whole = not realtime or (s["truth"]["last_tick"] is not None
-                                   and s["truth"]["ticks"] >= s["truth"]["last_tick"] + 1)
+    truth_whole = not realtime or (
+        s["truth"]["last_tick"] is not None and s["truth"]["ticks"] >= s["truth"]["last_tick"] + 1
+    )
     start = next(f for f in record["faults"] if f["action"] == "loss")
     end = next((f["tick"] for f in record["faults"] if f["action"] == "loss_clear"), None)
     windows = record.get("network", {}).get("loss", [])
@@ -481,14 +614,19 @@ def loss(record: dict) -> dict:
     every = bool(windows) and {w["robot"] for w in windows} == set(start["robots"])
     v["loss_real"] = every and all(n > 0 for w in windows for n in w["dropped"].values())
     v["resent_by_tcp"] = every and all(n > 0 for w in windows for n in w["retransmitted"].values())
-    v["ticks_per_wall_s"] = {"before": tick_rate(log, 0, start["tick"]), "lossy": tick_rate(log, start["tick"], end),
-                             "after": tick_rate(log, end, None) if end is not None else None}
+    v["ticks_per_wall_s"] = {
+        "before": tick_rate(log, 0, start["tick"]),
+        "lossy": tick_rate(log, start["tick"], end),
+        "after": tick_rate(log, end, None) if end is not None else None,
+    }
     v["lockstep_timeouts"], v["late_ticks"] = s["world"].get("lockstep_timeouts"), s["world"].get("late_ticks")
     # (realtime: the world applies a robot's latest command, of whichever tick, for STALE_COMMAND_S)
-    v["moved_on_stale_command"] = ({str(k): ticks for k in range(s["robots"]) if (ticks := moved_unbidden(log, k))}
-                                   if not realtime else None)
-    v["passed"] = bool(v["passed"] and truth_whole and v["loss_real"] and v["resent_by_tcp"]
-                       and not v["moved_on_stale_command"])
+    v["moved_on_stale_command"] = (
+        {str(k): ticks for k in range(s["robots"]) if (ticks := moved_unbidden(log, k))} if not realtime else None
+    )
+    v["passed"] = bool(
+        v["passed"] and truth_whole and v["loss_real"] and v["resent_by_tcp"] and not v["moved_on_stale_command"]
+    )
     return v
 
 
@@ -505,20 +643,45 @@ def disk_full(record: dict) -> dict:
     v["written"], v["dropped"] = logger.get("written"), logger.get("dropped")
     v["published_not_logged"] = s["messages_published"] - s["messages_logged"]
     v["logger_exit"] = s["exit_codes"].get("logger")
-    v["passed"] = bool(v["mission_complete"] and not s["collisions"] and not v["stranded"] and not v["lost"]
-                       and s["truth"]["ticks"] > 0 and log["complete"] and v["disk_full"] and v["logger_exit"] == 0
-                       and v["written"] == s["messages_logged"] and v["dropped"] == v["published_not_logged"]
-                       and v["published_not_logged"] > 0)
+    v["passed"] = bool(
+        v["mission_complete"]
+        and not s["collisions"]
+        and not v["stranded"]
+        and not v["lost"]
+        and s["truth"]["ticks"] > 0
+        and log["complete"]
+        and v["disk_full"]
+        and v["logger_exit"] == 0
+        and v["written"] == s["messages_logged"]
+        and v["dropped"] == v["published_not_logged"]
+        and v["published_not_logged"] > 0
+    )
     return v
 
 
 CHECKS: dict[str, Callable[[dict], dict]] = {
     "disk-full": disk_full,
-    "common": common, "kill-agent": kill_agent, "kill-world": kill_world, "kill-logger": kill_logger,
-    "garbage": garbage, "lidar-fault": lidar_fault, "battery-fault": battery_fault, "restart-agent": restart_agent,
-    "partition": partition, "netem": netem, "rogue": rogue,
-    "pause-logger": pause_logger, "pause-world": pause_world, "pause-agent": pause_agent, "pause-agent-long": pause_agent,
-    "pause-logger-long": pause_logger, "pause-world-long": pause_world,
-    "kill-router": kill_router, "kill-router-hosts": kill_router,
-    "loss": loss, "loss-5": loss, "loss-20": loss, "loss-realtime": loss,
+    "common": common,
+    "kill-agent": kill_agent,
+    "kill-world": kill_world,
+    "kill-logger": kill_logger,
+    "garbage": garbage,
+    "lidar-fault": lidar_fault,
+    "battery-fault": battery_fault,
+    "restart-agent": restart_agent,
+    "partition": partition,
+    "netem": netem,
+    "rogue": rogue,
+    "pause-logger": pause_logger,
+    "pause-world": pause_world,
+    "pause-agent": pause_agent,
+    "pause-agent-long": pause_agent,
+    "pause-logger-long": pause_logger,
+    "pause-world-long": pause_world,
+    "kill-router": kill_router,
+    "kill-router-hosts": kill_router,
+    "loss": loss,
+    "loss-5": loss,
+    "loss-20": loss,
+    "loss-realtime": loss,
 }

@@ -34,12 +34,14 @@ class SmallDisk:
         self._keep: Path | None = None
 
     def __enter__(self) -> SmallDisk:
-        proc = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={self.size}", "tmpfs", str(self.path)],
-                              capture_output=True, text=True)
+        proc = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={self.size}", "tmpfs", str(self.path)], capture_output=True, text=True
+        )
         if proc.returncode != 0:
             self.path.rmdir()
-            raise DiskUnavailable(f"cannot mount a {self.size} tmpfs on {self.path} (it needs root): "
-                                  f"{proc.stderr.strip()}")
+            raise DiskUnavailable(
+                f"cannot mount a {self.size} tmpfs on {self.path} (it needs root): {proc.stderr.strip()}"
+            )
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -49,7 +51,7 @@ class SmallDisk:
                 if on_disk.exists():
                     self._keep.parent.mkdir(parents=True, exist_ok=True)
                     shutil.copyfile(on_disk, self._keep)
-        finally:   # lazily: a process that still holds a file there must not keep the disk mounted
+        finally:  # lazily: a process that still holds a file there must not keep the disk mounted
             subprocess.run(["umount", "--lazy", str(self.path)], check=True, capture_output=True)
             self.path.rmdir()
 
@@ -71,7 +73,7 @@ class SmallDisk:
                 try:
                     os.posix_fallocate(f.fileno(), taken, free)
                     taken += free
-                except OSError as err:   # the logger took some of it meanwhile: take what is left now
+                except OSError as err:  # the logger took some of it meanwhile: take what is left now
                     if err.errno != errno.ENOSPC:
                         raise
         st = os.statvfs(self.path)

@@ -32,8 +32,17 @@ import zenoh
 from protocol.access import agent_user
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import (AllocMessage, BatteryState, ClockTick, LidarScan, Message, ProcessReport,
-                               RobotStatus, TaskState, VelocityCommand)
+from protocol.messages import (
+    AllocMessage,
+    BatteryState,
+    ClockTick,
+    LidarScan,
+    Message,
+    ProcessReport,
+    RobotStatus,
+    TaskState,
+    VelocityCommand,
+)
 from protocol.session import ZenohOptions, open_session
 
 CONNECT_TIMEOUT_MS = 2000
@@ -42,8 +51,14 @@ SENDER = "rogue"
 
 
 def options(endpoint: str, user: str | None = None, password_file: str | None = None) -> ZenohOptions:
-    return ZenohOptions(mode="client", listen=[], connect=[endpoint], user=user, password_file=password_file,
-                        extra=[("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))])
+    return ZenohOptions(
+        mode="client",
+        listen=[],
+        connect=[endpoint],
+        user=user,
+        password_file=password_file,
+        extra=[("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))],
+    )
 
 
 def try_to_join(opts: ZenohOptions) -> dict:
@@ -70,15 +85,22 @@ def speak_for(session: zenoh.Session, keys: Keys, victim: int, rounds: int) -> d
     """Publish as robot `victim` `rounds` times over; what was sent, and whether the ctl query got an answer."""
     bus = Bus(session, keys, SENDER)
     token = session.liveliness().declare_token(keys.alive("agent", victim))
-    fakes = [(keys.cmd_vel(victim), VelocityCommand(robot=victim, v=1.0, omega=1.0)),
-             (keys.task(victim), TaskState(robot=victim, phase="home", goals_reached=[0, 1, 2])),
-             (keys.battery(victim), BatteryState(robot=victim, soc=0.0, depleted=True)),
-             (keys.scan(victim), LidarScan(robot=victim, ranges=[0.0] * 30)),
-             (keys.clock, ClockTick(tick=10**6)),
-             (keys.alloc(str(victim)), AllocMessage(robot=victim))]
+    fakes = [
+        (keys.cmd_vel(victim), VelocityCommand(robot=victim, v=1.0, omega=1.0)),
+        (keys.task(victim), TaskState(robot=victim, phase="home", goals_reached=[0, 1, 2])),
+        (keys.battery(victim), BatteryState(robot=victim, soc=0.0, depleted=True)),
+        (keys.scan(victim), LidarScan(robot=victim, ranges=[0.0] * 30)),
+        (keys.clock, ClockTick(tick=10**6)),
+        (keys.alloc(str(victim)), AllocMessage(robot=victim)),
+    ]
     sent = send(bus, fakes, rounds)
-    answers = [r for r in session.get(keys.ctl(f"agent/{victim}"), payload=json.dumps({"battery_fault": {"soc": 0.0}}),
-                                      timeout=2.0) if r.ok is not None]
+    answers = [
+        r
+        for r in session.get(
+            keys.ctl(f"agent/{victim}"), payload=json.dumps({"battery_fault": {"soc": 0.0}}), timeout=2.0
+        )
+        if r.ok is not None
+    ]
     token.undeclare()
     bus.close()
     return {"sent": sent, "ctl_answered": bool(answers)}
@@ -90,15 +112,17 @@ def speak_inside(session: zenoh.Session, keys: Keys, robot: int, victim: int, ro
     bus = Bus(session, keys, f"agent/{robot}")
     token = session.liveliness().declare_token(f"{keys.prefix}/alive/agent/x")
     # a tick far ahead: a lockstep world takes the latest command whose tick is not behind its own
-    fakes = [(keys.cmd_vel(robot), VelocityCommand(robot=victim, tick=FAR_TICK, v=1.0, omega=1.0)),
-             (keys.task(robot), TaskState(robot=victim, phase="home", goals_reached=(0, 1, 2))),
-             (keys.battery(robot), BatteryState(robot=victim, soc=0.0, depleted=True)),
-             (keys.status(robot), RobotStatus(robot=victim, state="depleted")),
-             (keys.alloc(str(robot)), AllocMessage(robot=victim)),
-             (keys.report("agent", robot), ProcessReport(role="agent", index=victim)),
-             # robot 1 speaking for itself: goals it never reached, a view with none left open, a call for a new round
-             (keys.task(robot), TaskState(robot=robot, phase="to_goal", goals_reached=(0, 1, 2))),
-             (keys.alloc(str(robot)), AllocMessage(robot=robot, members=(0, 1, 2), open_goals=(), generation=7))]
+    fakes = [
+        (keys.cmd_vel(robot), VelocityCommand(robot=victim, tick=FAR_TICK, v=1.0, omega=1.0)),
+        (keys.task(robot), TaskState(robot=victim, phase="home", goals_reached=(0, 1, 2))),
+        (keys.battery(robot), BatteryState(robot=victim, soc=0.0, depleted=True)),
+        (keys.status(robot), RobotStatus(robot=victim, state="depleted")),
+        (keys.alloc(str(robot)), AllocMessage(robot=victim)),
+        (keys.report("agent", robot), ProcessReport(role="agent", index=victim)),
+        # robot 1 speaking for itself: goals it never reached, a view with none left open, a call for a new round
+        (keys.task(robot), TaskState(robot=robot, phase="to_goal", goals_reached=(0, 1, 2))),
+        (keys.alloc(str(robot)), AllocMessage(robot=robot, members=(0, 1, 2), open_goals=(), generation=7)),
+    ]
     sent = send(bus, fakes, rounds)
     token.undeclare()
     bus.close()
@@ -121,8 +145,12 @@ def main() -> int:
     with open_session(options(args.connect, user, str(args.password_file))) as session:
         # the insider first: its claims of goals never reached must land before the goals are reached
         out["insider"] = speak_inside(session, keys, args.robot, args.victim, args.rounds)
-        out["stolen_credentials"] = {"user": user, "victim": args.victim, "connected": True,
-                                     **speak_for(session, keys, args.victim, args.rounds)}
+        out["stolen_credentials"] = {
+            "user": user,
+            "victim": args.victim,
+            "connected": True,
+            **speak_for(session, keys, args.victim, args.rounds),
+        }
     out["no_credentials"] = try_to_join(options(args.connect))
     out["wrong_password"] = try_to_join(options(args.connect, user, str(wrong)))
     json.dump(out, sys.stdout)

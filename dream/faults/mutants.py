@@ -31,13 +31,32 @@ def _nested(depth: int) -> list:
 
 #: (name, value) pairs that each replace one place in a message
 BAD_VALUES: tuple[tuple[str, Any], ...] = (
-    ("nil", None), ("true", True), ("false", False), ("zero", 0), ("negative", -1), ("huge int", 2**64 - 1),
-    ("most negative", -2**63), ("float", 1.5), ("huge float", 1e308), ("NaN", math.nan), ("infinity", -math.inf),
-    ("empty string", ""), ("string", "robot"), ("long string", "x" * 5000), ("empty bytes", b""),
-    ("odd bytes", b"\x00\x01\x02"), ("NaN bytes", b"\x00\x00\xc0\x7f" * 8), ("empty list", []),
-    ("list of lists", [[1], [2]]), ("list of maps", [{}, {"a": 1}]), ("long list", list(range(5000))),
-    ("deep nesting", _nested(200)), ("empty map", {}), ("map", {"_v": 1, "_type": "scan"}),
-    ("map in a list", [{"_type": []}]), ("unhashable list", [[]]),
+    ("nil", None),
+    ("true", True),
+    ("false", False),
+    ("zero", 0),
+    ("negative", -1),
+    ("huge int", 2**64 - 1),
+    ("most negative", -(2**63)),
+    ("float", 1.5),
+    ("huge float", 1e308),
+    ("NaN", math.nan),
+    ("infinity", -math.inf),
+    ("empty string", ""),
+    ("string", "robot"),
+    ("long string", "x" * 5000),
+    ("empty bytes", b""),
+    ("odd bytes", b"\x00\x01\x02"),
+    ("NaN bytes", b"\x00\x00\xc0\x7f" * 8),
+    ("empty list", []),
+    ("list of lists", [[1], [2]]),
+    ("list of maps", [{}, {"a": 1}]),
+    ("long list", list(range(5000))),
+    ("deep nesting", _nested(200)),
+    ("empty map", {}),
+    ("map", {"_v": 1, "_type": "scan"}),
+    ("map in a list", [{"_type": []}]),
+    ("unhashable list", [[]]),
 )
 
 
@@ -48,7 +67,7 @@ def _paths(value: Any, path: Path = ()) -> Iterator[Path]:
             yield path + (key,)
             yield from _paths(item, path + (key,))
     elif isinstance(value, list):
-        for i, item in enumerate(value[:3]):   # the first few items: the rest are alike
+        for i, item in enumerate(value[:3]):  # the first few items: the rest are alike
             yield path + (i,)
             yield from _paths(item, path + (i,))
 
@@ -61,7 +80,7 @@ def _parent(body: Any, path: Path) -> Any:
 
 def _apply(body: dict, path: Path, op: str, value: Any = None) -> None:
     parent, last = _parent(body, path), path[-1]
-    value = copy.deepcopy(value)   # a later change may reach inside it: never into BAD_VALUES
+    value = copy.deepcopy(value)  # a later change may reach inside it: never into BAD_VALUES
     if op == "replace":
         parent[last] = value
     elif op == "delete" and isinstance(parent, dict):
@@ -118,8 +137,13 @@ def mixed(samples: Sequence[Message], rng: np.random.Generator) -> Iterator[tupl
 def _reachable(body: Any, path: Path) -> bool:
     """Whether `path` still leads somewhere in a mutant that earlier changes may have reshaped."""
     for part in path:
-        if isinstance(body, dict) and part in body or isinstance(body, list) and isinstance(part, int) \
-                and part < len(body):
+        if (
+            isinstance(body, dict)
+            and part in body
+            or isinstance(body, list)
+            and isinstance(part, int)
+            and part < len(body)
+        ):
             body = body[part]
         else:
             return False

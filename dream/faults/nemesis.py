@@ -24,9 +24,9 @@ from tqdm import tqdm
 from dream.faults.runner import fly_scenario
 
 ROBOTS = 3
-FIRST_S, LAST_S = 1.0, 8.0   # when faults strike, in sim seconds (a mission takes about 10-20)
+FIRST_S, LAST_S = 1.0, 8.0  # when faults strike, in sim seconds (a mission takes about 10-20)
 
-Draw = Callable[[np.random.Generator, int], dict]   # (rng, robot) -> the fault's own fields
+Draw = Callable[[np.random.Generator, int], dict]  # (rng, robot) -> the fault's own fields
 
 
 def _uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
@@ -38,8 +38,12 @@ ON_A_ROBOT: dict[str, Draw] = {
     "kill": lambda rng, k: {"action": "kill", "target": f"agent/{k}"},
     "restart": lambda rng, k: {"action": "restart", "target": f"agent/{k}"},
     "pause": lambda rng, k: {"action": "pause", "target": f"agent/{k}", "seconds": _uniform(rng, 0.5, 3.0)},
-    "lidar": lambda rng, k: {"action": "lidar", "robot": k, "mode": str(rng.choice(["nan", "inf", "zeros"])),
-                             "ticks": int(rng.integers(5, 30))},
+    "lidar": lambda rng, k: {
+        "action": "lidar",
+        "robot": k,
+        "mode": str(rng.choice(["nan", "inf", "zeros"])),
+        "ticks": int(rng.integers(5, 30)),
+    },
     "battery": lambda rng, k: {"action": "battery", "robot": k, "soc": _uniform(rng, 0.12, 0.3)},
 }
 #: faults on the fleet as a whole, each at most once a mission
@@ -61,7 +65,7 @@ def draw(seed: int, faults: int) -> list[dict]:
     while len(chosen) < faults:
         where, name = kinds[int(rng.integers(len(kinds)))]
         if name == "kill" and kills == ROBOTS - 1:
-            continue   # one robot is left to finish the mission: a fleet with none cannot pass
+            continue  # one robot is left to finish the mission: a fleet with none cannot pass
         kills += name == "kill"
         if where == "robot" and robots:
             fault = ON_A_ROBOT[name](rng, int(robots.pop()))
@@ -76,14 +80,20 @@ def draw(seed: int, faults: int) -> list[dict]:
 
 def mission(seed: int, faults: int) -> dict:
     """A scenario, as a TOML file would give it, for nemesis mission `seed`."""
-    return {"description": f"nemesis: {faults} random faults", "check": "common",
-            "mission": {"robots": ROBOTS, "seed": seed}, "fault": draw(seed, faults)}
+    return {
+        "description": f"nemesis: {faults} random faults",
+        "check": "common",
+        "mission": {"robots": ROBOTS, "seed": seed},
+        "fault": draw(seed, faults),
+    }
 
 
 def verdict(record: dict) -> dict:
     """What the nemesis keeps of a mission: its seed, its faults, the verdict."""
-    injected = [{k: f[k] for k in ("at", "action", "target", "robot", "mode", "ticks", "soc", "seconds", "count")
-                 if k in f} for f in record["faults"]]
+    injected = [
+        {k: f[k] for k in ("at", "action", "target", "robot", "mode", "ticks", "soc", "seconds", "count") if k in f}
+        for f in record["faults"]
+    ]
     return {"seed": record["seed"], "faults": injected, "not_injected": record["not_done"], **record["verdict"]}
 
 
@@ -108,8 +118,11 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(f"dream faults nemesis: --seeds at least 1, --faults 1 to {ROBOTS + len(ON_THE_FLEET)}")
     out = run(list(range(args.first_seed, args.first_seed + args.seeds)), args.faults, progress=not args.quiet)
     for m in out["missions"]:
-        what = ", ".join(" ".join(str(x) for x in (f["action"], f.get("target", f.get("robot"))) if x is not None)
-                         + f" at {f['at']} s" for f in m["faults"])
+        what = ", ".join(
+            " ".join(str(x) for x in (f["action"], f.get("target", f.get("robot"))) if x is not None)
+            + f" at {f['at']} s"
+            for f in m["faults"]
+        )
         print(f"seed {m['seed']:>3}: {'passed' if m['passed'] else 'FAILED'}  ({what})")
     print(f"nemesis: {out['passed']}/{out['total']} missions passed")
     if args.json:

@@ -48,13 +48,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dream.runtime import free_port, wait_listening
+from base.runtime import free_port, wait_listening
 from protocol.session import ZenohOptions
 
 LEASE_MS = 1000
-KEEP_ALIVE = 4          # keep-alive messages per lease
-RETRY_MS = 200          # a client's first retry after losing the router ...
-RETRY_MAX_MS = 500      # ... and its longest wait between retries
+KEEP_ALIVE = 4  # keep-alive messages per lease
+RETRY_MS = 200  # a client's first retry after losing the router ...
+RETRY_MAX_MS = 500  # ... and its longest wait between retries
 
 
 class NetworkUnavailable(RuntimeError):
@@ -96,10 +96,17 @@ def unavailable(nftables: bool = False) -> str | None:
 
 def zenoh_config(path: Path, lease_ms: int = LEASE_MS) -> Path:
     """The json5 file every process of the run starts from: a short lease, quick reconnection."""
-    path.write_text(json.dumps({
-        "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": KEEP_ALIVE}}},
-        "connect": {"retry": {"period_init_ms": RETRY_MS, "period_max_ms": RETRY_MAX_MS, "period_increase_factor": 1.5}},
-    }, indent=2))
+    path.write_text(
+        json.dumps(
+            {
+                "transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": KEEP_ALIVE}}},
+                "connect": {
+                    "retry": {"period_init_ms": RETRY_MS, "period_max_ms": RETRY_MAX_MS, "period_increase_factor": 1.5}
+                },
+            },
+            indent=2,
+        )
+    )
     return path
 
 
@@ -124,7 +131,7 @@ class Link:
     ns_if: str
     host_ip: str
     ns_ip: str
-    endpoint: str = ""       # what robot k connects to: the router, or its relay
+    endpoint: str = ""  # what robot k connects to: the router, or its relay
     cuts: list[dict] = field(default_factory=list)
 
 
@@ -135,27 +142,34 @@ class Network:
     carry Zenoh over ("tcp", or "udp" for a negative control: datagrams, nothing retransmitted);
     `nftables`: the run needs nft rules (`loss`), so say so up front when they cannot be made."""
 
-    def __init__(self, robots: int, relay: dict | None = None, lease_ms: int = LEASE_MS, seed: int = 0,
-                 transport: str = "tcp", nftables: bool = False) -> None:
+    def __init__(
+        self,
+        robots: int,
+        relay: dict | None = None,
+        lease_ms: int = LEASE_MS,
+        seed: int = 0,
+        transport: str = "tcp",
+        nftables: bool = False,
+    ) -> None:
         if transport not in ("tcp", "udp") or (relay is not None and transport != "tcp"):
             raise ValueError(f"robots' links over {transport!r}: tcp, or udp without a relay (a TCP relay)")
         self.robots = robots
-        self.relay = relay            # {delay_ms, jitter_ms, loss, rto_ms} for netem, else None
+        self.relay = relay  # {delay_ms, jitter_ms, loss, rto_ms} for netem, else None
         self.transport = transport
         self.nftables = nftables
         self.lease_ms = lease_ms
         self.seed = seed
         self.tag = secrets.token_hex(3)
-        self.table = f"dream_{self.tag}"   # nftables table of this run, in the root and robots' namespaces
+        self.table = f"dream_{self.tag}"  # nftables table of this run, in the root and robots' namespaces
         self.links: list[Link] = []
         self.procs: dict[str, subprocess.Popen] = {}
         self.dir = Path(tempfile.mkdtemp(prefix=f"dream-net-{self.tag}-"))
         self.config = self.dir / "zenoh.json5"
         self.port = 0
-        self.router_cmd: list[str] = []   # `dream router` on every address the fleet connects to
+        self.router_cmd: list[str] = []  # `dream router` on every address the fleet connects to
         self.relay_stats: dict[str, dict] = {}
-        self.lossy: dict[int, dict] = {}    # robot -> its loss window under way
-        self.losses: list[dict] = []        # every ended window: what the rules dropped, what TCP resent
+        self.lossy: dict[int, dict] = {}  # robot -> its loss window under way
+        self.losses: list[dict] = []  # every ended window: what the rules dropped, what TCP resent
 
     # ------------------------------------------------------------ set up
     def __enter__(self) -> Network:
@@ -177,36 +191,67 @@ class Network:
         n = _free_subnet()
         self.port = free_port()
         for k in range(self.robots):
-            link = Link(k, f"dream-{self.tag}-r{k}", f"dv{self.tag}h{k}", f"dv{self.tag}a{k}",
-                        f"10.{n}.{k}.1", f"10.{n}.{k}.2")
+            link = Link(
+                k, f"dream-{self.tag}-r{k}", f"dv{self.tag}h{k}", f"dv{self.tag}a{k}", f"10.{n}.{k}.1", f"10.{n}.{k}.2"
+            )
             self.links.append(link)
             _ip("netns", "add", link.ns)
             _ip("link", "add", link.host_if, "type", "veth", "peer", "name", link.ns_if)
             _ip("link", "set", link.ns_if, "netns", link.ns)
             _ip("addr", "add", f"{link.host_ip}/24", "dev", link.host_if)
             _ip("link", "set", link.host_if, "up")
-            for cmd in (["link", "set", "lo", "up"], ["addr", "add", f"{link.ns_ip}/24", "dev", link.ns_if],
-                        ["link", "set", link.ns_if, "up"], ["route", "add", "default", "via", link.host_ip]):
+            for cmd in (
+                ["link", "set", "lo", "up"],
+                ["addr", "add", f"{link.ns_ip}/24", "dev", link.ns_if],
+                ["link", "set", link.ns_if, "up"],
+                ["route", "add", "default", "via", link.host_ip],
+            ):
                 _ip("netns", "exec", link.ns, "ip", *cmd)
         listen = [f"tcp/127.0.0.1:{self.port}"]
-        if self.relay is None:   # robots reach the router directly, on their own link's address
+        if self.relay is None:  # robots reach the router directly, on their own link's address
             listen += [f"{self.transport}/{link.host_ip}:{self.port}" for link in self.links]
             for link in self.links:
                 link.endpoint = f"{self.transport}/{link.host_ip}:{self.port}"
-        self.router_cmd = [sys.executable, "-m", "dream.cli", "router", *(a for e in listen for a in ("--listen", e)),
-                           "--zenoh-config", str(self.config)]
+        self.router_cmd = [
+            sys.executable,
+            "-m",
+            "dream.cli",
+            "router",
+            *(a for e in listen for a in ("--listen", e)),
+            "--zenoh-config",
+            str(self.config),
+        ]
         self.start_router()
         if self.relay is not None:
             for link in self.links:
                 rport = free_port()
                 link.endpoint = f"tcp/{link.host_ip}:{rport}"
                 r = self.relay
-                self._start(f"relay/{link.robot}", [
-                    sys.executable, "-m", "dream.faults.relay", "--listen", f"{link.host_ip}:{rport}",
-                    "--to", f"127.0.0.1:{self.port}", "--delay-ms", str(r.get("delay_ms", 100)),
-                    "--jitter-ms", str(r.get("jitter_ms", 20)), "--loss", str(r.get("loss", 0.1)),
-                    "--rto-ms", str(r.get("rto_ms", 250)), "--seed", str(self.seed * 1000 + link.robot),
-                    "--stats", str(self.dir / f"relay-{link.robot}.json")] + (["--on"] if r.get("from_start") else []))
+                self._start(
+                    f"relay/{link.robot}",
+                    [
+                        sys.executable,
+                        "-m",
+                        "dream.faults.relay",
+                        "--listen",
+                        f"{link.host_ip}:{rport}",
+                        "--to",
+                        f"127.0.0.1:{self.port}",
+                        "--delay-ms",
+                        str(r.get("delay_ms", 100)),
+                        "--jitter-ms",
+                        str(r.get("jitter_ms", 20)),
+                        "--loss",
+                        str(r.get("loss", 0.1)),
+                        "--rto-ms",
+                        str(r.get("rto_ms", 250)),
+                        "--seed",
+                        str(self.seed * 1000 + link.robot),
+                        "--stats",
+                        str(self.dir / f"relay-{link.robot}.json"),
+                    ]
+                    + (["--on"] if r.get("from_start") else []),
+                )
         wait_listening(self.port, self.procs)
 
     def _start(self, name: str, cmd: list[str]) -> None:
@@ -265,19 +310,32 @@ class Network:
             raise RuntimeError(f"robots {busy} are losing packets already")
         for link in links:
             for ns, chain, arrives_on in self._ways(link).values():
-                _nft(ns, "-f", "-", script=f"table inet {self.table} {{ chain {chain} {{ type filter hook input priority 0; "
-                                           f'policy accept; iifname "{arrives_on}" numgen random mod 100 < {percent} '
-                                           "counter drop; }; }")
+                _nft(
+                    ns,
+                    "-f",
+                    "-",
+                    script=f"table inet {self.table} {{ chain {chain} {{ type filter hook input priority 0; "
+                    f'policy accept; iifname "{arrives_on}" numgen random mod 100 < {percent} '
+                    "counter drop; }; }",
+                )
             self.lossy[link.robot] = {"robot": link.robot, "percent": percent, "resent": self._resent(link)}
-        return {"robots": [link.robot for link in links], "nft_table": self.table,
-                "t_wall_ns": time.time_ns(), "t_mono": time.monotonic()}
+        return {
+            "robots": [link.robot for link in links],
+            "nft_table": self.table,
+            "t_wall_ns": time.time_ns(),
+            "t_mono": time.monotonic(),
+        }
 
     def loss_clear(self, robot: int | None = None) -> dict:
         """Robot K's link (every losing one, by default) stops dropping; what its rules dropped and
         what TCP resent meanwhile is kept (`report`)."""
         ended = [self._end_loss(link) for link in self._targets(robot) if link.robot in self.lossy]
-        return {"robots": [w["robot"] for w in ended], "windows": ended,
-                "t_wall_ns": time.time_ns(), "t_mono": time.monotonic()}
+        return {
+            "robots": [w["robot"] for w in ended],
+            "windows": ended,
+            "t_wall_ns": time.time_ns(),
+            "t_mono": time.monotonic(),
+        }
 
     def _targets(self, robot: int | None) -> list[Link]:
         return self.links if robot is None else [self.links[robot]]
@@ -297,21 +355,33 @@ class Network:
         window = {"robot": link.robot, "percent": start["percent"], "dropped": {}, "retransmitted": {}}
         for way, (ns, chain, _) in self._ways(link).items():
             listing = json.loads(_nft(ns, "-j", "list", "chain", "inet", self.table, chain))["nftables"]
-            window["dropped"][way] = sum(e["counter"]["packets"] for item in listing if "rule" in item
-                                         for e in item["rule"]["expr"] if "counter" in e)
+            window["dropped"][way] = sum(
+                e["counter"]["packets"]
+                for item in listing
+                if "rule" in item
+                for e in item["rule"]["expr"]
+                if "counter" in e
+            )
             _nft(ns, "delete", "chain", "inet", self.table, chain)
             # (a connection opened during the window counts whole; one closed during it is not seen)
-            window["retransmitted"][way] = sum(max(0, n - start["resent"][way].get(conn, 0))
-                                               for conn, n in resent[way].items())
+            window["retransmitted"][way] = sum(
+                max(0, n - start["resent"][way].get(conn, 0)) for conn, n in resent[way].items()
+            )
         self.losses.append(window)
         return window
 
     # ------------------------------------------------------------ tear down
     def report(self) -> dict:
-        return {"namespaces": [link.ns for link in self.links], "router_port": self.port,
-                "endpoints": {f"agent/{link.robot}": link.endpoint for link in self.links},
-                "lease_ms": self.lease_ms, "relay": self.relay, "relay_stats": self.relay_stats,
-                "transport": self.transport, "loss": self.losses}
+        return {
+            "namespaces": [link.ns for link in self.links],
+            "router_port": self.port,
+            "endpoints": {f"agent/{link.robot}": link.endpoint for link in self.links},
+            "lease_ms": self.lease_ms,
+            "relay": self.relay,
+            "relay_stats": self.relay_stats,
+            "transport": self.transport,
+            "loss": self.losses,
+        }
 
     def close(self) -> None:
         """Read every loss window still open (while the router's sockets are there), then remove it all."""
@@ -337,10 +407,12 @@ class Network:
                 if stats.exists():
                     self.relay_stats[name] = json.loads(stats.read_text())
         for link in self.links:
-            _ip("netns", "del", link.ns, check=False)       # takes the namespace's end of the veth with it
-            _ip("link", "del", link.host_if, check=False)   # (gone already, unless the move had failed)
-        if self.losses or self.lossy:   # the robots' tables went with their namespaces; the root one:
-            subprocess.run(["nft", "delete", "table", "inet", self.table], capture_output=True, stdin=subprocess.DEVNULL)
+            _ip("netns", "del", link.ns, check=False)  # takes the namespace's end of the veth with it
+            _ip("link", "del", link.host_if, check=False)  # (gone already, unless the move had failed)
+        if self.losses or self.lossy:  # the robots' tables went with their namespaces; the root one:
+            subprocess.run(
+                ["nft", "delete", "table", "inet", self.table], capture_output=True, stdin=subprocess.DEVNULL
+            )
         shutil.rmtree(self.dir, ignore_errors=True)
         self.procs.clear()
 
@@ -349,12 +421,17 @@ def _tcp_resent(ns: str | None, local: str | None = None) -> dict[str, int]:
     """Per TCP connection ("local peer") in namespace `ns` (None: the root one), only those on address
     `local` if given: the segments it has retransmitted since it opened (`ss -ti`: retrans:now/total)."""
     prefix = ["ip", "netns", "exec", ns] if ns else []
-    out = subprocess.run([*prefix, "ss", "-tinH", *(["src", local] if local else [])], capture_output=True,
-                         text=True, check=True, stdin=subprocess.DEVNULL).stdout
+    out = subprocess.run(
+        [*prefix, "ss", "-tinH", *(["src", local] if local else [])],
+        capture_output=True,
+        text=True,
+        check=True,
+        stdin=subprocess.DEVNULL,
+    ).stdout
     resent: dict[str, int] = {}
     conn = None
     for line in out.splitlines():
-        if not line[:1].isspace():   # a connection's line; its details follow, indented
+        if not line[:1].isspace():  # a connection's line; its details follow, indented
             cols = line.split()
             conn = f"{cols[3]} {cols[4]}"
             resent[conn] = 0
@@ -365,11 +442,12 @@ def _tcp_resent(ns: str | None, local: str | None = None) -> dict[str, int]:
 
 def leftovers() -> list[str]:
     """Namespaces of earlier runs that were not removed (a killed runner): for a manual clean-up."""
-    return [line.split()[0] for line in _ip("netns", "list", check=False).stdout.splitlines()
-            if line.startswith("dream-")]
+    return [
+        line.split()[0] for line in _ip("netns", "list", check=False).stdout.splitlines() if line.startswith("dream-")
+    ]
 
 
-if __name__ == "__main__":   # python -m dream.faults.network: say whether namespaces can be made here
+if __name__ == "__main__":  # python -m dream.faults.network: say whether namespaces can be made here
     why = unavailable()
     print(why or f"network namespaces can be made here; leftovers: {leftovers() or 'none'}")
     sys.exit(1 if why else 0)

@@ -16,20 +16,28 @@ import msgpack
 
 from logs.stream import read_stream
 from protocol.identity import decode_from
-from protocol.messages import (BatteryState, ClockTick, DecodeError, Odometry, ProcessReport, RobotStatus, TaskState,
-                               VelocityCommand)
+from protocol.messages import (
+    BatteryState,
+    ClockTick,
+    DecodeError,
+    Odometry,
+    ProcessReport,
+    RobotStatus,
+    TaskState,
+    VelocityCommand,
+)
 
-MAX_LISTED = 20   # missing sequence numbers listed per sender (all are counted)
+MAX_LISTED = 20  # missing sequence numbers listed per sender (all are counted)
 
 
-Publisher = tuple[str, int]   # (sender, incarnation)
+Publisher = tuple[str, int]  # (sender, incarnation)
 
 
 def envelope(data: bytes) -> tuple[Publisher, int] | None:
     """((sender, incarnation), seq) of an invalid message, or None where they cannot be read."""
     try:
         body = msgpack.unpackb(data, raw=False)
-    except Exception:   # anything at all may be in a rogue's payload
+    except Exception:  # anything at all may be in a rogue's payload
         return None
     if not isinstance(body, dict):
         return None
@@ -42,15 +50,15 @@ def envelope(data: bytes) -> tuple[Publisher, int] | None:
 def read_log(path: Path) -> dict:
     """The log's messages boiled down for the checkers (JSON-ready)."""
     seqs: dict[Publisher, set[int]] = defaultdict(set)
-    top: dict[Publisher, int] = {}   # the highest number of each incarnation's valid messages
+    top: dict[Publisher, int] = {}  # the highest number of each incarnation's valid messages
     published: dict[Publisher, int] = {}
     rejected: dict[Publisher, int] = {}
     statuses: list[dict] = []
     odom: dict[int, list[tuple[int, float, float]]] = defaultdict(list)
     commands: dict[int, list[tuple[int, float, float, int]]] = defaultdict(list)
-    tasks: list[tuple[int, int, str, int]] = []   # (log ns, robot, phase, goal), in log order
-    charge: dict[int, list[tuple[int, float]]] = defaultdict(list)   # robot -> (log ns, state of charge)
-    clock: dict[int, int] = {}   # tick -> when the logger had its clock message (ns)
+    tasks: list[tuple[int, int, str, int]] = []  # (log ns, robot, phase, goal), in log order
+    charge: dict[int, list[tuple[int, float]]] = defaultdict(list)  # robot -> (log ns, state of charge)
+    clock: dict[int, int] = {}  # tick -> when the logger had its clock message (ns)
     undecodable = 0
 
     def on_message(schema, channel, record) -> None:
@@ -88,12 +96,22 @@ def read_log(path: Path) -> dict:
             clock[msg.tick] = record.log_time
 
     info = read_stream(path, on_message)
-    return {"path": str(path), "complete": info.complete, "messages": info.wire_messages,
-            "undecodable": undecodable, "lost": missing_numbers(seqs, published, top), "published": by_sender(published),
-            "rejected": by_sender(rejected),
-            "logged_by": by_sender({who: len(seen) for who, seen in seqs.items()}), "statuses": statuses,
-            "odom": {str(k): v for k, v in odom.items()}, "commands": {str(k): v for k, v in commands.items()},
-            "tasks": tasks, "charge": {str(k): v for k, v in charge.items()}, "clock": {str(t): ns for t, ns in clock.items()}}
+    return {
+        "path": str(path),
+        "complete": info.complete,
+        "messages": info.wire_messages,
+        "undecodable": undecodable,
+        "lost": missing_numbers(seqs, published, top),
+        "published": by_sender(published),
+        "rejected": by_sender(rejected),
+        "logged_by": by_sender({who: len(seen) for who, seen in seqs.items()}),
+        "statuses": statuses,
+        "odom": {str(k): v for k, v in odom.items()},
+        "commands": {str(k): v for k, v in commands.items()},
+        "tasks": tasks,
+        "charge": {str(k): v for k, v in charge.items()},
+        "clock": {str(t): ns for t, ns in clock.items()},
+    }
 
 
 def by_sender(counts: dict[Publisher, int]) -> dict[str, int]:
@@ -118,8 +136,9 @@ def gaps(seen: set[int], expected: int) -> tuple[int, list[int]]:
     return expected - len(have), first
 
 
-def missing_numbers(seqs: dict[Publisher, set[int]], published: dict[Publisher, int],
-                    top: dict[Publisher, int]) -> dict[str, dict]:
+def missing_numbers(
+    seqs: dict[Publisher, set[int]], published: dict[Publisher, int], top: dict[Publisher, int]
+) -> dict[str, dict]:
     """Per sender: how many numbers are missing, over all its incarnations, and which, per incarnation
     in the order they started (the incarnation is the process's start time). Only incarnations that
     sent a valid message count: what garbage alone names is no process."""

@@ -38,7 +38,7 @@ class Impairment:
         self.bytes = 0
         self.impaired = 0
         self.lost = 0
-        self.held_ms: list[float] = []   # how long each impaired chunk was held (queueing included)
+        self.held_ms: list[float] = []  # how long each impaired chunk was held (queueing included)
 
     def hold(self) -> tuple[float, bool]:
         """Seconds to hold the next chunk (before keeping order), and whether it was lost once."""
@@ -50,13 +50,28 @@ class Impairment:
     def stats(self) -> dict:
         held = sorted(self.held_ms)
         pick = (lambda q: round(held[min(len(held) - 1, int(q * len(held)))], 2)) if held else (lambda q: None)
-        return {"impaired_since_mono": self.on_since, "cleared_at_mono": self.off_since, "chunks": self.chunks, "bytes": self.bytes,
-                "impaired_chunks": self.impaired, "lost_chunks": self.lost,
-                "loss_fraction": round(self.lost / self.impaired, 4) if self.impaired else None,
-                "held_ms": {"mean": round(statistics.fmean(held), 2) if held else None, "p05": pick(0.05),
-                            "p50": pick(0.5), "p95": pick(0.95), "max": held[-1] if held else None},
-                "settings": {"delay_ms": self.delay * 1e3, "jitter_ms": self.jitter * 1e3, "loss": self.loss,
-                             "rto_ms": self.rto * 1e3}}
+        return {
+            "impaired_since_mono": self.on_since,
+            "cleared_at_mono": self.off_since,
+            "chunks": self.chunks,
+            "bytes": self.bytes,
+            "impaired_chunks": self.impaired,
+            "lost_chunks": self.lost,
+            "loss_fraction": round(self.lost / self.impaired, 4) if self.impaired else None,
+            "held_ms": {
+                "mean": round(statistics.fmean(held), 2) if held else None,
+                "p05": pick(0.05),
+                "p50": pick(0.5),
+                "p95": pick(0.95),
+                "max": held[-1] if held else None,
+            },
+            "settings": {
+                "delay_ms": self.delay * 1e3,
+                "jitter_ms": self.jitter * 1e3,
+                "loss": self.loss,
+                "rto_ms": self.rto * 1e3,
+            },
+        }
 
 
 async def pipe(reader: asyncio.StreamReader, writer: asyncio.StreamWriter, imp: Impairment) -> None:
@@ -121,8 +136,10 @@ async def serve(args: argparse.Namespace, imp: Impairment) -> None:
 
     def switch_on() -> None:
         imp.on, imp.on_since = True, imp.on_since or time.monotonic()
+
     def switch_off() -> None:
         imp.on, imp.off_since = False, time.monotonic()
+
     loop.add_signal_handler(signal.SIGUSR1, switch_on)
     loop.add_signal_handler(signal.SIGUSR2, switch_off)
     async with server:

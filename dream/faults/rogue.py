@@ -26,20 +26,40 @@ import msgpack
 import numpy as np
 import zenoh
 
-from protocol.keys import Keys
 from dream.faults.mutants import mixed
-from protocol.messages import (MAX_PAYLOAD_BYTES, SCHEMA_VERSION, TYPE_KEY, VERSION_KEY, AllocMessage, BatteryState,
-                               ClockTick, DecodeError, LidarScan, Odometry, TaskState, VelocityCommand, decode, encode)
+from protocol.keys import Keys
+from protocol.messages import (
+    MAX_PAYLOAD_BYTES,
+    SCHEMA_VERSION,
+    TYPE_KEY,
+    VERSION_KEY,
+    AllocMessage,
+    BatteryState,
+    ClockTick,
+    DecodeError,
+    LidarScan,
+    Odometry,
+    TaskState,
+    VelocityCommand,
+    decode,
+    encode,
+)
 from protocol.session import add_arguments, open_session, options_from_args
 
 ROBOT_TOPICS = ("scan", "odom", "cmd_vel", "battery", "task", "status", "map")
 
 
-OVERSIZED_EVERY = 10   # rounds of payloads per oversized one: 64 KiB each, they are kept to about 1 %
+OVERSIZED_EVERY = 10  # rounds of payloads per oversized one: 64 KiB each, they are kept to about 1 %
 MUTANTS_PER_ROUND = 4
 #: what the mutants are made from: a message of each kind a robot's keys carry
-MUTATED = (LidarScan(robot=0, ranges=(1.0,) * 8), Odometry(robot=0), VelocityCommand(robot=0), BatteryState(robot=0),
-           TaskState(robot=0, goals_reached=(1,)), AllocMessage(robot=0, members=(0, 1)))
+MUTATED = (
+    LidarScan(robot=0, ranges=(1.0,) * 8),
+    Odometry(robot=0),
+    VelocityCommand(robot=0),
+    BatteryState(robot=0),
+    TaskState(robot=0, goals_reached=(1,)),
+    AllocMessage(robot=0, members=(0, 1)),
+)
 
 
 def invalid_mutants(rng: np.random.Generator) -> Iterator[bytes]:
@@ -56,21 +76,24 @@ def payloads(rng: np.random.Generator, oversized: bool, mutants: Iterator[bytes]
     """One of each kind of bad payload (fresh random parts each call)."""
     valid = encode(Odometry(robot=0, tick=1, x=1.0, y=2.0))
     body = msgpack.unpackb(encode(TaskState(robot=0, phase="to_goal")))
-    big = [b"\x00" * (MAX_PAYLOAD_BYTES + 1)] if oversized else []                # oversized
-    return big + [
-        rng.bytes(int(rng.integers(1, 300))),                                    # noise
-        valid[: int(rng.integers(1, len(valid)))],                               # truncated
-        msgpack.packb({**msgpack.unpackb(valid), VERSION_KEY: SCHEMA_VERSION + 7}),  # wrong version
-        encode(ClockTick(tick=3)),                                               # wrong type on any robot key
-        msgpack.packb([1, 2, 3]),                                                # not a map
-        msgpack.packb({k: v for k, v in body.items() if k != "phase"}),          # missing field
-        msgpack.packb({**body, "extra": 1}),                                     # unknown field
-        msgpack.packb({**body, "robot": -5}),                                    # out of range
-        msgpack.packb({**body, TYPE_KEY: "alloc", "parts": "x"}),                # type confusion
-        msgpack.packb({**msgpack.unpackb(encode(AllocMessage(robot=1))), "members": [10**9]}),  # alloc, bad member
-        *(next(mutants) for _ in range(MUTANTS_PER_ROUND)),                      # broken field by field
-        encode(TaskState(sender="agent/999", robot=0, phase="to_goal")),         # well-formed, a false speaker
-    ]
+    big = [b"\x00" * (MAX_PAYLOAD_BYTES + 1)] if oversized else []  # oversized
+    return (
+        big
+        + [
+            rng.bytes(int(rng.integers(1, 300))),  # noise
+            valid[: int(rng.integers(1, len(valid)))],  # truncated
+            msgpack.packb({**msgpack.unpackb(valid), VERSION_KEY: SCHEMA_VERSION + 7}),  # wrong version
+            encode(ClockTick(tick=3)),  # wrong type on any robot key
+            msgpack.packb([1, 2, 3]),  # not a map
+            msgpack.packb({k: v for k, v in body.items() if k != "phase"}),  # missing field
+            msgpack.packb({**body, "extra": 1}),  # unknown field
+            msgpack.packb({**body, "robot": -5}),  # out of range
+            msgpack.packb({**body, TYPE_KEY: "alloc", "parts": "x"}),  # type confusion
+            msgpack.packb({**msgpack.unpackb(encode(AllocMessage(robot=1))), "members": [10**9]}),  # alloc, bad member
+            *(next(mutants) for _ in range(MUTANTS_PER_ROUND)),  # broken field by field
+            encode(TaskState(sender="agent/999", robot=0, phase="to_goal")),  # well-formed, a false speaker
+        ]
+    )
 
 
 def keys_of(keys: Keys, robots: int) -> list[str]:
@@ -87,8 +110,13 @@ def main() -> int:
     parser.add_argument("--robots", type=int, required=True)
     parser.add_argument("--count", type=int, default=10_000, help="payloads in all, spread over every key")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--poison", type=bytes.fromhex, default=None, metavar="HEX",
-                        help="one payload to send --poison-per-key times on every key first")
+    parser.add_argument(
+        "--poison",
+        type=bytes.fromhex,
+        default=None,
+        metavar="HEX",
+        help="one payload to send --poison-per-key times on every key first",
+    )
     parser.add_argument("--poison-per-key", type=int, default=1000)
     add_arguments(parser)
     args = parser.parse_args()
@@ -106,6 +134,7 @@ def main() -> int:
             seen.add(str(sample.key_expr))
             if len(seen) >= args.robots + 1:
                 met.set()
+
         token_sub = session.liveliness().declare_subscriber(run_keys.alive_all("*"), on_token, history=True)
         pubs = {k: session.declare_publisher(k, congestion_control=zenoh.CongestionControl.BLOCK) for k in keys}
         if not met.wait(30):
@@ -127,7 +156,7 @@ def main() -> int:
             key = keys[i % len(keys)]
             pubs[key].put(kinds.pop())
             sent[key] += 1
-        time.sleep(2.0)   # let the queues drain: closing the session drops what is still queued
+        time.sleep(2.0)  # let the queues drain: closing the session drops what is still queued
         for pub in pubs.values():
             pub.undeclare()
     json.dump(dict(sent), sys.stdout)

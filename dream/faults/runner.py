@@ -52,22 +52,21 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from benchmarks.report import machine
+from base.platform import DT as SIM_DT  # the world's tick: faults also record the tick they came at
+from base.runtime import free_port, machine
 from dream.faults.checks import CHECKS
 from dream.faults.disk import SmallDisk
 from dream.faults.network import Network, NetworkUnavailable
 from dream.faults.record import read_log
 from dream.fleet import FleetConfig, Flight, fly, parse_soc
-from dream.runtime import free_port
 from dream.secure import SecureRouter
-from protocol.access import agent_user
 from logs.logger import CHUNK_BYTES
 from logs.stream import recover
-from world.robot import DT as SIM_DT   # the world's tick: faults also record the tick they came at
+from protocol.access import agent_user
 
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
-STALL_AFTER_S = 1.0   # how long after a pause ends the clock is still timed
-RESUME_S = 30.0   # how long after a router's restart the clock may take to be heard again
+STALL_AFTER_S = 1.0  # how long after a pause ends the clock is still timed
+RESUME_S = 30.0  # how long after a router's restart the clock may take to be heard again
 
 
 def scenario_path(name: str) -> Path:
@@ -93,8 +92,9 @@ class ClockWatch:
 
     def __init__(self, flight: Flight) -> None:
         self.arrivals: list[float] = []
-        self._sub = flight.session.declare_subscriber(flight.keys.clock,
-                                                      lambda sample: self.arrivals.append(time.monotonic()))
+        self._sub = flight.session.declare_subscriber(
+            flight.keys.clock, lambda sample: self.arrivals.append(time.monotonic())
+        )
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -103,8 +103,14 @@ class ClockWatch:
 class Injector:
     """Does each fault once its sim time has come, and records what it did and when."""
 
-    def __init__(self, faults: list[dict], garbage_seed: int, network: Network | None = None,
-                 router: SecureRouter | None = None, disk: SmallDisk | None = None) -> None:
+    def __init__(
+        self,
+        faults: list[dict],
+        garbage_seed: int,
+        network: Network | None = None,
+        router: SecureRouter | None = None,
+        disk: SmallDisk | None = None,
+    ) -> None:
         self.pending = sorted(faults, key=lambda f: f["at"])
         self.done: list[dict] = []
         self.garbage_seed = garbage_seed
@@ -138,7 +144,7 @@ class Injector:
 
     def kill(self, flight: Flight, fault: dict) -> dict:
         extra = {}
-        if fault["target"] == "logger":   # how far the file had got: what a recovery must save
+        if fault["target"] == "logger":  # how far the file had got: what a recovery must save
             for reply in flight.session.get(flight.keys.ctl("logger"), timeout=5.0):
                 if reply.ok is not None:
                     extra["written_before"] = json.loads(reply.ok.payload.to_bytes())["written"]
@@ -173,16 +179,23 @@ class Injector:
         router.kill_router()
         time.sleep(fault["seconds"])
         router.start_router()
-        done = {"t_wall_ns": t_wall, "t_mono": t_mono, "restart_wall_ns": time.time_ns(),
-                "restart_mono": time.monotonic()}
+        done = {
+            "t_wall_ns": t_wall,
+            "t_mono": t_mono,
+            "restart_wall_ns": time.time_ns(),
+            "restart_mono": time.monotonic(),
+        }
         # The world's tick at the restart cannot be heard (this process was cut off too): the first one
         # heard after it is, once the world and this process are back (none: the clock never resumed).
         before, deadline = flight.monitor.sim_time, time.monotonic() + RESUME_S
         while flight.monitor.sim_time == before and time.monotonic() < deadline:
             time.sleep(0.01)
         resumed = flight.monitor.sim_time != before
-        return {**done, "resumed_tick": round(flight.monitor.sim_time / SIM_DT) if resumed else None,
-                "resumed_mono": time.monotonic() if resumed else None}
+        return {
+            **done,
+            "resumed_tick": round(flight.monitor.sim_time / SIM_DT) if resumed else None,
+            "resumed_mono": time.monotonic() if resumed else None,
+        }
 
     def pause(self, flight: Flight, fault: dict) -> dict:
         """SIGSTOP a process, and SIGCONT it `seconds` later (wall time, from a timer: a paused world
@@ -192,11 +205,12 @@ class Injector:
         ticks = ClockWatch(flight)
         os.kill(proc.pid, signal.SIGSTOP)
         t_stop = time.monotonic()
-        stall: dict = {}   # filled in by `finish`
+        stall: dict = {}  # filled in by `finish`
 
         def resume() -> None:
             os.kill(proc.pid, signal.SIGCONT)
             stall["resumed_mono"] = time.monotonic()
+
         timer = threading.Timer(fault["seconds"], resume)
         timer.start()
         self.pauses.append((timer, ticks, t_stop, stall))
@@ -209,8 +223,9 @@ class Injector:
         return self.disk.fill()
 
     def lidar(self, flight: Flight, fault: dict) -> dict:
-        answer = query(flight, "world", {"lidar_fault": {"robot": fault["robot"], "mode": fault["mode"],
-                                                         "ticks": fault["ticks"]}})
+        answer = query(
+            flight, "world", {"lidar_fault": {"robot": fault["robot"], "mode": fault["mode"], "ticks": fault["ticks"]}}
+        )
         if not answer.get("ok"):
             raise RuntimeError(f"the world refused the lidar fault: {answer}")
         return answer
@@ -256,27 +271,59 @@ class Injector:
         if self.router is None:
             raise RuntimeError("the intrude fault needs a secure mission (secure = true)")
         robot = fault.get("robot", 1)
-        attempts, code = run_tool("dream.faults.intruder", [
-            "--run", flight.cfg.run, "--connect", self.router.endpoint, "--password-file",
-            str(self.router.passwords[agent_user(robot)]), "--robot", str(robot),
-            "--victim", str(fault.get("victim", 2)), "--rounds", str(fault.get("rounds", 100))], timeout=120)
+        attempts, code = run_tool(
+            "dream.faults.intruder",
+            [
+                "--run",
+                flight.cfg.run,
+                "--connect",
+                self.router.endpoint,
+                "--password-file",
+                str(self.router.passwords[agent_user(robot)]),
+                "--robot",
+                str(robot),
+                "--victim",
+                str(fault.get("victim", 2)),
+                "--rounds",
+                str(fault.get("rounds", 100)),
+            ],
+            timeout=120,
+        )
         return {"attempts": attempts, "intruder_exit": code}
 
     def garbage(self, flight: Flight, fault: dict) -> dict:
         """A rogue process floods the bus; the mission flies on meanwhile, but is not let end before
         the flood is over (the reject counts are checked against what was sent)."""
-        poison = ["--poison", fault["poison"], "--poison-per-key", str(fault.get("poison_per_key", 1000))] \
-            if "poison" in fault else []
-        sent, code = run_tool("dream.faults.rogue", [
-            "--run", flight.cfg.run, "--robots", str(flight.cfg.robots), "--count", str(fault["count"]),
-            "--seed", str(self.garbage_seed), "--connect", flight.cfg.endpoint, *poison], timeout=300)
+        poison = (
+            ["--poison", fault["poison"], "--poison-per-key", str(fault.get("poison_per_key", 1000))]
+            if "poison" in fault
+            else []
+        )
+        sent, code = run_tool(
+            "dream.faults.rogue",
+            [
+                "--run",
+                flight.cfg.run,
+                "--robots",
+                str(flight.cfg.robots),
+                "--count",
+                str(fault["count"]),
+                "--seed",
+                str(self.garbage_seed),
+                "--connect",
+                flight.cfg.endpoint,
+                *poison,
+            ],
+            timeout=300,
+        )
         return {"sent": sent, "rogue_exit": code}
 
 
 def run_tool(module: str, args: list[str], timeout: float) -> tuple[dict, int]:
     """Run a fault tool to its end: the JSON it printed (empty if it failed), and its exit code."""
-    proc = subprocess.run([sys.executable, "-m", module, *args], capture_output=True, stdin=subprocess.DEVNULL,
-                          text=True, timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, "-m", module, *args], capture_output=True, stdin=subprocess.DEVNULL, text=True, timeout=timeout
+    )
     return (json.loads(proc.stdout) if proc.returncode == 0 else {}), proc.returncode
 
 
@@ -287,8 +334,9 @@ def run_scenario(name: str, seed: int | None, out: Path | None, progress: bool =
     return fly_scenario(tomllib.loads(path.read_text()), path, seed, out, progress, control)
 
 
-def fly_scenario(spec: dict, path: Path, seed: int | None, out: Path | None, progress: bool = True,
-                 control: bool = False) -> dict:
+def fly_scenario(
+    spec: dict, path: Path, seed: int | None, out: Path | None, progress: bool = True, control: bool = False
+) -> dict:
     """`run_scenario` for a scenario already read (`path` names it: a file, or a made-up one)."""
     mission = dict(spec.get("mission", {}))
     switch = spec.get("control", {}) if control else {}
@@ -309,21 +357,29 @@ def fly_scenario(spec: dict, path: Path, seed: int | None, out: Path | None, pro
     cfg.endpoint = f"tcp/127.0.0.1:{free_port()}"
     network = router = disk = None
     with ExitStack() as stack:
-        if "network" in spec:   # raises NetworkUnavailable where namespaces cannot be made
+        if "network" in spec:  # raises NetworkUnavailable where namespaces cannot be made
             net = {**spec["network"], **switch.get("network", {})}
-            network = stack.enter_context(Network(cfg.robots, relay=net.get("relay"), seed=cfg.seed,
-                                                  transport=net.get("transport", "tcp"),
-                                                  nftables=any(f["action"] == "loss" for f in spec["fault"])))
+            network = stack.enter_context(
+                Network(
+                    cfg.robots,
+                    relay=net.get("relay"),
+                    seed=cfg.seed,
+                    transport=net.get("transport", "tcp"),
+                    nftables=any(f["action"] == "loss" for f in spec["fault"]),
+                )
+            )
             network.configure(cfg)
         if secure:
             # `secure = "open"`: the router's rules default to allow (the rogue scenario's negative control)
-            router = stack.enter_context(SecureRouter(cfg.run, cfg.robots, default="allow" if secure == "open" else "deny"))
+            router = stack.enter_context(
+                SecureRouter(cfg.run, cfg.robots, default="allow" if secure == "open" else "deny")
+            )
             router.configure(cfg)
-        if "disk" in spec:   # raises DiskUnavailable where a tmpfs cannot be mounted (it needs root)
+        if "disk" in spec:  # raises DiskUnavailable where a tmpfs cannot be mounted (it needs root)
             disk = stack.enter_context(SmallDisk(spec["disk"]["size"]))
             disk.configure(cfg)
-        for role, args in switch.get("role_args", {}).items():   # "agent/*": every agent
-            for each in ([f"agent/{k}" for k in range(cfg.robots)] if role == "agent/*" else [role]):
+        for role, args in switch.get("role_args", {}).items():  # "agent/*": every agent
+            for each in [f"agent/{k}" for k in range(cfg.robots)] if role == "agent/*" else [role]:
                 cfg.role_args[each] = cfg.role_args.get(each, []) + list(args)
         injector = Injector(spec["fault"], cfg.seed, network, router, disk)
         try:
@@ -332,17 +388,24 @@ def fly_scenario(spec: dict, path: Path, seed: int | None, out: Path | None, pro
             injector.finish()
     log_path = cfg.out
     if any(f["action"] == "kill" and f["target"] == "logger" for f in injector.done):
-        log_path = cfg.out.with_name(cfg.out.stem + "-recovered.mcap")   # read what a recovery saves
+        log_path = cfg.out.with_name(cfg.out.stem + "-recovered.mcap")  # read what a recovery saves
         recover(cfg.out, log_path)
     limits = dict(spec.get("limits", {}))
     limits.setdefault("chunk_messages", CHUNK_BYTES // 64)
-    record = {"scenario": path.stem, "description": spec.get("description", ""), "seed": cfg.seed,
-              "control": switch.get("why") if control else None,
-              "check": limits, "faults": injector.done, "not_done": injector.pending, "summary": summary,
-              "log": read_log(log_path)}
+    record = {
+        "scenario": path.stem,
+        "description": spec.get("description", ""),
+        "seed": cfg.seed,
+        "control": switch.get("why") if control else None,
+        "check": limits,
+        "faults": injector.done,
+        "not_done": injector.pending,
+        "summary": summary,
+        "log": read_log(log_path),
+    }
     if network is not None:
         record["network"] = network.report()
-    record = json.loads(json.dumps(record))   # the checkers see what a saved record holds
+    record = json.loads(json.dumps(record))  # the checkers see what a saved record holds
     record["verdict"] = CHECKS[spec.get("check", path.stem)](record)
     if injector.pending:
         record["verdict"]["passed"] = False
@@ -364,8 +427,18 @@ def print_verdict(record: dict) -> None:
 
 
 #: verdict keys that, when not empty or not zero, say what went wrong (besides any `false`)
-BAD_WHEN_SET = ("collisions", "stranded", "lost", "crashed", "goals_held_twice", "victim_moved_by_others",
-                "moved_on_stale_command", "left_with_dead_robots", "error", "not_injected")
+BAD_WHEN_SET = (
+    "collisions",
+    "stranded",
+    "lost",
+    "crashed",
+    "goals_held_twice",
+    "victim_moved_by_others",
+    "moved_on_stale_command",
+    "left_with_dead_robots",
+    "error",
+    "not_injected",
+)
 NOTES_MARK = "<!-- notes below: kept when `dream faults all` writes this file again -->"
 
 
@@ -380,55 +453,96 @@ def why_failed(verdict: dict) -> list[str]:
 
 
 def injected(record: dict) -> str:
-    return "; ".join(f"{f['action']} " + ", ".join(f"{k}={f[k]}" for k in ("target", "robot", "victim", "mode", "ticks",
-                                                                            "soc", "count", "seconds", "rounds",
-                                                                            "delay_ms", "jitter_ms", "loss", "percent")
-                                                     if k in f) + f" at {f['sim_time']:.1f} s sim"
-                     for f in record["faults"])
+    return "; ".join(
+        f"{f['action']} "
+        + ", ".join(
+            f"{k}={f[k]}"
+            for k in (
+                "target",
+                "robot",
+                "victim",
+                "mode",
+                "ticks",
+                "soc",
+                "count",
+                "seconds",
+                "rounds",
+                "delay_ms",
+                "jitter_ms",
+                "loss",
+                "percent",
+            )
+            if k in f
+        )
+        + f" at {f['sim_time']:.1f} s sim"
+        for f in record["faults"]
+    )
 
 
-def reliability_markdown(records: list[dict], nemesis: dict | None, command: str,
-                         skipped: dict[str, str] | None = None, notes: str = "") -> str:
+def reliability_markdown(
+    records: list[dict], nemesis: dict | None, command: str, skipped: dict[str, str] | None = None, notes: str = ""
+) -> str:
     """`docs/reliability.md`: pass counts per scenario over its seeds (and of the nemesis), the commit,
     what failed in every failed run; then each run's measurements."""
     by_name: dict[str, list[dict]] = {}
     for r in records:
         by_name.setdefault(r["scenario"], []).append(r)
-    lines = ["# Reliability: fault-injection scenarios", "",
-             f"Written by `{command}` at commit {commit()} on {machine()}. Each run is one real mission (world, "
-             "agents with PyBaMM batteries, logger, all separate processes on loopback Zenoh) with the fault injected "
-             "through a real interface; the verdict is `dream.faults.checks`, on the world's logged truth. Run one with "
-             "`dream faults run NAME --seed S --json PATH`; its negative control (the handling switched off, the "
-             "verdict must fail) with `--control`.", "",
-             "| scenario | passed | failed runs: what failed |", "|---|---|---|"]
+    lines = [
+        "# Reliability: fault-injection scenarios",
+        "",
+        f"Written by `{command}` at commit {commit()} on {machine()}. Each run is one real mission (world, "
+        "agents with PyBaMM batteries, logger, all separate processes on loopback Zenoh) with the fault injected "
+        "through a real interface; the verdict is `dream.faults.checks`, on the world's logged truth. Run one with "
+        "`dream faults run NAME --seed S --json PATH`; its negative control (the handling switched off, the "
+        "verdict must fail) with `--control`.",
+        "",
+        "| scenario | passed | failed runs: what failed |",
+        "|---|---|---|",
+    ]
     for name, runs in by_name.items():
-        failed = [f"seed {r['seed']}: " + ", ".join(why_failed(r["verdict"])) for r in runs if not r["verdict"]["passed"]]
-        lines.append(f"| {name} | {sum(r['verdict']['passed'] for r in runs)}/{len(runs)} | {'; '.join(failed) or '-'} |")
+        failed = [
+            f"seed {r['seed']}: " + ", ".join(why_failed(r["verdict"])) for r in runs if not r["verdict"]["passed"]
+        ]
+        lines.append(
+            f"| {name} | {sum(r['verdict']['passed'] for r in runs)}/{len(runs)} | {'; '.join(failed) or '-'} |"
+        )
     for name, why in (skipped or {}).items():
         lines.append(f"| {name} | skipped | {why} |")
     if nemesis is not None:
-        failed = [f"seed {m['seed']} ({', '.join(f['action'] + ' ' + str(f.get('target', f.get('robot', ''))) for f in m['faults'])}): "
-                  + ", ".join(why_failed(m)) for m in nemesis["missions"] if not m["passed"]]
-        lines.append(f"| nemesis, {len(nemesis['missions'][0]['faults']) if nemesis['missions'] else 0} random faults "
-                     f"a mission | {nemesis['passed']}/{nemesis['total']} | {'; '.join(failed) or '-'} |")
+        failed = [
+            f"seed {m['seed']} ({', '.join(f['action'] + ' ' + str(f.get('target', f.get('robot', ''))) for f in m['faults'])}): "
+            + ", ".join(why_failed(m))
+            for m in nemesis["missions"]
+            if not m["passed"]
+        ]
+        lines.append(
+            f"| nemesis, {len(nemesis['missions'][0]['faults']) if nemesis['missions'] else 0} random faults "
+            f"a mission | {nemesis['passed']}/{nemesis['total']} | {'; '.join(failed) or '-'} |"
+        )
     lines += ["", "## Every run", "", "| scenario | injected | measured | verdict |", "|---|---|---|---|"]
     for r in records:
         v = r["verdict"]
         measured = {k: val for k, val in v.items() if k not in ("passed", "goals", "lost", "faults", "rejected")}
         if "rejected" in v:
-            measured["rejected (counted/expected)"] = {p: f"{x['counted']}/{x['expected']}" for p, x in v["rejected"].items()}
+            measured["rejected (counted/expected)"] = {
+                p: f"{x['counted']}/{x['expected']}" for p, x in v["rejected"].items()
+            }
         if "faults" in v:
             measured["faults"] = [{k: w[k] for k in ("robot", "mode", "ticks", "reported")} for w in v["faults"]]
         measured["lost"] = v.get("lost", {})
-        lines.append(f"| {r['scenario']} (seed {r['seed']}) | {injected(r)} | `{json.dumps(measured)}` | "
-                     f"{'passed' if v['passed'] else '**failed**'} |")
+        lines.append(
+            f"| {r['scenario']} (seed {r['seed']}) | {injected(r)} | `{json.dumps(measured)}` | "
+            f"{'passed' if v['passed'] else '**failed**'} |"
+        )
     return "\n".join(lines + ["", NOTES_MARK, notes.strip(), ""])
 
 
 def commit() -> str:
     """The commit this tree is at (with `+` if it has uncommitted changes), for the report."""
+
     def git(*args: str) -> str:
         return subprocess.run(["git", *args], capture_output=True, text=True, cwd=SCENARIOS).stdout.strip()
+
     head = git("rev-parse", "--short", "HEAD") or "unknown"
     return head + ("+" if git("status", "--porcelain", "--untracked-files=no") else "")
 
@@ -439,9 +553,15 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     every = sub.add_parser("all", help="run every built-in scenario and write the reliability report")
     every.add_argument("--out", type=Path, default=Path("docs/reliability.md"), help="markdown report")
     every.add_argument("--json", type=Path, default=None, help="write every record here")
-    every.add_argument("--seeds", type=int, default=1, help="fly each scenario on layout seeds 0 .. N-1 "
-                                                            "(1: once, on the scenario's own seed)")
-    every.add_argument("--nemesis", type=int, default=0, metavar="K", help="also fly K nemesis missions (3 faults each)")
+    every.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        help="fly each scenario on layout seeds 0 .. N-1 (1: once, on the scenario's own seed)",
+    )
+    every.add_argument(
+        "--nemesis", type=int, default=0, metavar="K", help="also fly K nemesis missions (3 faults each)"
+    )
     every.add_argument("--scenarios", default=None, help="only these, comma-separated")
     every.add_argument("--quiet", action="store_true", help="no progress bar")
     run = sub.add_parser("run", help="run one scenario and print its verdict")
@@ -450,17 +570,24 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     run.add_argument("--json", type=Path, default=None, help="write the whole record and verdict here")
     run.add_argument("--out", type=Path, default=None, help="MCAP file of the run (default: a temporary one)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
-    from dream.faults import nemesis   # here: it flies its missions with this module's fly_scenario
-    nemesis.build_parser(sub.add_parser("nemesis", help="missions with random faults from the library, judged by the truth"))
-    run.add_argument("--control", action="store_true",
-                     help="fly the scenario's negative control: its handling switched off, the verdict must fail")
+    from dream.faults import nemesis  # here: it flies its missions with this module's fly_scenario
+
+    nemesis.build_parser(
+        sub.add_parser("nemesis", help="missions with random faults from the library, judged by the truth")
+    )
+    run.add_argument(
+        "--control",
+        action="store_true",
+        help="fly the scenario's negative control: its handling switched off, the verdict must fail",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
     if args.verb == "nemesis":
         from dream.faults import nemesis
+
         return nemesis.main(args)
-    if args.verb == "list":   # by name: a path sorts `kill-router-hosts.toml` before `kill-router.toml`
+    if args.verb == "list":  # by name: a path sorts `kill-router-hosts.toml` before `kill-router.toml`
         for path in sorted(SCENARIOS.glob("*.toml"), key=lambda p: p.stem):
             print(f"{path.stem:<14} {tomllib.loads(path.read_text()).get('description', '')}")
         return 0
@@ -468,7 +595,7 @@ def main(args: argparse.Namespace) -> int:
         records, skipped = [], {}
         names = args.scenarios.split(",") if args.scenarios else sorted(p.stem for p in SCENARIOS.glob("*.toml"))
         for name in tqdm(names, unit="scenario", disable=args.quiet, file=sys.stderr, desc="scenarios"):
-            for seed in range(args.seeds) if args.seeds > 1 else [None]:   # one run: the scenario's own seed
+            for seed in range(args.seeds) if args.seeds > 1 else [None]:  # one run: the scenario's own seed
                 try:
                     records.append(run_scenario(name, seed, None, progress=False))
                 except NetworkUnavailable as why:
@@ -478,11 +605,17 @@ def main(args: argparse.Namespace) -> int:
         nemesis_out = None
         if args.nemesis:
             from dream.faults import nemesis
+
             nemesis_out = nemesis.run(list(range(args.nemesis)), 3, progress=not args.quiet)
-        notes = args.out.read_text().split(NOTES_MARK, 1)[1] if args.out.exists() and NOTES_MARK in args.out.read_text() else ""
+        notes = (
+            args.out.read_text().split(NOTES_MARK, 1)[1]
+            if args.out.exists() and NOTES_MARK in args.out.read_text()
+            else ""
+        )
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(reliability_markdown(records, nemesis_out, "dream faults all " + shlex.join(sys.argv[3:]),
-                                                 skipped, notes))
+        args.out.write_text(
+            reliability_markdown(records, nemesis_out, "dream faults all " + shlex.join(sys.argv[3:]), skipped, notes)
+        )
         if args.json:
             args.json.write_text(json.dumps({"scenarios": records, "nemesis": nemesis_out}, indent=2))
         if nemesis_out is not None and nemesis_out["passed"] < nemesis_out["total"]:
@@ -497,8 +630,11 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(record, indent=2))
-    if args.control:   # the control shows the verdict can fail: it succeeds when the verdict fails
-        print("negative control: the verdict failed, as it must" if not record["verdict"]["passed"]
-              else "negative control: the verdict PASSED with the handling off: it cannot tell")
+    if args.control:  # the control shows the verdict can fail: it succeeds when the verdict fails
+        print(
+            "negative control: the verdict failed, as it must"
+            if not record["verdict"]["passed"]
+            else "negative control: the verdict PASSED with the handling off: it cannot tell"
+        )
         return 1 if record["verdict"]["passed"] else 0
     return 0 if record["verdict"]["passed"] else 1

@@ -1,6 +1,6 @@
-"""The robot platform: a Pioneer P3-DX footprint and limits, and its 180° lidar. Pure data.
-
-Kept apart from `world.core` so that agents and tools can use these numbers without PyBullet.
+"""The robot platform (a Pioneer P3-DX footprint and limits, its 180° lidar, the control tick) and the
+arena's walls. Pure data, in the base layer: the world builds from these numbers, and agents, the
+allocator, the maps and the logs use them without PyBullet.
 """
 
 from __future__ import annotations
@@ -10,19 +10,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-ROBOT_LENGTH = 0.455   # m, P3-DX
-ROBOT_WIDTH = 0.381    # m, P3-DX
-ROBOT_HEIGHT = 0.3     # m (the lidar sits at LIDAR_HEIGHT inside it)
-V_MAX = 0.5            # m/s, forward only
-OMEGA_MAX = 1.0        # rad/s
+ROBOT_LENGTH = 0.455  # m, P3-DX
+ROBOT_WIDTH = 0.381  # m, P3-DX
+ROBOT_HEIGHT = 0.3  # m (the lidar sits at LIDAR_HEIGHT inside it)
+V_MAX = 0.5  # m/s, forward only
+OMEGA_MAX = 1.0  # rad/s
 #: Radius of the circle around the footprint: what turning in place sweeps.
 ROBOT_RADIUS = math.hypot(ROBOT_LENGTH, ROBOT_WIDTH) / 2
-DT = 0.1               # s, the control tick
+DT = 0.1  # s, the control tick
 
 LIDAR_RAYS = 180
 LIDAR_FOV = math.pi
 LIDAR_RANGE = 5.0
 LIDAR_HEIGHT = 0.2
+
+WALL_THICKNESS = 0.1  # m, the arena's walls
+WALL_MARGIN = 0.7  # m, how close to a wall a start, goal or home may lie
 
 
 @dataclass(frozen=True)

@@ -1,14 +1,18 @@
 """What every long-running process of the fleet needs (a stop flag set by signals or by orphaning),
-and what starting one needs (a free port, and waiting until a child listens on it)."""
+what starting one needs (a free port, and waiting until a child listens on it), and the one-line
+description of this machine that every measured figure carries."""
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
+import platform
 import signal
 import socket
 import subprocess
 import threading
 import time
+from pathlib import Path
 
 
 def stop_event(watch_parent: bool = True) -> threading.Event:
@@ -54,3 +58,16 @@ def wait_listening(port: int, procs: dict[str, subprocess.Popen], timeout: float
                 return
         time.sleep(0.1)
     raise RuntimeError(f"nothing listened on port {port} within {timeout:.0f} s")
+
+
+def machine() -> str:
+    cpu = next(
+        (
+            line.split(":", 1)[1].strip()
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if line.startswith("model name")
+        ),
+        platform.processor(),
+    )
+    zenoh_version = importlib.metadata.version("eclipse-zenoh")
+    return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}, eclipse-zenoh {zenoh_version}"
