@@ -18,7 +18,7 @@ Entry = tuple[str, str]  # (module, one-line help)
 
 #: name -> entry, or name -> (help, {object: entry}). In the order a new user meets them.
 COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
-    "run": ("dream.fleet", "start the world, N agents and the logger, fly a mission, print a summary"),
+    "run": ("dream.run", "start the world, N agents and the logger, fly a mission, print a summary"),
     "world": ("world.process", "the world process: PyBullet physics and lidar over Zenoh"),
     "agent": ("agents.agent", "one robot's agent process: policy, tasks, watchdog"),
     "logger": ("logs.logger", "record every message of a run into an MCAP file"),

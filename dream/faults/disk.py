@@ -16,7 +16,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from dream.fleet import FleetConfig
+from dream.config import FleetConfig
 
 
 class DiskUnavailable(RuntimeError):

@@ -54,11 +54,12 @@ from tqdm import tqdm
 
 from base.platform import DT as SIM_DT  # the world's tick: faults also record the tick they came at
 from base.runtime import free_port, machine
+from dream.config import FleetConfig, parse_soc
 from dream.faults.checks import CHECKS
 from dream.faults.disk import SmallDisk
 from dream.faults.network import Network, NetworkUnavailable
 from dream.faults.record import read_log
-from dream.fleet import FleetConfig, Flight, fly, parse_soc
+from dream.fleet import Flight, fly
 from dream.secure import SecureRouter
 from logs.logger import CHUNK_BYTES
 from logs.stream import recover

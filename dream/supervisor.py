@@ -1,0 +1,119 @@
+"""The child processes of one run: started in order (the logger first), watched, and stopped in order.
+
+The children are spawned (fork + exec of a fresh interpreter: no Zenoh session is ever inherited)
+in their own session, so that a Ctrl-C reaches only `dream run`, which then stops them in order:
+world and agents first (each publishes its last report), the logger once it has everything."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import threading
+import time
+
+import psutil
+
+log = logging.getLogger(__name__)
+
+GRACE_S = 10.0  # for the last reports, and for the processes to exit: generous, a loaded machine is slow
+
+
+LOGGER_UP_S = 60.0  # wall seconds for the logger to come up, before anything else is started
+
+
+class StartupError(RuntimeError):
+    """The fleet could not start; what had started is stopped."""
+
+
+class Fleet:
+    """The child processes of one run."""
+
+    def __init__(self, commands: dict[str, list[str]]) -> None:
+        self.commands = commands
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.started_at: dict[str, float] = {}
+
+    def start(self, role: str) -> None:
+        env = {**os.environ, "DREAM_PARENT_PID": str(os.getpid())}
+        self.started_at[role] = time.monotonic()
+        try:
+            self.procs[role] = subprocess.Popen(
+                self.commands[role], env=env, start_new_session=True, stdin=subprocess.DEVNULL
+            )
+        except OSError as err:  # out of processes or memory
+            raise StartupError(f"cannot start {role}: {err}") from None
+
+    def start_all(self, logger_up: threading.Event, stop: threading.Event) -> None:
+        """The logger, then (once it is up) the world and the agents. Ends at once, stopping what it
+        started, when a child exits (the fleet cannot fly without it, and spawning on would only load
+        the machine: StartupError) or at Ctrl-C (`stop`: KeyboardInterrupt)."""
+        try:
+            self.start("logger")
+            deadline = time.monotonic() + LOGGER_UP_S
+            while not logger_up.wait(0.1):
+                self._check(stop)
+                if time.monotonic() > deadline:
+                    raise StartupError(f"the logger did not come up within {LOGGER_UP_S:.0f} s")
+            for role in self.commands:
+                if role != "logger":
+                    self._check(stop)
+                    self.start(role)
+        except BaseException:
+            self.terminate()
+            raise
+
+    def _check(self, stop: threading.Event) -> None:
+        """Whether the start-up may go on: no Ctrl-C, and no child gone."""
+        if stop.is_set():
+            raise KeyboardInterrupt
+        for role, proc in self.procs.items():
+            if proc.poll() is not None:
+                raise StartupError(f"{role} exited with code {proc.returncode} while the fleet was starting")
+
+    def terminate(self) -> None:
+        """SIGTERM to every child, then wait: one still importing dies quietly (SIGINT would print a
+        traceback), one running stops as at Ctrl-C."""
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.terminate()
+        self.wait(list(self.procs), GRACE_S)
+
+    def rss_mb(self) -> dict[str, float]:
+        """Resident memory of each live child, in MB."""
+        out = {}
+        for role, proc in self.procs.items():
+            try:
+                out[role] = psutil.Process(proc.pid).memory_info().rss / 1e6
+            except psutil.Error:
+                pass
+        return out
+
+    def agents_up(self, live: set[int]) -> bool:
+        """Every agent process that is running has joined (one being restarted has not yet)."""
+        return all(
+            int(role.split("/")[1]) in live for role in self.procs if role.startswith("agent/") and self.alive(role)
+        )
+
+    def alive(self, role: str) -> bool:
+        return role in self.procs and self.procs[role].poll() is None
+
+    def interrupt(self, roles: list[str]) -> None:
+        for role in roles:
+            if self.alive(role):
+                self.procs[role].send_signal(signal.SIGINT)
+
+    def wait(self, roles: list[str], timeout: float) -> None:
+        """Wait for `roles` to exit; SIGKILL whatever is left after `timeout`."""
+        deadline = time.monotonic() + timeout
+        for role in roles:
+            proc = self.procs.get(role)
+            if proc is None:
+                continue
+            try:
+                proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop in time: killing it", role)
+                proc.kill()
+                proc.wait()
