@@ -4,7 +4,7 @@ PY     := $(VENV)/bin/python
 DREAM  := $(VENV)/bin/dream
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup run explore test test-slow bench faults clean
+.PHONY: setup run explore test test-slow lint bench faults clean
 
 setup: $(STAMP)
 
@@ -30,6 +30,13 @@ test: setup
 
 test-slow: setup
 	$(PY) -m pytest -q -m slow
+
+# The layers (pyproject's import contract), lint and format, and the type check; CI runs it before the tests.
+lint: setup
+	$(VENV)/bin/lint-imports
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/mypy
 
 bench: setup
 	$(DREAM) bench system

@@ -24,21 +24,23 @@ from dataclasses import dataclass
 
 import zenoh
 
-from agents.allocation import Allocation, Liveness
-from agents.allocation import add_arguments as add_allocation_arguments
+from agents.allocation import METHODS, Allocation, Liveness
 from agents.battery import MODELS as BATTERY_MODELS
 from agents.battery import Battery
 from agents.mapper import Mapper
 from agents.observation import Observation, blind, goal_polar
 from agents.power import power
 from agents.tasks import TaskFollower
+from allocator.energy import MODELS as ENERGY_MODELS
 from allocator.energy import energy_model
+from base.options import ProcessOptions, bounded, option
 from base.runtime import stop_event
 from mapping.grid import MapError
 from protocol.bus import Bus
 from protocol.identity import decode_from
 from protocol.keys import Keys
 from protocol.messages import (
+    MISSIONS,
     AllocMessage,
     BatteryState,
     DecodeError,
@@ -62,7 +64,6 @@ POLICIES = ("reactive", "rtd3")
 #: recovery (agents.recovery), both behind the safety shield (agents.shield). Without the shield,
 #: RTD3 robots collided in 10 of 40 fixed-assignment missions (docs/policy.md, "Whole fleets").
 DEFAULT_POLICY = "rtd3"
-MISSIONS = ("goals", "explore")
 REPORT_ROUNDS = 50  # allocation rounds kept in the final report
 GIVE_UP_S = 20.0  # exploring: sim seconds without getting closer before a goal is dropped
 TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
@@ -281,8 +282,8 @@ class Agent:
         if self.odom is not None:
             pose = (self.odom.x, self.odom.y, self.odom.yaw)
         elif self.spec.tick == 0 and len(self.allocation.live | {self.robot}) == len(self.spec.starts):
-            start = self.spec.starts[self.robot]
-            pose = (start.x, start.y, start.yaw)
+            origin = self.spec.starts[self.robot]
+            pose = (origin.x, origin.y, origin.yaw)
         else:
             return
         soc = self.battery.reading.soc
@@ -294,7 +295,11 @@ class Agent:
         if agreed is not None and self.robot in agreed:
             goal, dock = agreed[self.robot]
             home = self.spec.homes[dock]
-            goals = [] if goal is None else [(goal, *map(float, self.allocation.goals[goal]))]
+            if goal is None:
+                goals = []
+            else:
+                gx, gy = self.allocation.goals[goal]  # (N, 2)
+                goals = [(goal, float(gx), float(gy))]
             self.tasks.assign(goals, (home.x, home.y))
             self.publish_task(self.odom.stamp if self.odom else 0.0)
 
@@ -316,17 +321,16 @@ class Agent:
             r = self.battery.drain_to(msg.soc)
             log.warning("robot %d: battery fault: state of charge %.3f -> %.3f (injected)", self.robot, was, r.soc)
             return
-        if isinstance(msg, AllocMessage):
-            self.allocation.on_message(msg)
-            return
-        if isinstance(msg, Liveness):
-            self.allocation.on_alive(msg)
-            return
-        if isinstance(msg, TaskState):  # the peers' and this robot's own
-            self.allocation.on_task(msg)
-            return
-        if isinstance(msg, GoalBeacon):
-            self.allocation.on_beacon(msg)
+        if isinstance(msg, (AllocMessage, Liveness, TaskState, GoalBeacon)):
+            assert self.allocation is not None  # `subscribe` asks for these only with an allocation
+            if isinstance(msg, AllocMessage):
+                self.allocation.on_message(msg)
+            elif isinstance(msg, Liveness):
+                self.allocation.on_alive(msg)
+            elif isinstance(msg, TaskState):  # the peers' and this robot's own
+                self.allocation.on_task(msg)
+            else:
+                self.allocation.on_beacon(msg)
             return
         if isinstance(msg, LocalMap):
             try:
@@ -461,94 +465,99 @@ def wait_alive(bus: Bus, role: str, stop: threading.Event, timeout: float) -> bo
     return False
 
 
-def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--id", type=int, required=True, help="robot index K")
-    parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
-    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy")
-    parser.add_argument("--weights", default=None, help="actor weights for --policy rtd3 (default: the shipped ones)")
-    parser.add_argument("--watchdog", type=float, default=0.5, help="stop after this many seconds without a scan")
-    parser.add_argument("--battery-model", choices=BATTERY_MODELS, default="dfn", help="PyBaMM battery model")
-    parser.add_argument("--soc", type=float, default=1.0, help="initial state of charge, 0..1")
-    parser.add_argument(
-        "--mission",
-        choices=MISSIONS,
-        default="goals",
-        help="goals: the mission's goals; explore: goals from the frontiers of the shared map",
+@dataclass
+class AgentConfig(ProcessOptions):
+    """What `dream agent` is started with (`dream run` writes it for each of its agents: `dream.config`)."""
+
+    id: int = option(0, "robot index K", type=bounded(int, 0), required=True)
+    policy: str = option(DEFAULT_POLICY, "navigation policy", choices=POLICIES)
+    weights: str | None = option(None, "actor weights for --policy rtd3 (default: the shipped ones)", type=str)
+    watchdog: float = option(0.5, "stop after this many seconds without a scan", type=bounded(float, 0, strict=True))
+    battery_model: str = option("dfn", "PyBaMM battery model", choices=sorted(BATTERY_MODELS))
+    soc: float = option(1.0, "initial state of charge, 0..1", type=bounded(float, 0))
+    mission: str = option(
+        "goals", "goals: the mission's goals; explore: goals from the frontiers of the shared map", choices=MISSIONS
     )
-    add_allocation_arguments(parser)
-    parser.add_argument(
-        "--alloc-timeout",
-        type=float,
-        default=1.0,
-        help="seconds a peer may take to answer an allocation stage before it is left out",
+    allocator: str = option(
+        "gnn",
+        "how the agents share out goals and docks among themselves over Zenoh (fixed: robot k to goal k, no allocation)",
+        choices=METHODS + ("fixed",),
     )
-    parser.add_argument("--expect-logger", action="store_true", help="wait for the logger before joining")
-    parser.add_argument("--startup-timeout", type=float, default=60.0, help="seconds to wait for the world")
-    parser.add_argument(
-        "--disable",
-        action="append",
+    energy_model: str = option("fitted", "energy model the allocation plans with", choices=ENERGY_MODELS)
+    alloc_seed: int = option(0, "seed of the random allocator's draws")
+    alloc_timeout: float = option(
+        1.0, "seconds a peer may take to answer an allocation stage before it is left out", type=bounded(float, 0, True)
+    )
+    expect_logger: bool = option(False, "wait for the logger before joining")
+    startup_timeout: float = option(60.0, "seconds to wait for the world")
+    disable: list[str] = option(
+        [],
+        "switch a fault handling off, for a fault scenario's negative control only: the watchdog, the blind-lidar "
+        "check, the check that a message speaks for its key, or that a peer's claim of a goal is borne out by its "
+        "beacon",
         choices=DISABLE,
-        default=[],
-        help="switch a fault handling off, for a fault scenario's negative control only: the "
-        "watchdog, the blind-lidar check, the check that a message speaks for its key, or "
-        "that a peer's claim of a goal is borne out by its beacon",
     )
+
+
+def build_parser(parser: argparse.ArgumentParser) -> None:
+    AgentConfig.add_arguments(parser)
     add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
+    cfg = AgentConfig.from_args(args)
     stop = stop_event()
-    policy = make_policy(args.policy, args.weights)
+    policy = make_policy(cfg.policy, cfg.weights)
     with open_session(options_from_args(args)) as session:
-        bus = Bus(session, Keys(args.run), f"agent/{args.id}", trust_payload="identity" in args.disable)
-        spec = fetch_mission(bus, stop, args.startup_timeout)
+        bus = Bus(session, Keys(cfg.run), f"agent/{cfg.id}", trust_payload="identity" in cfg.disable)
+        spec = fetch_mission(bus, stop, cfg.startup_timeout)
         if spec is None:
-            log.error("robot %d: no world answered within %.0f s", args.id, args.startup_timeout)
+            log.error("robot %d: no world answered within %.0f s", cfg.id, cfg.startup_timeout)
             return 1
-        if not 0 <= args.id < len(spec.starts):
-            log.error("robot %d: the mission has only %d robots", args.id, len(spec.starts))
+        if not 0 <= cfg.id < len(spec.starts):
+            log.error("robot %d: the mission has only %d robots", cfg.id, len(spec.starts))
             return 2
-        explore = args.mission == "explore"
-        if explore and args.allocator == "fixed":
-            log.error("robot %d: an exploration mission needs an allocator (its goals come from the map)", args.id)
+        explore = cfg.mission == "explore"
+        if explore and cfg.allocator == "fixed":
+            log.error("robot %d: an exploration mission needs an allocator (its goals come from the map)", cfg.id)
             return 2
-        mapper = Mapper(args.id, spec)
+        mapper = Mapper(cfg.id, spec)
         allocation = None
-        if args.allocator != "fixed":
+        if cfg.allocator != "fixed":
             goals, frontier = (mapper.lattice, mapper.open_goals) if explore else (None, None)
             allocation = Allocation(
-                args.id,
+                cfg.id,
                 spec,
-                args.allocator,
-                energy_model(args.energy_model, spec.arena),
-                args.alloc_timeout,
-                args.alloc_seed,
+                cfg.allocator,
+                energy_model(cfg.energy_model, spec.arena),
+                cfg.alloc_timeout,
+                cfg.alloc_seed,
                 goals,
                 frontier,
-                check_claims="claim-check" not in args.disable,
+                check_claims="claim-check" not in cfg.disable,
             )
-        watchdog = math.inf if "watchdog" in args.disable else args.watchdog
+        watchdog = math.inf if "watchdog" in cfg.disable else cfg.watchdog
         agent = Agent(
             bus,
-            args.id,
+            cfg.id,
             spec,
             policy,
-            Battery(args.battery_model, args.soc),
+            Battery(cfg.battery_model, cfg.soc),
             watchdog,
             allocation,
             mapper,
             explore,
-            sensor_check="sensor-check" not in args.disable,
+            sensor_check="sensor-check" not in cfg.disable,
         )
         agent.subscribe()
-        if args.expect_logger and not wait_alive(bus, "logger", stop, args.startup_timeout):
-            log.warning("robot %d: no logger seen; going on", args.id)
-        ctl = session.declare_queryable(bus.keys.ctl(f"agent/{args.id}"), agent.on_ctl)
+        if cfg.expect_logger and not wait_alive(bus, "logger", stop, cfg.startup_timeout):
+            log.warning("robot %d: no logger seen; going on", cfg.id)
+        ctl = session.declare_queryable(bus.keys.ctl(f"agent/{cfg.id}"), agent.on_ctl)
         for key in agent.publishes():
             bus.declare(key)
-        bus.declare_alive("agent", args.id)
+        bus.declare_alive("agent", cfg.id)
         agent.run(stop)
         ctl.undeclare()
-        bus.report("agent", args.id, json.dumps(agent.report()))
+        bus.report("agent", cfg.id, json.dumps(agent.report()))
         bus.close()
     return 0

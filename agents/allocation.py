@@ -17,7 +17,6 @@ assignment to the agent.
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -28,7 +27,6 @@ import numpy as np
 from agents.claims import GoalClaims
 from allocator.budget import usable_wh, wh_per_unit
 from allocator.consensus import Assignment, Consensus, Mission, View, make_method
-from allocator.energy import MODELS as ENERGY_MODELS
 from allocator.energy import EnergyModel
 from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, TaskState
 
@@ -37,21 +35,6 @@ METHODS = ("gnn", "optimal", "greedy", "random", "auction")
 ENERGY_AWARE = ("gnn", "optimal", "auction")  # the methods that plan with the batteries
 MAX_BUMPS = 3  # new rounds one robot may ask for because its plan became infeasible
 QUORUM = 2  # peers whose rounds must leave a goal closed for an agent that saw no claim of it borne out
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """`--allocator`, `--energy-model`, `--alloc-seed`: the same for one agent and for `dream run`."""
-    parser.add_argument(
-        "--allocator",
-        choices=METHODS + ("fixed",),
-        default="gnn",
-        help="how the agents share out goals and docks among themselves over Zenoh "
-        "(fixed: robot k to goal k, no allocation)",
-    )
-    parser.add_argument(
-        "--energy-model", choices=ENERGY_MODELS, default="fitted", help="energy model the allocation plans with"
-    )
-    parser.add_argument("--alloc-seed", type=int, default=0, help="seed of the random allocator's draws")
 
 
 @dataclass(frozen=True)
@@ -249,6 +232,7 @@ class Allocation:
         fresh = None
         if rnd is not None and rnd.agreed is not None and rnd is not self._taken:
             self._taken = rnd
+            assert rnd.agreed_at is not None  # set with `agreed`
             self.plan, self.plan_view, fresh = rnd.agreed, rnd.view, rnd.agreed
             self.bound.update({r: k for r, (_, k) in rnd.agreed.items()})
             self.rounds.append(

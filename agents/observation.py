@@ -7,6 +7,7 @@ training environments and the stand-alone `agents.policy_api`. Pure NumPy.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,7 +60,7 @@ class Observation:
 
     @classmethod
     def from_raw(
-        cls, ranges: np.ndarray, goal_distance: float, goal_angle: float, v: float, omega: float
+        cls, ranges: np.ndarray | Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float
     ) -> Observation:
         raw = np.asarray(ranges, dtype=np.float64)
         return cls(sector_minima(raw), float(goal_distance), float(goal_angle), float(v), float(omega), raw)

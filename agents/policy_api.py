@@ -14,7 +14,7 @@ As in the agents, a target well off the heading is first turned to on the spot
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,7 @@ from agents.turn_first import TurnFirst
 #: The shipped actor, trained by `dream train policy` (command and seed in docs/policy.md).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "rtd3" / "weights" / "rtd3_actor.pt"
 
-Act = Callable[[np.ndarray, float, float, float, float], tuple[float, float]]
+Act = Callable[[np.ndarray | Sequence[float], float, float, float, float], tuple[float, float]]
 
 
 def load_actor(weights_path: str | Path | None = None) -> torch.nn.Module:
@@ -75,7 +75,9 @@ def load_policy(weights_path: str | Path | None = None, shield: bool = True, tur
     """
     command = observation_policy(load_actor(weights_path), shield, turn_first)
 
-    def act(ranges: np.ndarray, goal_distance: float, goal_angle: float, v: float, omega: float) -> tuple[float, float]:
+    def act(
+        ranges: np.ndarray | Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float
+    ) -> tuple[float, float]:
         return command(Observation.from_raw(ranges, goal_distance, goal_angle, v, omega))
 
     return act

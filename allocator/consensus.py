@@ -29,7 +29,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -40,6 +40,9 @@ from allocator.energy import EnergyModel
 from allocator.methods import make_allocator
 from allocator.problem import Costs, Instance, Plan
 from protocol.messages import AllocMessage, AllocPart
+
+if TYPE_CHECKING:
+    from allocator.gnn import AllocatorGNN, LocalGraph
 
 log = logging.getLogger(__name__)
 MAX_ATTEMPTS = 3
@@ -134,9 +137,11 @@ class Problem:
 
 
 def encode_assignment(view: View, assignment: Assignment) -> Payload:
-    return f32(
-        [x for r in view.members for x in (-1 if assignment[r][0] is None else assignment[r][0], assignment[r][1])]
-    )
+    flat: list[float] = []
+    for r in view.members:
+        goal, dock = assignment[r]
+        flat += (-1 if goal is None else goal, dock)
+    return f32(flat)
 
 
 def decode_assignment(view: View, payload: Payload) -> Assignment:
@@ -174,7 +179,7 @@ class GNNMethod:
     stage, but its inputs (every robot's layer-1 features) are what every member holds by then, so
     every member computes all rows: one exchange fewer, about a quarter off a 10-robot round."""
 
-    def __init__(self, net: object | None = None) -> None:
+    def __init__(self, net: AllocatorGNN | None = None) -> None:
         import torch  # only where the GNN is asked for
 
         from allocator.gnn import WEIGHTS, AllocatorGNN
@@ -183,11 +188,12 @@ class GNNMethod:
             net = AllocatorGNN(pyg=False)
             net.load_state_dict(torch.load(WEIGHTS, map_location="cpu", weights_only=True))
         self.net = net.eval()
-        self._cache: tuple[Problem, object, object] | None = None
+        self._cache: tuple[Problem, LocalGraph, Costs] | None = None
 
-    def _graph(self, problem: Problem, mission: Mission):
+    def _graph(self, problem: Problem, mission: Mission) -> tuple[LocalGraph, Costs]:
         from allocator.gnn import LocalGraph, encode, with_virtual_goals
 
+        assert problem.instance is not None  # `step` asks only for a problem with an instance
         if self._cache is None or self._cache[0] is not problem:
             full = with_virtual_goals(problem.instance)
             costs = Costs.of(full, mission.model)
@@ -227,8 +233,8 @@ class AuctionMethod:
             return out
 
         if stage >= 3 and claims(stage - 1) == claims(stage - 2):
-            final = claims(stage - 1)
-            if any(c is None for c in final):
+            final = [c for c in claims(stage - 1) if c is not None]
+            if len(final) < len(problem.robots):
                 raise RuntimeError("the auction settled with a robot that has no option")
             return problem.assignment(Plan(tuple(c.goal for c in final), tuple(c.dock for c in final)))
         if stage >= MAX_STAGES:
@@ -391,12 +397,15 @@ class Consensus:
 
     # ------------------------------------------------------------ the rounds
     def _store(self, msg: AllocMessage) -> None:
-        have = self.round.parts.get(msg.robot, [])
+        rnd = self.round
+        assert rnd is not None  # only stored into a round begun
+        have = rnd.parts.get(msg.robot, [])
         if len(msg.parts) > len(have):
-            self.round.parts[msg.robot] = [p.values for p in msg.parts]
+            rnd.parts[msg.robot] = [p.values for p in msg.parts]
 
     def _advance(self, now: float) -> None:
         rnd = self.round
+        assert rnd is not None  # only advanced once a round has begun
         while rnd.agreed is None and rnd.complete(rnd.stage):
             if rnd.final_stage is not None:
                 self._settle(rnd, now)
@@ -417,7 +426,9 @@ class Consensus:
             rnd.stage_started = now
 
     def _settle(self, rnd: Round, now: float) -> None:
-        plans = [tuple(rnd.parts[r][rnd.final_stage]) for r in rnd.view.members]
+        final = rnd.final_stage
+        assert final is not None  # `_advance` settles only once the final stage is known
+        plans = [tuple(rnd.parts[r][final]) for r in rnd.view.members]
         if len(set(plans)) == 1 or rnd.attempt + 1 >= MAX_ATTEMPTS:
             if len(set(plans)) > 1:
                 log.warning(

@@ -15,6 +15,7 @@ import shlex
 import sys
 import time
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 import torch
@@ -23,6 +24,17 @@ from tqdm import tqdm
 from allocator.energy import MODELS, energy_model
 from allocator.methods import METHODS, make_allocator
 from allocator.problem import DOCK_MODES, Costs, random_instance
+
+
+class MethodResult(TypedDict):
+    """One method's entry of `evaluate`: energies in the model's `unit`."""
+
+    mean_energy: float
+    unit: str
+    stranded: int
+    mean_decision_ms: float
+    reduction_vs_random: float
+    gap_vs_optimal: float
 
 
 def evaluate(
@@ -34,14 +46,14 @@ def evaluate(
     docks: str,
     weights: Path | None,
     progress: bool,
-) -> dict[str, dict[str, float]]:
+) -> dict[str, MethodResult]:
     """One entry per method: mean_energy, stranded, mean_decision_ms, reduction_vs_random, gap_vs_optimal."""
     model = energy_model(model_name)
     allocators = {name: make_allocator(name, seed, weights) for name in METHODS}
     rng = np.random.default_rng(seed)
-    energy = {name: [] for name in METHODS}
+    energy: dict[str, list[float]] = {name: [] for name in METHODS}
     stranded = dict.fromkeys(METHODS, 0)
-    seconds = {name: [] for name in METHODS}
+    seconds: dict[str, list[float]] = {name: [] for name in METHODS}
     for _ in tqdm(range(instances), desc=f"{robots} robots", disable=not progress, file=sys.stderr):
         inst = random_instance(rng, robots, goals, docks=docks)
         costs = Costs.of(inst, model)
@@ -66,7 +78,7 @@ def evaluate(
     }
 
 
-def table(results: dict[str, dict[str, float]], instances: int) -> str:
+def table(results: dict[str, MethodResult], instances: int) -> str:
     rows = [
         f"| method | mean energy ({results['random']['unit']}) | stranded / {instances} | decision ms "
         "| reduction vs random | gap to optimum |",

@@ -182,9 +182,9 @@ class AllocatorGNN(nn.Module):
         inner = {id(conv.lin) for conv in self.convs}
         for module in self.modules():
             if isinstance(module, layer) or (isinstance(module, nn.Linear) and id(module) not in inner):
-                weight = module.lin.weight if isinstance(module, layer) else module.weight
+                weight = module.get_parameter("lin.weight" if isinstance(module, layer) else "weight")
                 nn.init.xavier_uniform_(weight)
-                nn.init.zeros_(module.bias)
+                nn.init.zeros_(module.get_parameter("bias"))
 
     def embed(self, graph: Graph) -> Tensor:
         """Node embeddings (B * nodes, 64): both graph layers on every node at once."""
@@ -200,9 +200,10 @@ class AllocatorGNN(nn.Module):
         features before it: what an agent computes for its node in each exchange round. `w_neighbours`
         are the weights of the edges to the neighbours and `deg_neighbours` their `degree`s."""
         conv = self.convs[layer]
+        lin = conv.get_submodule("lin")
         deg_self = degree(w_neighbours)
         norm = w_neighbours / torch.sqrt(deg_self * deg_neighbours)
-        out = conv.lin(x_self) / deg_self + norm @ conv.lin(x_neighbours) + conv.bias
+        out = lin(x_self) / deg_self + norm @ lin(x_neighbours) + conv.get_parameter("bias")
         return torch.relu(out)
 
     def scores(self, graph: Graph, h: Tensor) -> tuple[Tensor, Tensor]:
@@ -250,7 +251,7 @@ class LocalGraph:
         """`node_layer` for the nodes `rows`, from the features `h` of every node."""
         conv = self.net.convs[layer]
         a = (self.w[rows] + torch.eye(len(self.deg))[rows]) / torch.sqrt(self.deg[rows, None] * self.deg[None])
-        return torch.relu(a @ conv.lin(h) + conv.bias)
+        return torch.relu(a @ conv.get_submodule("lin")(h) + conv.get_parameter("bias"))
 
     @torch.no_grad()
     def robot_layer1(self, i: int) -> np.ndarray:
@@ -332,7 +333,7 @@ def repair(
     current = key(goal, dock)
     while current[0] > 0:
         best, move = current, None
-        for i in np.flatnonzero(table[robots, goal, dock] > budget):
+        for i in map(int, np.flatnonzero(table[robots, goal, dock] > budget)):
             free_goals = [c for c in range(n_goals) if c not in goal]
             free_docks = [k for k in range(d) if k not in dock]
             candidates = []

@@ -68,7 +68,9 @@ def make_samples(
         costs = Costs.of(inst, model)
         plan = optimal.allocate(inst, model)
         enc = encode(inst, model, costs)
-        energy = float(enc.journey[np.arange(robots), list(plan.goals), list(plan.docks)].sum())
+        goal = [g for g in plan.goals if g is not None]
+        assert len(goal) == robots  # goals >= robots: every robot has one
+        energy = float(enc.journey[np.arange(robots), goal, list(plan.docks)].sum())
         out.append(Sample(enc, np.array(plan.goals), np.array(plan.docks), energy))
     return out
 

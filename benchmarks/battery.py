@@ -68,7 +68,7 @@ def run(
             per_case[label].append(
                 {f"{clock}_p{q}": float(np.percentile(t[clock], q)) for clock in ("wall", "cpu") for q in (50, 95)}
             )
-    results = {}
+    results: dict[str, dict[str, float]] = {}
     for label, runs in per_case.items():
         results[label] = {}
         for key in runs[0]:

@@ -234,11 +234,15 @@ def main(args: argparse.Namespace) -> int:
         ),
     ]
     for grow in GROWS:
+
+        def grown(j: Journey, g: float = grow) -> list[float]:
+            return [round_distance(j, n, g), j.turn_rad]
+
         rows.append(
             (
                 f"legs round obstacles grown by {grow} m: metres, radians",
                 f"{FOLDS}-fold CV by mission",
-                cross_validate(everyone, lambda j, g=grow: [round_distance(j, n, g), j.turn_rad], fit_l2),
+                cross_validate(everyone, grown, fit_l2),
             )
         )
     rows += [

@@ -35,6 +35,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.optimize import nnls
@@ -189,7 +190,7 @@ def analyse(fit_set: list[Journey], test_set: list[Journey], args: argparse.Name
     # the straight-leg fit again, on the fitting journeys that drove their plan only
     clean = fit([j for j in fit_set if j.flown_turn_rad - j.turn_rad <= DETOUR_RAD])
     clean_pred = np.array([clean.leg(j.plan) for j in test_set])
-    clean_fit = {
+    clean_fit: dict[str, Any] = {
         "per_m": clean.per_m,
         "per_rad": clean.per_rad,
         "all": score(clean_pred, drawn),

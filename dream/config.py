@@ -7,15 +7,17 @@ from __future__ import annotations
 import os
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import psutil
 
-from agents.agent import DEFAULT_POLICY
-from logs.logger import default_path
+from agents.agent import AgentConfig
+from logs.logger import LoggerConfig, default_path
 from protocol.session import ZenohOptions
+from world.config import WorldConfig
 from world.scenario import FLEET, LayoutError, generate
 
 #: What one agent process takes of the machine's memory, for `dream run` to refuse a fleet that cannot
@@ -23,27 +25,27 @@ from world.scenario import FLEET, LayoutError, generate
 #: 3-robot `dream run --seed 0`, sampled every 0.5 s with psutil's `memory_full_info`: 351 MiB each
 #: (USS 285, RSS 519 MiB); 328-385 MiB in a 6-robot run (2 cores, 24 GB, Linux).
 AGENT_BYTES = 350 * 2**20
+#: The options of the fleet's processes that `dream run` takes (`--mission` sets the world's and the agents').
+FLEET_OPTIONS = {
+    "world": ("robots", "seed", "obstacles", "arena", "docks", "mission", "clock"),
+    "agent": ("policy", "battery_model", "allocator", "energy_model", "alloc_seed"),
+    "logger": ("out",),
+}
 
 
 @dataclass
 class FleetConfig:
-    robots: int = 3
-    seed: int = 0
-    clock: str = "lockstep"
-    policy: str = DEFAULT_POLICY
+    """A fleet: its world's, every agent's and its logger's options, and how `dream run` starts them.
+    `FleetConfig.of(robots=3, allocator="fixed")` sets options by name wherever they are defined."""
+
+    world: WorldConfig = field(default_factory=lambda: WorldConfig(expect_logger=True))
+    #: Every agent's options; `dream run` sets each one's `id`, and its `soc` from `soc_per_robot`.
+    agent: AgentConfig = field(default_factory=lambda: AgentConfig(expect_logger=True))
+    logger: LoggerConfig = field(default_factory=lambda: LoggerConfig(out=default_path()))
+    soc_per_robot: list[float] = field(default_factory=list)  # initial state of charge (default: the agent's)
     max_sim_time: float = 600.0
-    out: Path = field(default_factory=default_path)
     run: str = field(default_factory=lambda: f"r{os.getpid()}x{time.time_ns() % 10**6}")
     endpoint: str = "tcp/127.0.0.1:7447"
-    obstacles: int | None = None
-    arena: float = 10.0
-    battery_model: str = "dfn"
-    soc: list[float] = field(default_factory=list)  # initial state of charge per robot (default full)
-    allocator: str = "gnn"
-    energy_model: str = "fitted"
-    alloc_seed: int = 0
-    docks: str = "start"
-    mission: str = "goals"
     #: For fleets spread over network namespaces (fault scenarios): a command prefix per role (such as
     #: `ip netns exec NS`), the endpoint each role connects to instead of `endpoint`, and Zenoh flags
     #: given to every child (such as `--mode client`).
@@ -55,57 +57,41 @@ class FleetConfig:
     #: The `dream run` process's own session (default: a peer listening on `endpoint`).
     own_session: ZenohOptions | None = None
 
+    @classmethod
+    def of(cls, **options: Any) -> FleetConfig:
+        """A fleet with `options` set by name: each where it is defined (the fleet's own, the world's,
+        every agent's, the logger's); a name that several define (`mission`) is set in all of them."""
+        cfg = cls()
+        for name, value in options.items():
+            parts = [p for p in (cfg, cfg.world, cfg.agent, cfg.logger) if name in {f.name for f in fields(p)}]
+            if not parts:
+                raise TypeError(f"no fleet option {name!r}")
+            for part in parts:
+                setattr(part, name, value)
+        return cfg
+
+    @property
+    def robots(self) -> int:
+        return self.world.robots
+
+    @property
+    def out(self) -> Path:
+        """The MCAP file the logger writes: always named, for a fleet (it is set to `logger.out`)."""
+        assert self.logger.out is not None, "a fleet's logger writes to a named file"
+        return self.logger.out
+
     def commands(self) -> dict[str, list[str]]:
         """Role name -> the command line of each process of the fleet."""
         dream = [sys.executable, "-m", "dream.cli"]
-        common = ["--run", self.run, "--connect", self.endpoint, *self.zenoh_args]
-        world = [
-            "--robots",
-            str(self.robots),
-            "--seed",
-            str(self.seed),
-            "--clock",
-            self.clock,
-            "--arena",
-            str(self.arena),
-            "--docks",
-            self.docks,
-            "--mission",
-            self.mission,
-            "--expect-logger",
-        ]
-        if self.obstacles is not None:
-            world += ["--obstacles", str(self.obstacles)]
+        common = ["--connect", self.endpoint, *self.zenoh_args]
         cmds = {
-            "logger": dream + ["logger", "--out", str(self.out)] + common,
-            "world": dream + ["world"] + world + common,
+            "logger": dream + ["logger", *replace(self.logger, run=self.run).argv()] + common,
+            "world": dream + ["world", *replace(self.world, run=self.run).argv()] + common,
         }
         for k in range(self.robots):
-            soc = self.soc[k] if self.soc else 1.0
-            cmds[f"agent/{k}"] = (
-                dream
-                + [
-                    "agent",
-                    "--id",
-                    str(k),
-                    "--policy",
-                    self.policy,
-                    "--battery-model",
-                    self.battery_model,
-                    "--soc",
-                    f"{soc:g}",
-                    "--allocator",
-                    self.allocator,
-                    "--energy-model",
-                    self.energy_model,
-                    "--alloc-seed",
-                    str(self.alloc_seed),
-                    "--mission",
-                    self.mission,
-                    "--expect-logger",
-                ]
-                + common
-            )
+            soc = self.soc_per_robot[k] if self.soc_per_robot else self.agent.soc
+            agent = replace(self.agent, run=self.run, id=k, soc=soc)
+            cmds[f"agent/{k}"] = dream + ["agent", *agent.argv()] + common
         for role, cmd in cmds.items():
             if role in self.role_connect:
                 cmd[cmd.index("--connect") + 1] = self.role_connect[role]
@@ -137,11 +123,11 @@ def layout_room(cfg: FleetConfig, limit: int) -> int:
     A layout that fails is the slow one (every try of its last point), so this tries `limit`, then
     doubles up from 1 and halves the gap: few failures however large `limit` is.
     """
-    level = replace(FLEET, obstacles=FLEET.obstacles if cfg.obstacles is None else cfg.obstacles)
+    level = replace(FLEET, obstacles=cfg.world.obstacles)
 
     def fits(robots: int) -> bool:
         try:
-            generate(robots, cfg.seed, level, arena=cfg.arena, docks=cfg.docks)
+            generate(robots, cfg.world.seed, level, arena=cfg.world.arena, docks=cfg.world.docks)
         except LayoutError:
             return False
         return True
@@ -169,7 +155,7 @@ def no_room(cfg: FleetConfig, force: bool) -> str | None:
         return None
     why = []
     if fit < limit:
-        why.append(f"the layout of a {cfg.arena:g} m arena (seed {cfg.seed}) holds {fit}")
+        why.append(f"the layout of a {cfg.world.arena:g} m arena (seed {cfg.world.seed}) holds {fit}")
     if limit < cfg.robots:
         why.append(
             f"memory holds {by_memory} ({available / 2**30:.1f} GiB available, {AGENT_BYTES / 2**20:.0f} MiB "

@@ -54,7 +54,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
     t0 = time.monotonic()
     with open_session(cfg.own_session or ZenohOptions(listen=[cfg.endpoint])) as session:
         bus = Bus(session, keys, "run")
-        monitor = Monitor(bus, cfg.robots, cfg.arena, explore=cfg.mission == "explore")
+        monitor = Monitor(bus, cfg.robots, cfg.world.arena, explore=cfg.world.mission == "explore")
         flight = Flight(cfg, monitor, fleet, session, keys)
         logger_up = threading.Event()
         bus.watch_alive("logger", lambda k, alive: logger_up.set() if alive else None)

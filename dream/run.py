@@ -4,66 +4,26 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import shlex
 import sys
-from collections.abc import Callable
 from pathlib import Path
 
-from agents.agent import DEFAULT_POLICY, MISSIONS, POLICIES
-from agents.allocation import add_arguments as add_allocation_arguments
-from agents.battery import MODELS as BATTERY_MODELS
+from agents.agent import AgentConfig
+from base.options import bounded
 from base.runtime import free_port
-from dream.config import FleetConfig, no_room, parse_soc, unwritable
+from dream.config import FLEET_OPTIONS, FleetConfig, no_room, parse_soc, unwritable
 from dream.fleet import fly
 from dream.secure import SecureRouter
 from dream.summary import print_summary
 from dream.supervisor import StartupError
-from logs.logger import default_path
-from world.scenario import DOCKS
-
-
-def bounded(kind: Callable[[str], float], low: float, strict: bool) -> Callable[[str], float]:
-    """An argparse type: a finite number of `kind` over `low` (`strict`) or at least `low`."""
-
-    def parse(text: str) -> float:
-        value = kind(text)
-        if not math.isfinite(value) or value < low or strict and value == low:
-            raise argparse.ArgumentTypeError(f"expected a number {'>' if strict else '>='} {low:g}, got {text}")
-        return value
-
-    parse.__name__ = kind.__name__  # argparse names it in "invalid int value"
-    return parse
+from logs.logger import LoggerConfig, default_path
+from world.config import WorldConfig
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    count, positive = bounded(int, 0, strict=False), bounded(float, 0, strict=True)
-    parser.add_argument(
-        "--robots", type=bounded(int, 1, strict=False), default=3, help="number of robots (one agent process each)"
-    )
-    parser.add_argument(
-        "--force", action="store_true", help="start the fleet even if its agents do not fit in the available memory"
-    )
-    parser.add_argument("--seed", type=count, default=0, help="layout seed: obstacles, starts, goals")
-    parser.add_argument(
-        "--obstacles", type=count, default=None, help="number of obstacles (default: the fleet arena's)"
-    )
-    parser.add_argument("--arena", type=positive, default=10.0, help="side of the square arena (m)")
-    parser.add_argument("--out", type=Path, default=None, help="MCAP file (default logs/<time>.mcap)")
-    parser.add_argument("--summary", type=Path, default=None, help="write the summary as JSON here")
-    parser.add_argument(
-        "--max-sim-time", type=positive, default=600.0, help="end the mission after this much sim time (s)"
-    )
-    parser.add_argument(
-        "--clock",
-        choices=("lockstep", "realtime"),
-        default="lockstep",
-        help="lockstep: as fast as the agents answer, reproducible; realtime: 10 Hz wall clock",
-    )
-    parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy of every agent")
-    parser.add_argument(
-        "--battery-model", choices=sorted(BATTERY_MODELS), default="dfn", help="PyBaMM model of every agent's battery"
-    )
+    WorldConfig.add_arguments(parser, only=FLEET_OPTIONS["world"])
+    AgentConfig.add_arguments(parser, only=FLEET_OPTIONS["agent"])
+    LoggerConfig.add_arguments(parser, only=FLEET_OPTIONS["logger"])
     parser.add_argument(
         "--soc",
         default=None,
@@ -71,17 +31,16 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         help="initial state of charge: one value for all, one per robot, or 'random' "
         "(uniform in 0.3..1, by seed); default full",
     )
-    add_allocation_arguments(parser)
     parser.add_argument(
-        "--docks", choices=DOCKS, default="start", help="home docks at the robots' starts, or placed apart by seed"
+        "--max-sim-time",
+        type=bounded(float, 0, strict=True),
+        default=600.0,
+        help="end the mission after this much sim time (s)",
     )
     parser.add_argument(
-        "--mission",
-        choices=MISSIONS,
-        default="goals",
-        help="goals: reach the layout's goals; explore: map the arena, goals from the shared "
-        "map's frontiers, until none is left or the batteries call the robots home",
+        "--force", action="store_true", help="start the fleet even if its agents do not fit in the available memory"
     )
+    parser.add_argument("--summary", type=Path, default=None, help="write the summary as JSON here")
     parser.add_argument(
         "--listen",
         default=None,
@@ -101,23 +60,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    cfg = FleetConfig(
-        robots=args.robots,
-        seed=args.seed,
-        clock=args.clock,
-        policy=args.policy,
+    cfg = FleetConfig.of(
+        **{name: getattr(args, name) for names in FLEET_OPTIONS.values() for name in names},
         max_sim_time=args.max_sim_time,
-        out=args.out or default_path(),
-        obstacles=args.obstacles,
-        arena=args.arena,
-        battery_model=args.battery_model,
-        soc=parse_soc(args.soc, args.robots, args.seed),
-        allocator=args.allocator,
-        energy_model=args.energy_model,
-        alloc_seed=args.alloc_seed,
-        docks=args.docks,
-        mission=args.mission,
+        soc_per_robot=parse_soc(args.soc, args.robots, args.seed),
     )
+    cfg.logger.out = args.out or default_path()
     if args.print_commands:
         # By hand the world is the meeting point: it listens, every other process connects to it.
         cfg.endpoint = args.listen or "tcp/127.0.0.1:7447"

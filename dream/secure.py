@@ -82,6 +82,7 @@ class SecureRouter:
     def start_router(self) -> None:
         """Start the router on this run's endpoint with its passwords and rules: at the start, and again
         after `kill_router` (a fault scenario), when its clients reconnect to the same endpoint."""
+        assert self.dir is not None  # set by `__enter__`
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "dream.cli", *router_args(self.dir, self.endpoint)],
             start_new_session=True,
@@ -91,6 +92,7 @@ class SecureRouter:
 
     def kill_router(self) -> None:
         """SIGKILL the router (the `kill_router` fault): every client loses its only link at once."""
+        assert self.proc is not None  # started by `__enter__`
         self.proc.kill()
         self.proc.wait()
 

@@ -51,7 +51,7 @@ def summarize(
                 "collisions": seen.collisions,
                 "home": home,
                 "dock": seen.dock,
-                "soc_start": cfg.soc[k] if cfg.soc else 1.0,
+                "soc_start": cfg.soc_per_robot[k] if cfg.soc_per_robot else 1.0,
                 "soc_end": round(last.soc, 4) if last else None,
                 "energy_wh": round(last.energy_wh, 4) if last else 0.0,
                 "stranded": not home,
@@ -80,10 +80,10 @@ def summarize(
     return {
         "run": cfg.run,
         "robots": cfg.robots,
-        "seed": cfg.seed,
-        "clock": cfg.clock,
-        "policy": cfg.policy,
-        "mission": cfg.mission,
+        "seed": cfg.world.seed,
+        "clock": cfg.world.clock,
+        "policy": cfg.agent.policy,
+        "mission": cfg.world.mission,
         "goals_total": monitor.goals,  # none fixed when exploring
         "goals_reached": sum(r["goals_reached"] for r in per_robot),
         "goals_dropped": sum(len(g) for g in monitor.dropped.values()),
@@ -147,7 +147,7 @@ def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> dict:
         if k.startswith("agent/") and r.extra
     ]
     return {
-        "method": cfg.allocator,
+        "method": cfg.agent.allocator,
         "rounds": max(totals, default=0),
         "first_agreed_ms": percentiles(first),
         "all_agreed_ms": percentiles([r["agreed_ms"] for rs in rounds.values() for r in rs]),  # as reported

@@ -24,7 +24,7 @@ import dataclasses
 import json
 import math
 import typing
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeGuard
 
 import numpy as np
 from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
@@ -218,7 +218,8 @@ def occupancy_grid(fleet_map: FleetMap, t_ns: int) -> Grid:
 
 
 def log_message(level: int, text: str, name: str, t_ns: int) -> Log:
-    return Log(timestamp=timestamp(t_ns), level=level, message=text, name=name)
+    # the protobuf stubs want the enum's NewType `Log.Level.ValueType`; any level number is one
+    return Log(timestamp=timestamp(t_ns), level=level, message=text, name=name)  # type: ignore[arg-type]
 
 
 def _cube(x: float, y: float, z: float, yaw: float, sx: float, sy: float, sz: float, c: Color) -> CubePrimitive:
@@ -417,6 +418,12 @@ TASKS_SCHEMA = _schema(
     },
 )
 JSON_TOPIC = {BatteryState: "battery", Odometry: "odom", VelocityCommand: "cmd_vel", TaskState: "task"}
+JsonMessage = BatteryState | Odometry | VelocityCommand | TaskState
+
+
+def has_json_topic(msg: Message) -> TypeGuard[JsonMessage]:
+    """Whether `msg` (of exactly a `JSON_TOPIC` type) goes on a robot's JSON channel too."""
+    return type(msg) in JSON_TOPIC
 
 
 def json_body(msg: Message) -> dict:
@@ -469,7 +476,7 @@ class FoxgloveView:
         self.stamp = max(self.stamp, msg.stamp)
         t = self.time_ns(msg.stamp, log_ns)
         out: list[Out] = []
-        if type(msg) in JSON_TOPIC:
+        if has_json_topic(msg):
             out.append(Out(robot_topic(msg.robot, JSON_TOPIC[type(msg)]), t, json_record(msg)))
         if isinstance(msg, MissionSpec):
             self.mission = msg

@@ -29,6 +29,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
@@ -38,6 +39,7 @@ from mcap.records import DataEnd, Footer
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
+from base.options import ProcessOptions, bounded, option
 from base.runtime import stop_event
 from logs.foxglove import SIM_TIME_METADATA, FoxgloveView, JsonRecord, Out, derives_from
 from logs.stream import WIRE_ENCODING, read_stream
@@ -68,7 +70,8 @@ class Record(NamedTuple):
     log_ns: int
 
 
-class Alive(NamedTuple):
+@dataclass(frozen=True)
+class Alive:
     """A liveliness token of a fleet process appeared or vanished."""
 
     role: str
@@ -164,7 +167,8 @@ class McapLog:
         self.path = path
         self._file = WholeRecords(path)
         self._ballast = Ballast(path) if on_disk_full == "close" else None
-        self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)
+        # mcap types its output as IO, but uses only `write` and `tell`, which `WholeRecords` has
+        self._writer = Writer(self._file, chunk_size=chunk_bytes, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
         self._writer.start(profile="", library="dream")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
@@ -271,6 +275,7 @@ class McapLog:
         """Out of room: what finish() may have begun cut off, the ballast given back, and a footer
         with no summary (stream readers read every record; indexed ones fall back to a scan)."""
         self._file.truncate(end)
+        assert self._ballast is not None  # only a log with ballast runs out of room (`out_of_room`)
         self._ballast.free()
         records = RecordBuilder()
         DataEnd(data_section_crc=0).write(records)
@@ -399,34 +404,39 @@ def default_path() -> Path:
     return Path("logs") / (time.strftime("%Y%m%d-%H%M%S") + ".mcap")
 
 
-def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
-    parser.add_argument("--out", type=Path, default=None, help="MCAP file to write (default logs/<time>.mcap)")
-    parser.add_argument("--chunk-bytes", type=int, default=CHUNK_BYTES, help="MCAP chunk size: what a crash may lose")
-    parser.add_argument(
-        "--receive-buffer",
-        type=int,
-        default=RECEIVE_BUFFER_BYTES,
+@dataclass
+class LoggerConfig(ProcessOptions):
+    """What `dream logger` is started with (`dream run` writes it for its logger: `dream.config`)."""
+
+    out: Path | None = option(None, "MCAP file to write (default logs/<time>.mcap)", type=Path)
+    chunk_bytes: int = option(CHUNK_BYTES, "MCAP chunk size: what a crash may lose", type=bounded(int, 1))
+    receive_buffer: int = option(
+        RECEIVE_BUFFER_BYTES,
+        "socket receive buffer: what the fleet may send while the logger cannot read (0: the system's default)",
+        type=bounded(int, 0),
         metavar="BYTES",
-        help="socket receive buffer: what the fleet may send while the logger cannot read (0: the system's default)",
     )
-    parser.add_argument(
-        "--on-disk-full",
+    on_disk_full: str = option(
+        "close",
+        "close: stop writing, count what does not fit as dropped and close the file readable (a ballast of "
+        f"{BALLAST_BYTES // 1024} KiB taken on its disk keeps the room for its footer); crash: let the error end "
+        "the logger",
         choices=ON_DISK_FULL,
-        default="close",
-        help="close: stop writing, count what does not fit as dropped and close the file "
-        f"readable (a ballast of {BALLAST_BYTES // 1024} KiB taken on its disk keeps the room for "
-        "its footer); crash: let the error end the logger",
     )
+
+
+def build_parser(parser: argparse.ArgumentParser) -> None:
+    LoggerConfig.add_arguments(parser)
     add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
+    cfg = LoggerConfig.from_args(args)
     stop = stop_event()
-    keys = Keys(args.run)
-    out = McapLog(args.out or default_path(), args.chunk_bytes, args.on_disk_full)
+    keys = Keys(cfg.run)
+    out = McapLog(cfg.out or default_path(), cfg.chunk_bytes, cfg.on_disk_full)
     try:  # whatever happens, the file gets its footer
-        with open_session(receiving(options_from_args(args), args.receive_buffer)) as session:
+        with open_session(receiving(options_from_args(args), cfg.receive_buffer)) as session:
             logger = Logger(out, mission_fetcher(session, keys))
             bus = Bus(session, keys, "logger")
             subscriber = session.declare_subscriber(keys.all, logger.on_sample)

@@ -54,6 +54,7 @@ def plot(run: Replayed, out: Path, title: str) -> dict:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    assert run.map is not None  # `main` plots only a run with a map
     g = run.map.spec
     logodds = run.map.logodds
     image = np.full(g.shape, 0.75)  # unknown: grey

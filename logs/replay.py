@@ -54,7 +54,9 @@ def recorded_run(info: LogInfo) -> str:
     }
     if len(runs) != 1 or None in runs:
         raise ValueError(f"{info.path}: expected the wire channels of one run, found runs {sorted(map(str, runs))}")
-    return runs.pop()
+    run = runs.pop()
+    assert run is not None  # ruled out above
+    return run
 
 
 class Pacer:

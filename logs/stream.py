@@ -54,7 +54,7 @@ class LogInfo:
 
     @property
     def duration_s(self) -> float:
-        return 0.0 if self.start_ns is None else (self.end_ns - self.start_ns) / 1e9
+        return 0.0 if self.start_ns is None or self.end_ns is None else (self.end_ns - self.start_ns) / 1e9
 
 
 def read_stream(path: Path, on_message=None) -> LogInfo:

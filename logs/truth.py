@@ -123,7 +123,7 @@ class TruthReader:
             self.mission = self.mission or msg
         elif isinstance(msg, TaskState):
             self.tasks[msg.robot].append(msg)
-        else:
+        elif isinstance(msg, BatteryState):  # the last of `ROBOT_TOPICS`, `WORLD_TOPICS`
             self.battery[msg.robot] = msg
 
     def verdict(self) -> Truth:

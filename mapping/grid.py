@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,7 +85,7 @@ class LocalGrid:
         angle_min: float,
         increment: float,
         range_max: float,
-        others: list[tuple[float, float]] = (),
+        others: Sequence[tuple[float, float]] = (),
         other_radius: float = 0.4,
     ) -> None:
         """Fuse one scan taken at (x, y, yaw). Rays that read nothing plausible are skipped; a ray that

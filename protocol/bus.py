@@ -13,6 +13,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from typing import overload
 
 import zenoh
 
@@ -23,7 +24,11 @@ from protocol.messages import DecodeError, M, Message, ProcessReport, decode, en
 log = logging.getLogger(__name__)
 
 
-def decode_key_blind(key: str, data: bytes, expected: type[M] | None = None) -> M:
+@overload
+def decode_key_blind(key: str, data: bytes, expected: None = None) -> Message: ...
+@overload
+def decode_key_blind(key: str, data: bytes, expected: type[M]) -> M: ...
+def decode_key_blind(key: str, data: bytes, expected: type[Message] | None = None) -> Message:
     """`decode` alone: the payload is believed, whatever key it came on."""
     return decode(data, expected)
 

@@ -10,6 +10,8 @@ A message that names another identity is rejected like a malformed one (`DecodeE
 
 from __future__ import annotations
 
+from typing import overload
+
 from protocol.keys import parse_index
 from protocol.messages import DecodeError, M, Message, ProcessReport, decode
 
@@ -50,14 +52,19 @@ def check(key: str, msg: Message) -> None:
     sender, robot = bound
     if msg.sender != sender:
         raise DecodeError(f"sender {msg.sender[:64]!r} may not speak on {key} (only {sender!r})")
-    if robot is not None and getattr(msg, "robot", robot) != robot:
-        raise DecodeError(f"a message about robot {msg.robot} on robot {robot}'s key {key}")
+    said = getattr(msg, "robot", robot)
+    if robot is not None and said != robot:
+        raise DecodeError(f"a message about robot {said} on robot {robot}'s key {key}")
     parts = key.split("/")
     if isinstance(msg, ProcessReport) and parts[2] == "report" and (msg.role, str(msg.index)) != tuple(parts[3:]):
         raise DecodeError(f"a report of {msg.role[:32]}/{msg.index} on {key}")
 
 
-def decode_from(key: str, data: bytes, expected: type[M] | None = None) -> M:
+@overload
+def decode_from(key: str, data: bytes, expected: None = None) -> Message: ...
+@overload
+def decode_from(key: str, data: bytes, expected: type[M]) -> M: ...
+def decode_from(key: str, data: bytes, expected: type[Message] | None = None) -> Message:
     """`decode`, then `check` against the key it came on."""
     msg = decode(data, expected)
     check(key, msg)

@@ -14,10 +14,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cache
-from typing import Any, ClassVar, TypeVar, get_type_hints
+from typing import Any, ClassVar, TypeVar, get_type_hints, overload
 
 import msgpack
 import numpy as np
@@ -186,6 +186,10 @@ class Pose2D:
     yaw: float = field(default=0.0, metadata=_lim(-4.0, 4.0))
 
 
+MISSIONS = ("goals", "explore")  # reach the layout's goals, or map the arena (goals from the map's frontiers)
+CLOCKS = ("lockstep", "realtime")  # as fast as every agent answers, or 10 Hz of wall time
+
+
 @dataclass(frozen=True, kw_only=True)
 class MissionSpec(Message):
     """The world description: arena, obstacles, robot starts, goals, homes and who goes where."""
@@ -310,7 +314,8 @@ def _hints(cls: type) -> dict[str, Any]:
 def _to_wire(obj: Any) -> Any:
     if not dataclasses.is_dataclass(obj):
         return obj
-    hints = _hints(type(obj))
+    kind: type = type(obj)
+    hints = _hints(kind)
     out: dict[str, Any] = {}
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
@@ -351,7 +356,7 @@ def _check_number(name: str, value: Any, kind: type, lo: float | None, hi: float
     return value
 
 
-def _check_len(name: str, n: int, meta: dict[str, Any]) -> None:
+def _check_len(name: str, n: int, meta: Mapping[str, Any]) -> None:
     if n < meta.get("min_len", 0) or n > meta.get("max_len", MAX_ARRAY):
         raise DecodeError(f"{name}: length {n} outside [{meta.get('min_len', 0)}, {meta.get('max_len', MAX_ARRAY)}]")
 
@@ -365,7 +370,7 @@ def _of_type(kind: type, what: str) -> Check:
     return check
 
 
-def _checker(hint: Any, meta: dict[str, Any]) -> Check:
+def _checker(hint: Any, meta: Mapping[str, Any]) -> Check:
     """The check of a field of type `hint` with limits `meta`, built once per message class: decoding
     runs on every message a process receives, so nothing of the schema is looked up per value."""
     lo, hi = meta.get("lo"), meta.get("hi")
@@ -394,12 +399,13 @@ def _checker(hint: Any, meta: dict[str, Any]) -> Check:
         return check_str
     if getattr(hint, "__origin__", None) is tuple:
         return _tuple_checker(hint.__args__[0], meta)
-    if dataclasses.is_dataclass(hint):
-        return lambda name, value: _build(name, hint, value)
+    cls: type = hint
+    if dataclasses.is_dataclass(cls):
+        return lambda name, value: _build(name, cls, value)
     raise TypeError(f"unsupported field type {hint!r}")  # a schema bug, not bad input
 
 
-def _tuple_checker(item: Any, meta: dict[str, Any]) -> Check:
+def _tuple_checker(item: Any, meta: Mapping[str, Any]) -> Check:
     lo, hi = meta.get("lo"), meta.get("hi")
     if item is float:
 
@@ -453,7 +459,11 @@ def _build(name: str, cls: type, body: Any, skip: tuple[str, ...] = ()) -> Any:
     return cls(**{field_name: check(f"{name}.{field_name}", body[field_name]) for field_name, check in checks})
 
 
-def decode(data: bytes, expected: type[M] | None = None) -> M:
+@overload
+def decode(data: bytes, expected: None = None) -> Message: ...
+@overload
+def decode(data: bytes, expected: type[M]) -> M: ...
+def decode(data: bytes, expected: type[Message] | None = None) -> Message:
     """Validate `data` and return the message it holds; raise `DecodeError` if it is malformed.
 
     With `expected`, a valid message of another type is rejected too (a scan on a command key).

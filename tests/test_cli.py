@@ -90,9 +90,9 @@ def test_more_agents_than_memory_holds_are_refused_unless_forced(tmp_path: Path,
     assert code == 2 and "Traceback" not in stderr, stderr
     assert re.search(r"only \d+ of 1000 robots fit: memory holds \d+ .*--force", stderr), stderr
     monkeypatch.setattr(config, "AGENT_BYTES", psutil.virtual_memory().total)
-    assert no_room(FleetConfig(robots=3), force=False).startswith("only 0 of 3 robots fit: memory holds 0")
-    assert no_room(FleetConfig(robots=3), force=True) is None  # --force skips only the memory check
-    assert "layout" in no_room(FleetConfig(robots=1000), force=True)
+    assert no_room(FleetConfig.of(robots=3), force=False).startswith("only 0 of 3 robots fit: memory holds 0")
+    assert no_room(FleetConfig.of(robots=3), force=True) is None  # --force skips only the memory check
+    assert "layout" in no_room(FleetConfig.of(robots=1000), force=True)
 
 
 @pytest.mark.parametrize(
@@ -126,7 +126,7 @@ def test_an_unwritable_output_is_refused_at_once(tmp_path: Path, flag: str, wher
 
 def starting(tmp_path: Path, robots: int, monkeypatch, then) -> tuple[FleetConfig, list[str], list[Fleet]]:
     """A fleet whose start-up calls `then(fleet, role)` after starting each process."""
-    cfg = FleetConfig(robots=robots, out=tmp_path / "run.mcap", endpoint=f"tcp/127.0.0.1:{free_port()}")
+    cfg = FleetConfig.of(robots=robots, out=tmp_path / "run.mcap", endpoint=f"tcp/127.0.0.1:{free_port()}")
     started: list[str] = []
     fleets: list[Fleet] = []
     start = Fleet.start
@@ -168,7 +168,7 @@ def test_start_up_ends_at_once_at_ctrl_c(tmp_path: Path, monkeypatch) -> None:
 
 
 def test_a_logger_that_dies_ends_the_start_up_at_once(tmp_path: Path) -> None:
-    cfg = FleetConfig(
+    cfg = FleetConfig.of(
         robots=1, out=tmp_path / "run.mcap", endpoint=f"tcp/127.0.0.1:{free_port()}", role_prefix={"logger": ["false"]}
     )
     t0 = time.monotonic()

@@ -45,8 +45,9 @@ from protocol.messages import (
     encode,
 )
 from protocol.session import add_arguments, open_session, options_from_args
+from world.config import WorldConfig
 from world.core import World
-from world.scenario import DOCKS, FLEET, generate
+from world.scenario import FLEET, generate
 
 log = logging.getLogger(__name__)
 STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
@@ -282,53 +283,21 @@ class WorldNode:
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--run", default="default", help="run id: the key prefix is dream/<run>")
-    parser.add_argument("--robots", type=int, default=3, help="number of robots")
-    parser.add_argument("--seed", type=int, default=0, help="layout seed")
-    parser.add_argument("--obstacles", type=int, default=FLEET.obstacles, help="number of random obstacles")
-    parser.add_argument("--arena", type=float, default=10.0, help="side of the square arena (m)")
-    parser.add_argument(
-        "--docks", choices=DOCKS, default="start", help="home docks at the robots' starts, or placed apart by seed"
-    )
-    parser.add_argument(
-        "--mission",
-        choices=("goals", "explore"),
-        default="goals",
-        help="explore: the layout without goals (the robots find their own)",
-    )
-    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
-    parser.add_argument(
-        "--lockstep-timeout",
-        type=float,
-        default=0.5,
-        help="seconds of wall time to wait for an agent's answer before ticking without it",
-    )
-    parser.add_argument(
-        "--startup-timeout", type=float, default=60.0, help="seconds to wait for every agent before the first tick"
-    )
-    parser.add_argument("--expect-logger", action="store_true", help="hold the first tick until the logger is up")
-    parser.add_argument(
-        "--disable",
-        action="append",
-        choices=("identity", "freshness"),
-        default=[],
-        help="for a fault scenario's negative control only: believe a command's robot field, "
-        "not the key it came on (identity); apply a late answer to a lockstep tick "
-        "instead of a stop (freshness)",
-    )
+    WorldConfig.add_arguments(parser)
     add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
+    cfg = WorldConfig.from_args(args)
     stop = stop_event()
-    level = dataclasses.replace(FLEET, obstacles=args.obstacles)
-    spec: MissionSpec = generate(args.robots, args.seed, level, arena=args.arena, docks=args.docks)
-    if args.mission == "explore":
+    level = dataclasses.replace(FLEET, obstacles=cfg.obstacles)
+    spec: MissionSpec = generate(cfg.robots, cfg.seed, level, arena=cfg.arena, docks=cfg.docks)
+    if cfg.mission == "explore":
         spec = dataclasses.replace(spec, goals=(), assignment=())
-    keys = Keys(args.run)
+    keys = Keys(cfg.run)
     with open_session(options_from_args(args)) as session, World(spec) as world:
-        bus = Bus(session, keys, "world", block_all=args.clock == "lockstep", trust_payload="identity" in args.disable)
-        node = WorldNode(bus, world, args.clock, args.lockstep_timeout, fresh_only="freshness" not in args.disable)
+        bus = Bus(session, keys, "world", block_all=cfg.clock == "lockstep", trust_payload="identity" in cfg.disable)
+        node = WorldNode(bus, world, cfg.clock, cfg.lockstep_timeout, fresh_only="freshness" not in cfg.disable)
         queryable = session.declare_queryable(keys.mission, node.on_query)
         ctl = session.declare_queryable(keys.ctl("world"), node.on_ctl)
         bus.subscribe(keys.robots("cmd_vel"), VelocityCommand, node.on_command)
@@ -340,13 +309,13 @@ def main(args: argparse.Namespace) -> int:
             keys.mission,
             keys.truth,
             keys.beacon,
-            *(keys.odom(k) for k in range(args.robots)),
-            *(keys.scan(k) for k in range(args.robots)),
+            *(keys.odom(k) for k in range(cfg.robots)),
+            *(keys.scan(k) for k in range(cfg.robots)),
         ]:
             bus.declare(key, reliable=key in (keys.mission, keys.truth, keys.beacon))
         bus.declare_alive("world")
-        node.wait_for_fleet(args.expect_logger, args.startup_timeout, stop)
-        if args.mission != "explore":
+        node.wait_for_fleet(cfg.expect_logger, cfg.startup_timeout, stop)
+        if cfg.mission != "explore":
             node.wait_for_plans(stop)
         bus.publish(keys.mission, spec)
         log.info(
@@ -354,7 +323,7 @@ def main(args: argparse.Namespace) -> int:
             spec.seed,
             len(spec.starts),
             len(spec.obstacles),
-            args.clock,
+            cfg.clock,
         )
         node.run(stop)
         node.publish_truth()  # where the last step left the robots: no tick published that

@@ -161,17 +161,22 @@ class NavEnv(gym.Env):
         assert self._cache.world is not None, "call reset() first"
         return self._cache.world
 
+    @property
+    def _spec(self) -> MissionSpec:
+        assert self.mission is not None, "call reset() first"
+        return self.mission
+
     def raw_observation(self, k: int = 0) -> Observation:
         """Robot k's observation in SI units (what a non-learned controller such as the reactive one
         takes); robot 0 is the one that learns."""
         r = self.world.robots[k]
-        g = self.mission.goals[k]
+        g = self._spec.goals[k]
         d, a = goal_polar(r.x, r.y, r.yaw, g.x, g.y)
         return Observation.from_raw(self._ranges[k], d, a, r.v, r.omega)
 
     def _at_goal(self, k: int) -> bool:
-        r, g = self.world.robots[k], self.mission.goals[k]
-        return math.hypot(g.x - r.x, g.y - r.y) <= self.mission.goal_radius
+        r, g = self.world.robots[k], self._spec.goals[k]
+        return math.hypot(g.x - r.x, g.y - r.y) <= self._spec.goal_radius
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -198,6 +203,7 @@ class NavEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         commands = {0: to_command(action)}
         if self._moving:
+            assert self.peer_policy is not None  # `__init__` requires one for peers
             peer_obs = np.stack([self.raw_observation(k).vector() for k in self._moving])
             commands.update(zip(self._moving, map(to_command, self.peer_policy(peer_obs))))
         hits = set(self.world.step(commands))
@@ -208,7 +214,7 @@ class NavEnv(gym.Env):
         obs = self.raw_observation()
         if self.collision == "lidar" and float(self._ranges[0].min()) < self.collision_distance:
             hit = True
-        if obs.goal_distance <= self.mission.goal_radius:
+        if obs.goal_distance <= self._spec.goal_radius:
             reward, outcome = GOAL_REWARD, "goal"
         elif hit:
             reward, outcome = COLLISION_REWARD, "collision"

@@ -9,10 +9,12 @@ successful episodes only: a path that ends at an obstacle says nothing about eff
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import torch
@@ -83,7 +85,7 @@ def run_episode(env: NavEnv, control: Controller, layout_seed: int) -> dict:
 def run_multi_episode(env: MultiNavEnv, make: Factory, layout_seed: int) -> list[dict]:
     """One episode of all robots on one layout; one result per robot."""
     obs, _ = env.reset(options={"layout_seed": layout_seed})
-    controls = {a: make(lambda k=k: env.raw_observation(k)) for k, a in enumerate(env.possible_agents)}
+    controls = {a: make(functools.partial(env.raw_observation, k)) for k, a in enumerate(env.possible_agents)}
     steps: dict[str, int] = {}
     while env.agents:
         obs, _, terms, truncs, _ = env.step({a: controls[a](obs[a]) for a in env.agents})
@@ -99,7 +101,9 @@ def evaluate(env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int]) -> dict
     if isinstance(env, MultiNavEnv):
         runs = [r for s in seeds for r in run_multi_episode(env, make, s)]
     else:
-        runs = [run_episode(env, make(env.raw_observation), s) for s in seeds]
+        # pettingzoo ships no types: with `ParallelEnv` as Any, mypy cannot rule MultiNavEnv out here
+        nav = cast(NavEnv, env)
+        runs = [run_episode(nav, make(nav.raw_observation), s) for s in seeds]
     n = len(runs)
     rate = {k: sum(r["outcome"] == k for r in runs) / n for k in ("goal", "collision", "timeout")}
     ratios = [r["path_ratio"] for r in runs if r["outcome"] == "goal"]

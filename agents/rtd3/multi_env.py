@@ -80,14 +80,19 @@ class MultiNavEnv(ParallelEnv):
         assert self._cache.world is not None, "call reset() first"
         return self._cache.world
 
+    @property
+    def _spec(self) -> MissionSpec:
+        assert self.mission is not None, "call reset() first"
+        return self.mission
+
     def raw_observation(self, k: int) -> Observation:
-        r, g = self.world.robots[k], self.mission.goals[k]
+        r, g = self.world.robots[k], self._spec.goals[k]
         d, a = goal_polar(r.x, r.y, r.yaw, g.x, g.y)
         return Observation.from_raw(self._ranges[k], d, a, r.v, r.omega)
 
     def path_ratio(self, k: int) -> float:
         """Robot `k`'s path length so far over its start-goal distance."""
-        s, g = self.mission.starts[k], self.mission.goals[k]
+        s, g = self._spec.starts[k], self._spec.goals[k]
         return self.world.robots[k].distance / max(math.hypot(g.x - s.x, g.y - s.y), 1e-9)
 
     def reset(
@@ -118,9 +123,10 @@ class MultiNavEnv(ParallelEnv):
         self._ranges = self.world.scans()
         obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
         timeout = self.steps >= self.limit
+        outcome: str | None
         for a, k in index.items():
             o = self.raw_observation(k)
-            if o.goal_distance <= self.mission.goal_radius:
+            if o.goal_distance <= self._spec.goal_radius:
                 reward, outcome = GOAL_REWARD, "goal"
             elif k in hit:
                 reward, outcome = COLLISION_REWARD, "collision"

@@ -241,7 +241,7 @@ def main(args: argparse.Namespace) -> int:
         while run.step < args.steps:
             if run.step < warmup_steps and warmup is None:
                 action = run.rng.uniform(-1.0, 1.0, ACT_DIM).astype(np.float32)
-            elif run.step < warmup_steps:
+            elif run.step < warmup_steps and warmup is not None:
                 a = warmup(obs)
                 action = np.clip(a + run.rng.normal(0.0, run.noise(), ACT_DIM), -1.0, 1.0).astype(np.float32)
             else:

@@ -74,12 +74,14 @@ def kill_agent(record: dict) -> dict:
     victim, t_kill = fault["target"].split("/")[1], fault["t_mono"]
     survivors = {k: rep for k, rep in record["summary"]["agent_reports"].items() if k != fault["target"]}
     seen = [rep["peers_lost"].get(victim) for rep in survivors.values()]
-    agreed = []
+    agreed: list[float | None] = []
     for rep in survivors.values():
         after = [r for r in rep["allocation"] if r["started_at"] > t_kill and int(victim) not in r["members"]]
         agreed.append(after[0]["agreed_at"] if after else None)
     v["detected_ms"] = None if None in seen or not seen else round(1e3 * (max(seen) - t_kill), 1)
-    v["reallocated_ms"] = None if None in agreed or not agreed else round(1e3 * (max(agreed) - t_kill), 1)
+    v["reallocated_ms"] = (
+        None if None in agreed or not agreed else round(1e3 * (max(a for a in agreed if a is not None) - t_kill), 1)
+    )
     limits = record["check"]
     v["passed"] = bool(
         v["passed"]

@@ -46,8 +46,8 @@ class SmallDisk:
 
     def __exit__(self, *exc: object) -> None:
         try:
-            if self._cfg is not None:
-                on_disk, self._cfg.out = self._cfg.out, self._keep
+            if self._cfg is not None and self._keep is not None:  # set together, by `configure`
+                on_disk, self._cfg.logger.out = self._cfg.out, self._keep
                 if on_disk.exists():
                     self._keep.parent.mkdir(parents=True, exist_ok=True)
                     shutil.copyfile(on_disk, self._keep)
@@ -58,7 +58,7 @@ class SmallDisk:
     def configure(self, cfg: FleetConfig) -> None:
         """The run's MCAP file is written on this disk, and copied back to `cfg.out` when it goes."""
         self._cfg, self._keep = cfg, cfg.out
-        cfg.out = self.path / cfg.out.name
+        cfg.logger.out = self.path / cfg.out.name
 
     def free_bytes(self) -> int:
         st = os.statvfs(self.path)

@@ -87,9 +87,9 @@ def speak_for(session: zenoh.Session, keys: Keys, victim: int, rounds: int) -> d
     token = session.liveliness().declare_token(keys.alive("agent", victim))
     fakes = [
         (keys.cmd_vel(victim), VelocityCommand(robot=victim, v=1.0, omega=1.0)),
-        (keys.task(victim), TaskState(robot=victim, phase="home", goals_reached=[0, 1, 2])),
+        (keys.task(victim), TaskState(robot=victim, phase="home", goals_reached=(0, 1, 2))),
         (keys.battery(victim), BatteryState(robot=victim, soc=0.0, depleted=True)),
-        (keys.scan(victim), LidarScan(robot=victim, ranges=[0.0] * 30)),
+        (keys.scan(victim), LidarScan(robot=victim, ranges=(0.0,) * 30)),
         (keys.clock, ClockTick(tick=10**6)),
         (keys.alloc(str(victim)), AllocMessage(robot=victim)),
     ]

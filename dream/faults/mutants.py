@@ -137,13 +137,9 @@ def mixed(samples: Sequence[Message], rng: np.random.Generator) -> Iterator[tupl
 def _reachable(body: Any, path: Path) -> bool:
     """Whether `path` still leads somewhere in a mutant that earlier changes may have reshaped."""
     for part in path:
-        if (
-            isinstance(body, dict)
-            and part in body
-            or isinstance(body, list)
-            and isinstance(part, int)
-            and part < len(body)
-        ):
+        if isinstance(body, dict) and part in body:
+            body = body[part]
+        elif isinstance(body, list) and isinstance(part, int) and part < len(body):
             body = body[part]
         else:
             return False

@@ -295,6 +295,7 @@ class Network:
         relays = [name for name in self.procs if name.startswith("relay/")]
         if not relays:
             raise RuntimeError("netem needs the scenario's [network] relay settings")
+        assert self.relay is not None  # relays are started only with relay settings (`__enter__`)
         for name in relays:
             self.procs[name].send_signal(signal.SIGUSR1 if on else signal.SIGUSR2)
         settings = {k: self.relay[k] for k in ("delay_ms", "jitter_ms", "loss") if k in self.relay} if on else {}

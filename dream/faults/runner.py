@@ -47,7 +47,6 @@ import threading
 import time
 import tomllib
 from contextlib import ExitStack
-from dataclasses import fields
 from pathlib import Path
 
 from tqdm import tqdm
@@ -348,13 +347,12 @@ def fly_scenario(
         mission["seed"] = seed
     soc = mission.pop("soc", None)
     secure = mission.pop("secure", False)
-    known = {f.name for f in fields(FleetConfig)}
-    unknown = set(mission) - known
-    if unknown:
-        raise SystemExit(f"{path}: unknown mission options {sorted(unknown)}")
-    cfg = FleetConfig(**mission)
-    cfg.soc = parse_soc(soc, cfg.robots, cfg.seed)
-    cfg.out = out or Path(tempfile.mkdtemp(prefix="dream-faults-")) / f"{path.stem}.mcap"
+    try:
+        cfg = FleetConfig.of(**mission)
+    except TypeError as err:
+        raise SystemExit(f"{path}: {err} in [mission]") from None
+    cfg.soc_per_robot = parse_soc(soc, cfg.robots, cfg.world.seed)
+    cfg.logger.out = out or Path(tempfile.mkdtemp(prefix="dream-faults-")) / f"{path.stem}.mcap"
     cfg.endpoint = f"tcp/127.0.0.1:{free_port()}"
     network = router = disk = None
     with ExitStack() as stack:
@@ -364,7 +362,7 @@ def fly_scenario(
                 Network(
                     cfg.robots,
                     relay=net.get("relay"),
-                    seed=cfg.seed,
+                    seed=cfg.world.seed,
                     transport=net.get("transport", "tcp"),
                     nftables=any(f["action"] == "loss" for f in spec["fault"]),
                 )
@@ -382,7 +380,7 @@ def fly_scenario(
         for role, args in switch.get("role_args", {}).items():  # "agent/*": every agent
             for each in [f"agent/{k}" for k in range(cfg.robots)] if role == "agent/*" else [role]:
                 cfg.role_args[each] = cfg.role_args.get(each, []) + list(args)
-        injector = Injector(spec["fault"], cfg.seed, network, router, disk)
+        injector = Injector(spec["fault"], cfg.world.seed, network, router, disk)
         try:
             summary = fly(cfg, progress=progress, inject=injector)
         finally:
@@ -396,7 +394,7 @@ def fly_scenario(
     record = {
         "scenario": path.stem,
         "description": spec.get("description", ""),
-        "seed": cfg.seed,
+        "seed": cfg.world.seed,
         "control": switch.get("why") if control else None,
         "check": limits,
         "faults": injector.done,
