@@ -34,7 +34,7 @@ from agents.tasks import TaskFollower
 from allocator.energy import MODELS as ENERGY_MODELS
 from allocator.energy import energy_model
 from base.options import ProcessOptions, bounded, option
-from base.runtime import stop_event
+from base.runtime import stop_on_signals
 from mapping.grid import MapError
 from protocol.bus import Bus
 from protocol.identity import decode_from
@@ -506,10 +506,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     cfg = AgentConfig.from_args(args)
-    stop = stop_event()
+    stop = stop_on_signals()
     policy = make_policy(cfg.policy, cfg.weights)
-    with open_session(options_from_args(args)) as session:
-        bus = Bus(session, Keys(cfg.run), f"agent/{cfg.id}", trust_payload="identity" in cfg.disable)
+    with (
+        open_session(options_from_args(args)) as session,
+        Bus(session, Keys(cfg.run), f"agent/{cfg.id}", trust_payload="identity" in cfg.disable) as bus,
+    ):
         spec = fetch_mission(bus, stop, cfg.startup_timeout)
         if spec is None:
             log.error("robot %d: no world answered within %.0f s", cfg.id, cfg.startup_timeout)
@@ -552,12 +554,10 @@ def main(args: argparse.Namespace) -> int:
         agent.subscribe()
         if cfg.expect_logger and not wait_alive(bus, "logger", stop, cfg.startup_timeout):
             log.warning("robot %d: no logger seen; going on", cfg.id)
-        ctl = session.declare_queryable(bus.keys.ctl(f"agent/{cfg.id}"), agent.on_ctl)
+        bus.serve(bus.keys.ctl(f"agent/{cfg.id}"), agent.on_ctl)
         for key in agent.publishes():
             bus.declare(key)
         bus.declare_alive("agent", cfg.id)
         agent.run(stop)
-        ctl.undeclare()
         bus.report("agent", cfg.id, json.dumps(agent.report()))
-        bus.close()
     return 0

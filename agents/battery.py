@@ -18,11 +18,13 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, replace
+from types import ModuleType
+from typing import TYPE_CHECKING
 
-os.environ["PYBAMM_DISABLE_TELEMETRY"] = "true"
-import pybamm  # noqa: E402  (telemetry must be off before the import)
+from agents.power import nominal_power
 
-from agents.power import nominal_power  # noqa: E402
+if TYPE_CHECKING:
+    import pybamm
 
 PARAMETER_SET = "Marquis2019"
 #: Cells in series: 3 x 3.7 V nominal, the P3-DX's 12 V bus. One string, no parallel cells.
@@ -38,18 +40,24 @@ AREA_SCALE = 1.139
 #: lasts as long as the robot does.
 LOADED_CELL_VOLTAGE = 3.47
 
-MODELS: dict[str, type[pybamm.lithium_ion.BaseModel]] = {
-    "dfn": pybamm.lithium_ion.DFN,
-    "spme": pybamm.lithium_ion.SPMe,
-    "spm": pybamm.lithium_ion.SPM,
-}
+#: Name -> PyBaMM's lithium-ion model of that name.
+MODELS = {"dfn": "DFN", "spme": "SPMe", "spm": "SPM"}
 _CURRENT = "Current function [A]"
 _VOLTAGE, _CHARGE = "Voltage [V]", "Discharge capacity [A.h]"
 
 
+def load_pybamm() -> ModuleType:
+    """PyBaMM, imported on first use (it takes seconds), with its telemetry off unless the user
+    chose otherwise: importing this module neither loads it nor touches the environment."""
+    os.environ.setdefault("PYBAMM_DISABLE_TELEMETRY", "true")
+    import pybamm
+
+    return pybamm
+
+
 def cell_parameters() -> pybamm.ParameterValues:
     """The sized cell's parameters, with the current an input so that every step can set it."""
-    values = pybamm.ParameterValues(PARAMETER_SET)
+    values = load_pybamm().ParameterValues(PARAMETER_SET)
     values.update(
         {
             "Electrode width [m]": values["Electrode width [m]"] * AREA_SCALE,
@@ -98,7 +106,8 @@ class Battery:
             raise ValueError(f"initial_soc must be in 0..1, got {initial_soc}")
         self.model = model
         self.initial_soc = initial_soc
-        cell = MODELS[model]()
+        pybamm = self._pybamm = load_pybamm()
+        cell = getattr(pybamm.lithium_ion, MODELS[model])()
         values = cell_parameters()
         idle = {_CURRENT: 0.0}  # the state-of-health solves see every input, though unused
         esoh = pybamm.lithium_ion.ElectrodeSOHSolver(values, param=cell.param)
@@ -139,7 +148,7 @@ class Battery:
             return self.reading
         try:
             sol = self._sim.step(dt, inputs={_CURRENT: current_a}, save=False)
-        except pybamm.SolverError as err:
+        except self._pybamm.SolverError as err:
             if "non-positive at initial conditions" not in str(err):
                 raise
             # The load pulls the voltage under cut-off at once: IDAKLU refuses to start the step.

@@ -15,8 +15,9 @@ import time
 from pathlib import Path
 
 
-def stop_event(watch_parent: bool = True) -> threading.Event:
-    """An event set on SIGINT or SIGTERM, or when the parent process dies.
+def stop_on_signals(watch_parent: bool = True) -> threading.Event:
+    """Install this process's SIGINT and SIGTERM handlers (the main thread only: call it once, in a
+    process's `main`): the event they set, set too when the parent process dies.
 
     `dream run` starts its children in their own session (so that Ctrl-C reaches only it, and it
     can stop them in order); watching the parent keeps a child from outliving a killed `dream run`.

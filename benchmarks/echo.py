@@ -7,13 +7,13 @@ import threading
 
 import zenoh
 
-from base.runtime import stop_event
+from base.runtime import stop_on_signals
 from benchmarks.system import PING, PONG
 from protocol.session import ZenohOptions, open_session
 
 
 def main(endpoint: str) -> None:
-    stop: threading.Event = stop_event(watch_parent=False)
+    stop: threading.Event = stop_on_signals(watch_parent=False)
     with open_session(ZenohOptions(connect=[endpoint])) as session:
         pub = session.declare_publisher(PONG, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
         # Replying from the callback keeps the path as short as Zenoh allows; put is non-blocking here.

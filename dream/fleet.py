@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import zenoh
 from tqdm import tqdm
 
-from base.runtime import stop_event
+from base.runtime import stop_on_signals
 from dream.config import FleetConfig
 from dream.monitor import Monitor
 from dream.summary import summarize
@@ -50,7 +50,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
     second while the mission runs (fault-injection scenarios act through it)."""
     keys = Keys(cfg.run)
     fleet = Fleet(cfg.commands())
-    stop = stop_event(watch_parent=False)
+    stop = stop_on_signals(watch_parent=False)
     t0 = time.monotonic()
     with open_session(cfg.own_session or ZenohOptions(listen=[cfg.endpoint])) as session:
         bus = Bus(session, keys, "run")

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from base.runtime import stop_event
+from base.runtime import stop_on_signals
 from protocol.session import DEFAULT_ENDPOINT, add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
@@ -20,7 +20,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    stop = stop_event()
+    stop = stop_on_signals()
     options = options_from_args(args)
     if not args.listen:
         options.listen = [DEFAULT_ENDPOINT]

@@ -40,7 +40,7 @@ from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from base.options import ProcessOptions, bounded, option
-from base.runtime import stop_event
+from base.runtime import stop_on_signals
 from logs.foxglove import SIM_TIME_METADATA, FoxgloveView, JsonRecord, Out, derives_from
 from logs.stream import WIRE_ENCODING, read_stream
 from protocol.bus import Bus
@@ -432,23 +432,23 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     cfg = LoggerConfig.from_args(args)
-    stop = stop_event()
+    stop = stop_on_signals()
     keys = Keys(cfg.run)
     out = McapLog(cfg.out or default_path(), cfg.chunk_bytes, cfg.on_disk_full)
     try:  # whatever happens, the file gets its footer
-        with open_session(receiving(options_from_args(args), cfg.receive_buffer)) as session:
+        with (
+            open_session(receiving(options_from_args(args), cfg.receive_buffer)) as session,
+            Bus(session, keys, "logger") as bus,
+        ):
             logger = Logger(out, mission_fetcher(session, keys))
-            bus = Bus(session, keys, "logger")
-            subscriber = session.declare_subscriber(keys.all, logger.on_sample)
-            queryable = session.declare_queryable(keys.ctl("logger"), logger.on_query)
+            bus.listen(keys.all, logger.on_sample)
+            bus.serve(keys.ctl("logger"), logger.on_query)
             for role in WATCHED_ROLES:
                 bus.watch_alive(role, logger.on_alive(role))
             bus.declare_alive("logger")
             log.info("recording %s to %s", keys.all, out.path)
             logger.run(stop)
-            bus.close()
-            queryable.undeclare()
-            subscriber.undeclare()
+            bus.close()  # nothing more arrives: what is in the inbox is all there is
             logger.finish()
     finally:
         out.close()

@@ -22,7 +22,7 @@ import zenoh
 from mcap.records import Channel, Message, Schema
 from tqdm import tqdm
 
-from base.runtime import stop_event
+from base.runtime import stop_on_signals
 from logs.stream import WIRE_ENCODING, LogInfo, read_stream
 from protocol.bus import Bus
 from protocol.keys import Keys
@@ -158,7 +158,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     if not args.as_fast_as_possible and args.speed <= 0:
         raise SystemExit("--speed must be positive")
-    stop = stop_event()
+    stop = stop_on_signals()
     info = read_stream(args.path)
     try:
         run = Keys(args.run or recorded_run(info)).run

@@ -139,7 +139,22 @@ class Bus:
             self.session.liveliness().declare_subscriber(self.keys.alive_all(role), on_sample, history=True)
         )
 
+    def serve(self, key: str, handler: Callable[[zenoh.Query], None]) -> None:
+        """Answer queries on `key` (a queryable, undeclared on close)."""
+        self._handles.append(self.session.declare_queryable(key, handler))
+
+    def listen(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
+        """Every raw sample on `key`, undecoded (the logger's subscription; undeclared on close)."""
+        self._handles.append(self.session.declare_subscriber(key, callback))
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
+        """Undeclare everything this bus declared, whatever happened before (a `with` block calls it)."""
         for handle in reversed(self._handles):
             undeclare = getattr(handle, "undeclare", None)
             if undeclare:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
 import signal
 import subprocess
 import threading
@@ -11,9 +13,12 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import pytest
 from conftest import DREAM, ROOT, dream_run, spawn
 
-from logs.logger import CHUNK_BYTES
+from logs.logger import CHUNK_BYTES, Logger
+from logs.logger import build_parser as logger_build_parser
+from logs.logger import main as logger_main
 from logs.stream import read_stream
 from protocol.bus import Bus
 from protocol.keys import Keys
@@ -114,3 +119,42 @@ def test_logger_stops_under_a_steady_stream(tmp_path: Path, hub, endpoint) -> No
             done.set()
             streamer.join()
     assert read_stream(path).complete
+
+
+def test_a_logger_that_raises_mid_run_still_closes_a_complete_mcap(tmp_path: Path, hub, endpoint, monkeypatch) -> None:
+    """The logger's writer loop fails (an error injected after its first few records, in a real
+    logger on a real session): the error ends it, and the file it leaves has its footer."""
+    path = tmp_path / "raised.mcap"
+    drain = Logger.drain
+
+    def drain_then_fail(self: Logger, idle: float, until: float = math.inf) -> None:
+        drain(self, idle, until)
+        if self.out.written >= 5:
+            raise RuntimeError("injected")
+
+    monkeypatch.setattr(Logger, "drain", drain_then_fail)
+    parser = argparse.ArgumentParser()
+    logger_build_parser(parser)
+    args = parser.parse_args(["--run", KEYS.run, "--out", str(path), "--connect", endpoint])
+    done = threading.Event()
+
+    def feed() -> None:  # once the logger is up, a steady stream until the test is over
+        with open_session(hub) as session, Bus(session, KEYS, "test") as bus:
+            up = threading.Event()
+            bus.watch_alive("logger", lambda k, alive: up.set() if alive else None)
+            up.wait(60)
+            tick = 0
+            while not done.wait(0.01):
+                bus.publish(KEYS.cmd_vel(0), VelocityCommand(robot=0, tick=tick, v=0.1))
+                tick += 1
+
+    feeder = threading.Thread(target=feed)
+    feeder.start()
+    try:
+        with pytest.raises(RuntimeError, match="injected"):
+            logger_main(args)
+    finally:
+        done.set()
+        feeder.join()
+    info = read_stream(path)
+    assert info.complete and info.messages >= 5

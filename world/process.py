@@ -30,7 +30,7 @@ import time
 
 import zenoh
 
-from base.runtime import stop_event
+from base.runtime import stop_on_signals
 from base.stats import percentiles
 from protocol.bus import Bus
 from protocol.keys import Keys
@@ -289,17 +289,20 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     cfg = WorldConfig.from_args(args)
-    stop = stop_event()
+    stop = stop_on_signals()
     level = dataclasses.replace(FLEET, obstacles=cfg.obstacles)
     spec: MissionSpec = generate(cfg.robots, cfg.seed, level, arena=cfg.arena, docks=cfg.docks)
     if cfg.mission == "explore":
         spec = dataclasses.replace(spec, goals=(), assignment=())
     keys = Keys(cfg.run)
-    with open_session(options_from_args(args)) as session, World(spec) as world:
-        bus = Bus(session, keys, "world", block_all=cfg.clock == "lockstep", trust_payload="identity" in cfg.disable)
+    with (
+        open_session(options_from_args(args)) as session,
+        World(spec) as world,
+        Bus(session, keys, "world", block_all=cfg.clock == "lockstep", trust_payload="identity" in cfg.disable) as bus,
+    ):
         node = WorldNode(bus, world, cfg.clock, cfg.lockstep_timeout, fresh_only="freshness" not in cfg.disable)
-        queryable = session.declare_queryable(keys.mission, node.on_query)
-        ctl = session.declare_queryable(keys.ctl("world"), node.on_ctl)
+        bus.serve(keys.mission, node.on_query)
+        bus.serve(keys.ctl("world"), node.on_ctl)
         bus.subscribe(keys.robots("cmd_vel"), VelocityCommand, node.on_command)
         bus.subscribe(keys.robots("task"), TaskState, node.on_task)
         bus.watch_alive("agent", node.on_agent)
@@ -328,7 +331,4 @@ def main(args: argparse.Namespace) -> int:
         node.run(stop)
         node.publish_truth()  # where the last step left the robots: no tick published that
         bus.report("world", 0, extra=json.dumps(node.summary()))
-        ctl.undeclare()
-        queryable.undeclare()
-        bus.close()
     return 0
