@@ -20,7 +20,8 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import zenoh
 
@@ -113,6 +114,18 @@ class BatteryFault:
     """An injected loss of charge, as an inbox item."""
 
     soc: float
+
+
+@dataclass
+class AgentReport:
+    """What an agent's final report says beside its counts (`ProcessReport.extra`, as JSON), for the
+    run's summary and the fault checks."""
+
+    allocation: list[dict[str, Any]]  # the rounds it took part in, as `Allocation.rounds` has them
+    rounds_total: int  # how many there were
+    peers_lost: dict[str, float]  # robot -> when (monotonic) its liveliness token vanished
+    watchdog_trips: list[float]  # when (monotonic) the watchdog stopped the robot
+    claims_unconfirmed: dict[str, list[int]]  # robot -> the goals it claimed that no beacon bore out
 
 
 class Agent:
@@ -369,28 +382,21 @@ class Agent:
             self.set_state("ok", scan.stamp)
         self.step(scan, odom)
 
-    def report(self) -> dict:
-        """What the final report adds: the allocation rounds (the first and the latest ones: an
-        exploration has many, and the report must fit one message), how many there were, and when
-        (monotonic clock) peers were seen to go and the watchdog stopped the robot, and which robots'
-        claims of goals no beacon bore out."""
+    def report(self) -> AgentReport:
+        """What the final report adds (`AgentReport`); only the first and the latest allocation rounds:
+        an exploration has many, and the report must fit one message."""
         if self.allocation is None:
-            return {
-                "allocation": [],
-                "rounds_total": 0,
-                "peers_lost": {},
-                "watchdog_trips": self.watchdog_trips,
-                "claims_unconfirmed": {},
-            }
+            return AgentReport(
+                allocation=[], rounds_total=0, peers_lost={}, watchdog_trips=self.watchdog_trips, claims_unconfirmed={}
+            )
         rounds = self.allocation.rounds
-        kept = rounds if len(rounds) <= REPORT_ROUNDS else rounds[:10] + rounds[10 - REPORT_ROUNDS :]
-        return {
-            "allocation": kept,
-            "rounds_total": len(rounds),
-            "peers_lost": self.allocation.lost_at,
-            "watchdog_trips": self.watchdog_trips,
-            "claims_unconfirmed": self.allocation.claims.unconfirmed(),
-        }
+        return AgentReport(
+            allocation=rounds if len(rounds) <= REPORT_ROUNDS else rounds[:10] + rounds[10 - REPORT_ROUNDS :],
+            rounds_total=len(rounds),
+            peers_lost=self.allocation.lost_at,
+            watchdog_trips=self.watchdog_trips,
+            claims_unconfirmed=self.allocation.claims.unconfirmed(),
+        )
 
     def run(self, stop: threading.Event) -> None:
         self.publish_task(0.0)
@@ -559,5 +565,5 @@ def main(args: argparse.Namespace) -> int:
             bus.declare(key)
         bus.declare_alive("agent", cfg.id)
         agent.run(stop)
-        bus.report("agent", cfg.id, json.dumps(agent.report()))
+        bus.report("agent", cfg.id, json.dumps(asdict(agent.report())))
     return 0

@@ -28,6 +28,7 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
         "passwords and access rules of a secure run, for a router and processes started by hand",
     ),
     "faults": ("dream.faults.runner", "fault-injection scenarios: `list`, or `run SCENARIO` for a verdict"),
+    "schema": ("dream.schema", "write the JSON schema of `dream run --summary`'s file (docs/summary.schema.json)"),
     "log": (
         "log tools",
         {

@@ -20,7 +20,7 @@ from tqdm import tqdm
 from base.runtime import stop_on_signals
 from dream.config import FleetConfig
 from dream.monitor import Monitor
-from dream.summary import summarize
+from dream.summary import RunSummary, summarize
 from dream.supervisor import GRACE_S, Fleet
 from protocol.bus import Bus
 from protocol.keys import Keys
@@ -45,7 +45,7 @@ class Flight:
     keys: Keys
 
 
-def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None] | None = None) -> dict:
+def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None] | None = None) -> RunSummary:
     """Run one mission end to end and return its summary. `inject` is called every few tenths of a
     second while the mission runs (fault-injection scenarios act through it)."""
     keys = Keys(cfg.run)
@@ -116,9 +116,9 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
     wall = time.monotonic() - t0
     startup = [monitor.joined_at[k] - fleet.started_at[f"agent/{k}"] for k in monitor.joined_at]
     summary = summarize(cfg, monitor, wall, rss, startup, logger)
-    summary["exit_codes"] = {role: proc.returncode for role, proc in fleet.procs.items()}
-    summary["stalled"] = stalled
-    summary["interrupted"] = stop.is_set()
+    summary.exit_codes = {role: proc.returncode for role, proc in fleet.procs.items()}
+    summary.stalled = stalled
+    summary.interrupted = stop.is_set()
     return summary
 
 

@@ -3,15 +3,20 @@ beacons, the maps, the batteries and every process's last report."""
 
 from __future__ import annotations
 
+import json
+import logging
 import threading
 import time
 from collections.abc import Mapping
 
+from agents.agent import AgentReport
 from agents.claims import GoalClaims
 from mapping.grid import FleetMap, GridSpec, MapError
 from mapping.truth import score as score_map
 from protocol.bus import Bus
 from protocol.messages import BatteryState, ClockTick, GoalBeacon, LocalMap, MissionSpec, ProcessReport, TaskState
+
+log = logging.getLogger(__name__)
 
 SETTLE_S = 2.0
 
@@ -30,6 +35,7 @@ class Monitor:
         self.arrived: dict[int, TaskState] = {}  # the task state at which each robot got home
         self.battery: dict[int, BatteryState] = {}
         self.reports: dict[str, ProcessReport] = {}
+        self.agent_reports: dict[str, AgentReport] = {}  # what the agents' latest reports say, parsed once
         self.joined_at: dict[int, float] = {}
         self.live: set[int] = set()
         self.reached: dict[int, set[int]] = {}  # every goal each robot has reported reached
@@ -92,7 +98,14 @@ class Monitor:
             return score_map(self.map.logodds, self.mission, self.map.spec)
 
     def on_report(self, msg: ProcessReport) -> None:
-        self.reports[f"{msg.role}/{msg.index}" if msg.role == "agent" else msg.role] = msg
+        name = f"{msg.role}/{msg.index}" if msg.role == "agent" else msg.role
+        self.reports[name] = msg
+        self.agent_reports.pop(name, None)  # only the latest report speaks
+        if msg.role == "agent" and msg.extra:
+            try:
+                self.agent_reports[name] = AgentReport(**json.loads(msg.extra))
+            except (ValueError, TypeError) as err:  # bad JSON, or keys that are not a report's
+                log.warning("%s: its report's extra is no agent report, left out: %s", name, err)
         self.changed.set()
 
     @property

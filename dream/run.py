@@ -95,8 +95,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"dream run: {err}", file=sys.stderr)
         return 1
     if args.summary:  # first: printing can fail (a closed pipe)
-        args.summary.write_text(json.dumps(summary, indent=2))
+        args.summary.write_text(json.dumps(summary.to_dict(), indent=2))
     print_summary(summary)
-    goals_done = summary["goals_total"] is None or summary["goals_reached"] == summary["goals_total"]
-    ok = goals_done and summary["robots_home"] == summary["robots"] and not summary["interrupted"]
+    goals_done = summary.goals_total is None or summary.goals_reached == summary.goals_total
+    ok = goals_done and summary.robots_home == summary.robots and not summary.interrupted
     return 0 if ok else 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import shlex
 import signal
@@ -10,6 +11,7 @@ import threading
 import time
 from pathlib import Path
 
+import jsonschema
 import psutil
 import pytest
 from conftest import DREAM, ROOT, dream_run, spawn
@@ -58,6 +60,20 @@ def check_mission(summary: dict, robots: int) -> None:
     assert all(r["distance_m"] > 1.0 for r in summary["per_robot"])
     assert all(0 < r["soc_end"] < r["soc_start"] and r["energy_wh"] > 0 for r in summary["per_robot"])
     assert summary["energy_wh"] == pytest.approx(sum(r["energy_wh"] for r in summary["per_robot"]), abs=1e-3)
+
+
+def check_schema(summary: dict) -> None:
+    """The summary is what docs/summary.schema.json says; and the schema tells when one is not (a key
+    missing, one too many, a type changed)."""
+    schema = json.loads((ROOT / "docs" / "summary.schema.json").read_text())
+    jsonschema.validate(summary, schema)
+    missing = copy.deepcopy(summary)
+    del missing["per_robot"][0]["journey"]
+    retyped = copy.deepcopy(summary)
+    retyped["allocation"]["rounds"] = str(retyped["allocation"]["rounds"])
+    for broken in (missing, retyped, {**summary, "goals_missed": 0}):
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate(broken, schema)
 
 
 def check_log(path: Path, keys: Keys, robots: int, expected: int) -> None:
@@ -114,6 +130,7 @@ def check_beacons(path: Path, keys: Keys, summary: dict) -> None:
 def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int) -> None:
     summary = dream_run(tmp_path, "--robots", "3", "--seed", str(seed))
     check_mission(summary, 3)
+    check_schema(summary)
     assert summary["clock"] == "lockstep"
     assert summary["world"]["lockstep_timeouts"] <= 2  # agents answered (a loaded CI machine may miss one)
     check_log(Path(summary["mcap"]), Keys(summary["run"]), 3, summary["messages_published"])

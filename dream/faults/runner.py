@@ -399,7 +399,7 @@ def fly_scenario(
         "check": limits,
         "faults": injector.done,
         "not_done": injector.pending,
-        "summary": summary,
+        "summary": summary.to_dict(),
         "log": read_log(log_path),
     }
     if network is not None:
