@@ -47,6 +47,7 @@ import threading
 import time
 import tomllib
 from contextlib import ExitStack
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -162,9 +163,11 @@ class Injector:
         while k in flight.monitor.live and time.monotonic() < deadline:
             time.sleep(0.02)
         last = flight.monitor.battery.get(k)
-        cmd = flight.fleet.commands[role]
         if last is not None:
-            cmd[cmd.index("--soc") + 1] = f"{last.soc:.4f}"
+            cfg = flight.cfg
+            socs = list(cfg.soc_per_robot) or [cfg.agent.soc] * cfg.robots
+            socs[k] = round(last.soc, 4)
+            flight.fleet.commands[role] = replace(cfg, soc_per_robot=socs).commands()[role]
         flight.fleet.start(role)
         return {**done, "t_restart_mono": time.monotonic(), "soc_restart": last.soc if last else None}
 
