@@ -56,8 +56,16 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
         bus = Bus(session, keys, "run")
         monitor = Monitor(bus, cfg.robots, cfg.world.arena, explore=cfg.world.mission == "explore")
         flight = Flight(cfg, monitor, fleet, session, keys)
-        logger_up = threading.Event()
-        bus.watch_alive("logger", lambda k, alive: logger_up.set() if alive else None)
+        logger_up, logger_live = threading.Event(), threading.Event()
+
+        def on_logger(k: int, alive: bool) -> None:
+            if alive:
+                logger_up.set()
+                logger_live.set()
+            else:
+                logger_live.clear()
+
+        bus.watch_alive("logger", on_logger)
         fleet.start_all(logger_up, stop)
         bar = tqdm(
             total=round(cfg.max_sim_time),
@@ -102,6 +110,11 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
         finally:
             bar.close()
             rss = fleet.rss_mb()
+            if fleet.alive("logger") and not logger_live.is_set():
+                # Running but not heard (stopped past its liveliness lease, cut off): the last truth and
+                # every report must reach it, so the fleet is stopped only once it is back, or time is up.
+                log.warning("the logger is not live: waiting up to %.0f s for it before stopping", GRACE_S)
+                logger_live.wait(GRACE_S)
             movers = [r for r in fleet.commands if r != "logger"]
             fleet.interrupt(movers)
             deadline = time.monotonic() + GRACE_S

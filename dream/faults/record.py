@@ -47,11 +47,13 @@ def envelope(data: bytes) -> tuple[Publisher, int] | None:
     return None
 
 
-def read_log(path: Path) -> dict:
-    """The log's messages boiled down for the checkers (JSON-ready)."""
+def read_log(path: Path, heard: dict[Publisher, int] | None = None) -> dict:
+    """The log's messages boiled down for the checkers (JSON-ready). `heard`: what each process's
+    final report said it published, as `dream run` heard it (a report the log lost still counts,
+    and so does every message of its sender that the log lacks)."""
     seqs: dict[Publisher, set[int]] = defaultdict(set)
     top: dict[Publisher, int] = {}  # the highest number of each incarnation's valid messages
-    published: dict[Publisher, int] = {}
+    published: dict[Publisher, int] = dict(heard or {})
     rejected: dict[Publisher, int] = {}
     statuses: list[dict] = []
     odom: dict[int, list[tuple[int, float, float]]] = defaultdict(list)
@@ -141,9 +143,9 @@ def missing_numbers(
 ) -> dict[str, dict]:
     """Per sender: how many numbers are missing, over all its incarnations, and which, per incarnation
     in the order they started (the incarnation is the process's start time). Only incarnations that
-    sent a valid message count: what garbage alone names is no process."""
+    sent a valid message, or whose report was heard, count: what garbage alone names is no process."""
     lost: dict[str, dict] = {}
-    for who, highest in sorted(top.items()):
+    for who, highest in sorted({**{w: -1 for w in published}, **top}.items()):
         count, first = gaps(seqs[who], published.get(who, highest + 1))
         if count:
             entry = lost.setdefault(who[0], {"count": 0, "first": [], "reported": True, "incarnations": {}})

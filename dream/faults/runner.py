@@ -113,6 +113,7 @@ class Injector:
         disk: SmallDisk | None = None,
     ) -> None:
         self.pending = sorted(faults, key=lambda f: f["at"])
+        self.flight: Flight | None = None
         self.done: list[dict] = []
         self.garbage_seed = garbage_seed
         self.network = network
@@ -136,6 +137,7 @@ class Injector:
             stall["longest_gap_s"] = round(max(gaps), 3)
 
     def __call__(self, flight: Flight) -> None:
+        self.flight = flight  # for what the run heard, once it is over
         while self.pending and flight.monitor.sim_time >= self.pending[0]["at"]:
             fault = self.pending.pop(0)
             record = {**fault, "sim_time": flight.monitor.sim_time, "tick": round(flight.monitor.sim_time / SIM_DT)}
@@ -152,6 +154,12 @@ class Injector:
         t_wall, t_mono = time.time_ns(), time.monotonic()
         flight.fleet.procs[fault["target"]].kill()
         return {"t_wall_ns": t_wall, "t_mono": t_mono, **extra}
+
+    def heard(self) -> dict[tuple[str, int], int]:
+        """(sender, incarnation) -> how many messages its final report says it published, as `dream run`
+        heard the reports (the log may have lost some)."""
+        reports = self.flight.monitor.reports.values() if self.flight else ()
+        return {(r.sender, r.incarnation): r.published for r in reports}
 
     def restart(self, flight: Flight, fault: dict) -> dict:
         """SIGKILL an agent, wait until the others have seen it go, start it again. Its battery is the
@@ -403,7 +411,7 @@ def fly_scenario(
         "faults": injector.done,
         "not_done": injector.pending,
         "summary": summary.to_dict(),
-        "log": read_log(log_path),
+        "log": read_log(log_path, injector.heard()),
     }
     if network is not None:
         record["network"] = network.report()
