@@ -19,7 +19,6 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -29,7 +28,7 @@ from agents.allocation import METHODS, Allocation, Liveness
 from agents.battery import MODELS as BATTERY_MODELS
 from agents.battery import Battery
 from agents.mapper import Mapper
-from agents.observation import Observation, blind, goal_polar
+from agents.observation import Controller, Observation, blind, goal_polar
 from agents.power import power
 from agents.tasks import TaskFollower
 from allocator.energy import MODELS as ENERGY_MODELS
@@ -58,9 +57,7 @@ from protocol.messages import (
 from protocol.session import add_arguments, open_session, options_from_args
 
 log = logging.getLogger(__name__)
-#: act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd), SI units, as in agents.policy_api
-Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
-POLICIES = ("reactive", "rtd3")
+POLICIES = ("reactive", "rtd3")  # `agents.controller.navigation` builds them
 #: The shipped RTD3 actor turning first (agents.turn_first), with the reactive controller as its
 #: recovery (agents.recovery), both behind the safety shield (agents.shield). Without the shield,
 #: RTD3 robots collided in 10 of 40 fixed-assignment missions (docs/policy.md, "Whole fleets").
@@ -76,22 +73,6 @@ DISABLE = ("watchdog", "sensor-check", "identity", "claim-check")  # handlings a
 #: A loop that has not turned for this long (wall time; it turns every 5-50 ms) was stopped: its
 #: process was paused, and past the liveliness lease its peers have shared out its goal.
 WOKE_S = 2.0
-
-
-def make_policy(name: str, weights: str | None = None) -> Policy:
-    """The named policy behind the one interface that also serves users outside the fleet."""
-    if name == "rtd3":  # with the reactive controller as its recovery, both behind the safety shield
-        from agents.policy_api import load_policy
-        from agents.recovery import Recovering
-        from agents.shield import shielded
-
-        return shielded(Recovering(load_policy(weights, shield=False), make_policy("reactive")))
-    if name == "reactive":
-        from agents.reactive import ReactivePolicy
-
-        reactive = ReactivePolicy()
-        return lambda ranges, d, a, v, w: reactive.act(Observation.from_raw(ranges, d, a, v, w))
-    raise ValueError(f"unknown policy {name!r}; choose from {POLICIES}")
 
 
 class Watchdog:
@@ -134,7 +115,7 @@ class Agent:
         bus: Bus,
         robot: int,
         spec: MissionSpec,
-        policy: Policy,
+        policy: Controller,
         battery: Battery,
         watchdog: float = 0.5,
         allocation: Allocation | None = None,
@@ -261,7 +242,7 @@ class Agent:
         else:
             _, gx, gy = self.tasks.target
             dist, angle = goal_polar(odom.x, odom.y, odom.yaw, gx, gy)
-            v, omega = self.policy(scan.ranges, dist, angle, odom.v, odom.omega)
+            v, omega = self.policy(Observation.from_scan(scan, dist, angle, odom.v, odom.omega))
         self.command(scan.tick, scan.stamp, v, omega)
         self.answered = scan.tick
         # after the command, so that neither the battery model nor the reports add to its latency
@@ -513,7 +494,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     cfg = AgentConfig.from_args(args)
     stop = stop_on_signals()
-    policy = make_policy(cfg.policy, cfg.weights)
+    from agents.controller import navigation  # here: torch loads only in the process that drives
+
     with (
         open_session(options_from_args(args)) as session,
         Bus(session, Keys(cfg.run), f"agent/{cfg.id}", trust_payload="identity" in cfg.disable) as bus,
@@ -529,6 +511,7 @@ def main(args: argparse.Namespace) -> int:
         if explore and cfg.allocator == "fixed":
             log.error("robot %d: an exploration mission needs an allocator (its goals come from the map)", cfg.id)
             return 2
+        policy = navigation(cfg.policy, cfg.weights, spec.dt)
         mapper = Mapper(cfg.id, spec)
         allocation = None
         if cfg.allocator != "fixed":

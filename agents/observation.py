@@ -7,12 +7,18 @@ training environments and the stand-alone `agents.policy_api`. Pure NumPy.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from base.platform import LIDAR_RANGE, OMEGA_MAX, V_MAX, wrap_angle
+from base.platform import LIDAR_RANGE, OMEGA_MAX, V_MAX, LidarGeometry, wrap_angle
+
+if TYPE_CHECKING:
+    from protocol.messages import LidarScan
+
+LIDAR = LidarGeometry()  # the platform's lidar: the geometry of ranges that come without their own
 
 SECTORS = 30
 GOAL_SCALE = 10.0  # goal distances are divided by this (m): the default arena's side
@@ -57,13 +63,38 @@ class Observation:
     v: float  # m/s
     omega: float  # rad/s
     ranges: np.ndarray | None = None  # the raw ranges it was reduced from (the safety shield's input)
+    angle_min: float = LIDAR.angle_min  # rad: the first ray's direction, relative to the heading
+    angle_increment: float = LIDAR.increment  # rad between rays
 
     @classmethod
     def from_raw(
-        cls, ranges: np.ndarray | Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float
+        cls,
+        ranges: np.ndarray | Sequence[float],
+        goal_distance: float,
+        goal_angle: float,
+        v: float,
+        omega: float,
+        angle_min: float = LIDAR.angle_min,
+        angle_increment: float = LIDAR.increment,
     ) -> Observation:
+        """From raw ranges over the ray directions `angle_min` + i `angle_increment` (default: the
+        platform's 180° lidar)."""
         raw = np.asarray(ranges, dtype=np.float64)
-        return cls(sector_minima(raw), float(goal_distance), float(goal_angle), float(v), float(omega), raw)
+        return cls(
+            sector_minima(raw), float(goal_distance), float(goal_angle), float(v), float(omega), raw,
+            float(angle_min), float(angle_increment),
+        )  # fmt: skip
+
+    @classmethod
+    def from_scan(cls, scan: LidarScan, goal_distance: float, goal_angle: float, v: float, omega: float) -> Observation:
+        """From a scan as the world sent it, with the scan's own ray geometry."""
+        return cls.from_raw(scan.ranges, goal_distance, goal_angle, v, omega, scan.angle_min, scan.angle_increment)
+
+    def ray_angles(self) -> np.ndarray:
+        """The direction of each raw range (rad, relative to the heading)."""
+        if self.ranges is None:
+            raise ValueError("no raw ranges: build the observation with Observation.from_raw or from_scan")
+        return self.angle_min + self.angle_increment * np.arange(self.ranges.size)
 
     def vector(self) -> np.ndarray:
         return np.concatenate(
@@ -77,6 +108,11 @@ class Observation:
                 ],
             ]
         ).astype(np.float32)
+
+
+#: The one controller interface: what to command (v m/s, omega rad/s) on this tick's observation.
+#: The agents' stack of them is `agents.controller.navigation`.
+Controller = Callable[[Observation], tuple[float, float]]
 
 
 def goal_polar(x: float, y: float, yaw: float, gx: float, gy: float) -> tuple[float, float]:

@@ -20,45 +20,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from agents.observation import Observation
-from agents.rtd3.networks import build, to_command
-from agents.shield import SafetyShield
-from agents.turn_first import TurnFirst
-
-#: The shipped actor, trained by `dream train policy` (command and seed in docs/policy.md).
-DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "rtd3" / "weights" / "rtd3_actor.pt"
+from agents.controller import Actor, Shielded, Turning, load_actor
+from agents.observation import Controller, Observation
 
 Act = Callable[[np.ndarray | Sequence[float], float, float, float, float], tuple[float, float]]
 
 
-def load_actor(weights_path: str | Path | None = None) -> torch.nn.Module:
-    """The actor network of an actor file (`{"arch": ..., "state_dict": ...}`), in eval mode."""
-    path = Path(weights_path) if weights_path is not None else DEFAULT_WEIGHTS
-    if not path.is_file():
-        raise FileNotFoundError(f"no policy weights at {path}")
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    actor, _ = build(state.get("arch", "rtd3"))
-    actor.load_state_dict(state["state_dict"])
-    return actor.eval()
-
-
-def observation_policy(
-    actor: torch.nn.Module, shield: bool = True, turn_first: bool = True
-) -> Callable[[Observation], tuple[float, float]]:
-    """The actor as `command(obs) -> (v_cmd, omega_cmd)` on an SI `Observation`: the one path from an
-    observation to a command. With `turn_first` a target well off the heading is turned to on the
-    spot; with `shield` the command then passes the safety shield."""
-    actor.eval()
-    guard = SafetyShield() if shield else None
-    align = TurnFirst() if turn_first else None
-
-    def command(obs: Observation) -> tuple[float, float]:
-        with torch.no_grad():
-            a = actor(torch.from_numpy(obs.vector()).unsqueeze(0))[0].numpy()
-        v, omega = to_command(a) if align is None else align(obs, to_command(a))
-        return (v, omega) if guard is None else guard.filter(obs, v, omega)
-
-    return command
+def observation_policy(actor: torch.nn.Module, shield: bool = True, turn_first: bool = True) -> Controller:
+    """The actor as a controller on an SI `Observation`, as the agents stack it: with `turn_first` a
+    target well off the heading is turned to on the spot; with `shield` the command then passes the
+    safety shield."""
+    command: Controller = Actor(actor.eval())
+    if turn_first:
+        command = Turning(command)
+    return Shielded(command) if shield else command
 
 
 def load_policy(weights_path: str | Path | None = None, shield: bool = True, turn_first: bool = True) -> Act:

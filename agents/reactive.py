@@ -34,7 +34,7 @@ FRONT = math.radians(30)  # a heading further off than this is turned to in plac
 
 
 class ReactivePolicy:
-    """Deterministic reactive navigation; `act(obs) -> (v, omega)` in SI units."""
+    """Deterministic reactive navigation: a controller, `(obs) -> (v, omega)` in SI units."""
 
     def __init__(
         self,
@@ -110,7 +110,7 @@ class ReactivePolicy:
             return -side * math.pi
         return float(CANDIDATES[free][np.argmax(side * CANDIDATES[free])])
 
-    def act(self, obs: Observation) -> tuple[float, float]:
+    def __call__(self, obs: Observation) -> tuple[float, float]:
         """The command (v m/s, omega rad/s) for one tick."""
         d, goal = obs.goal_distance, obs.goal_angle
         if abs(d - self._last_distance) > 0.3:  # no robot moves this far in a tick: a new target

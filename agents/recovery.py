@@ -7,26 +7,25 @@ follows boundaries out of such places. So the agent drives with the primary poli
 first) and, after `stall_ticks` without `progress` metres of gain on the best distance to the
 target so far, hands the wheel to the fallback for `handover_ticks`. The primary is still asked
 every tick, and its answer dropped while the fallback drives, so that state it keeps (how far into
-its leg it is) stays true. The agents put the safety shield round both (`agents.shield.shielded`):
-the fallback's commands are checked too. A target further away than the best distance by more
+its leg it is) stays true. The agents put the safety shield round both (`agents.controller`): the
+fallback's commands are checked too. A target further away than the best distance by more
 than `new_target` metres is a new one and starts the count again.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
 
-Policy = Callable[[Sequence[float], float, float, float, float], tuple[float, float]]
+from agents.observation import Controller, Observation
 
 
 class Recovering:
-    """`act(ranges, goal_distance, goal_angle, v, omega)` as `primary`, with `fallback` after a stall."""
+    """A controller that drives as `primary`, and as `fallback` for a while after a stall."""
 
     def __init__(
         self,
-        primary: Policy,
-        fallback: Policy,
+        primary: Controller,
+        fallback: Controller,
         stall_ticks: int = 100,
         handover_ticks: int = 100,
         progress: float = 0.2,
@@ -40,10 +39,8 @@ class Recovering:
         self._left = 0  # ticks the fallback still drives
         self.handovers = 0  # times the fallback took over
 
-    def __call__(
-        self, ranges: Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float
-    ) -> tuple[float, float]:
-        command = self.primary(ranges, goal_distance, goal_angle, v, omega)
+    def __call__(self, obs: Observation) -> tuple[float, float]:
+        command, goal_distance = self.primary(obs), obs.goal_distance
         if goal_distance > self._best + self.new_target or goal_distance < self._best - self.progress:
             self._best, self._stalled = goal_distance, 0
         else:
@@ -53,5 +50,5 @@ class Recovering:
             self.handovers += 1
         if self._left > 0:
             self._left -= 1
-            return self.fallback(ranges, goal_distance, goal_angle, v, omega)
+            return self.fallback(obs)
         return command

@@ -16,9 +16,10 @@ Two traps of a forward-only box are kept out of: something ahead inside the circ
 corners sweep turning in place (it could then neither drive nor turn: `clearance_to_turn`), and
 what is beside or behind it when it turns. The lidar sees the front half only, so the shield
 remembers the returns near the robot, moved by its own motion (each observation's v and omega,
-held for one control tick `DT`), and checks those that have gone out of view too.
+held for one control tick, `dt`: the mission's), and checks those that have gone out of view too.
 
-It works on the raw ranges (`Observation.from_raw` keeps them), ray by ray; a reading that is not
+It works on the raw ranges, ray by ray, in the directions the scan itself names (`Observation`
+keeps both); a reading that is not
 finite or lies inside the robot is no obstacle (a broken ray: the agent stops on a lidar that is
 mostly broken, `agents.observation.blind`). One shield per robot, called once per tick. Pure NumPy.
 """
@@ -26,13 +27,11 @@ mostly broken, `agents.observation.blind`). One shield per robot, called once pe
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from functools import cache
 
 import numpy as np
 
 from agents.observation import BLIND_RANGE, Observation
-from base.platform import DT, LIDAR_RANGE, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX, LidarGeometry
+from base.platform import DT, LIDAR_RANGE, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX
 
 OMEGAS = tuple(np.linspace(-OMEGA_MAX, OMEGA_MAX, 9))  # turn rates tried when the policy's is not clear
 #: How much more losing speed weighs than changing the turn rate, in choosing a fallback: a robot
@@ -50,11 +49,6 @@ MEMORY_RANGE = 1.0  # m: returns further from the robot than this are forgotten
 #: in a passage 1.2 m wide (exploring, 3 robots, seed 0) each had the other's corner a centimetre
 #: outside the circle its own corners sweep, and stood for 450 s.
 TURN_FLOOR = 0.005
-
-
-@cache
-def _ray_angles(rays: int) -> np.ndarray:
-    return LidarGeometry(rays=rays).angles()
 
 
 def box_clearance(px: np.ndarray, py: np.ndarray) -> np.ndarray:
@@ -88,6 +82,7 @@ class SafetyShield:
         horizon: float = 0.3,
         substeps: int = 6,
         speeds: tuple[float, ...] = (1.0, 0.5, 0.25, 0.0),
+        dt: float = DT,
     ) -> None:
         # margin and horizon: 6 cm kept free over 0.3 s, chosen on the validation arenas (clutter,
         # alone and four robots); two robots closing head-on at full speed cover 0.1 m a tick
@@ -95,6 +90,7 @@ class SafetyShield:
         self.horizon = horizon  # s the command is assumed to be held for
         self.times = np.linspace(horizon / substeps, horizon, substeps)
         self.speeds = speeds  # fractions of the commanded speed tried, in order
+        self.dt = dt  # s a command is held for: the mission's tick
         self._memory = np.empty((2, 0))  # x, y of remembered returns, in this tick's frame
         self._escape: tuple[float, int] | None = None  # the turn in place under way, and its ticks left
         self.vetoes = 0  # commands changed so far
@@ -102,10 +98,9 @@ class SafetyShield:
     @staticmethod
     def returns(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         """The lidar returns (x ahead, y to the left, m) in the robot's frame; nothing seen: none."""
-        if obs.ranges is None:
-            raise ValueError("the safety shield needs the raw ranges: build the observation with Observation.from_raw")
+        angles = obs.ray_angles()
         r = obs.ranges
-        angles = _ray_angles(r.size)
+        assert r is not None  # (ray_angles needs them)
         seen = np.isfinite(r) & (r >= BLIND_RANGE) & (r < LIDAR_RANGE - 1e-6)
         return r[seen] * np.cos(angles[seen]), r[seen] * np.sin(angles[seen])
 
@@ -117,8 +112,8 @@ class SafetyShield:
         returns of this tick."""
         mx, my = self._memory
         if mx.size:
-            dtheta = obs.omega * DT
-            dx, dy = obs.v * DT * math.cos(dtheta / 2), obs.v * DT * math.sin(dtheta / 2)
+            dtheta = obs.omega * self.dt
+            dx, dy = obs.v * self.dt * math.cos(dtheta / 2), obs.v * self.dt * math.sin(dtheta / 2)
             c, s = math.cos(dtheta), math.sin(dtheta)
             mx, my = c * (mx - dx) + s * (my - dy), -s * (mx - dx) + c * (my - dy)
             keep = (mx < 0.0) & (np.hypot(mx, my) < MEMORY_RANGE)
@@ -179,20 +174,3 @@ class SafetyShield:
                         self._escape = (w, ESCAPE_TICKS - 1)
                         return 0.0, w
         return best
-
-
-def shielded(
-    act: Callable[[Sequence[float], float, float, float, float], tuple[float, float]],
-) -> Callable[[Sequence[float], float, float, float, float], tuple[float, float]]:
-    """`act(ranges, goal_distance, goal_angle, v, omega)` behind a shield of its own, whatever inside
-    it drives: in the agents a policy and its recovery both (`agents.recovery`), since the reactive
-    controller alone turned corners into obstacles it had passed and no longer saw."""
-    guard = SafetyShield()
-
-    def guarded(
-        ranges: Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float
-    ) -> tuple[float, float]:
-        obs = Observation.from_raw(ranges, goal_distance, goal_angle, v, omega)
-        return guard.filter(obs, *act(ranges, goal_distance, goal_angle, v, omega))
-
-    return guarded

@@ -15,8 +15,9 @@ import torch
 from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test
 
+from agents.controller import DEFAULT_WEIGHTS, load_actor
 from agents.observation import Observation
-from agents.policy_api import DEFAULT_WEIGHTS, load_actor, load_policy
+from agents.policy_api import load_policy
 from agents.rtd3 import evaluate as rtd3_eval
 from agents.rtd3 import train
 from agents.rtd3.buffers import CategorizedReplayBuffer, ReplayBuffer, balanced_split, proportional_split

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from agents.agent import make_policy
+from agents.controller import navigation
 from agents.observation import Observation
 from agents.rtd3.env import NavEnv, resolve_level
 from agents.rtd3.evaluate import from_command
@@ -71,7 +71,7 @@ def test_two_robots_met_in_a_narrow_passage_both_get_out_untouched() -> None:
         ),
     )
     homes = [(1.178, -1.980), (0.917, 1.974)]
-    drivers = [make_policy("rtd3") for _ in homes]  # as the agents drive
+    drivers = [navigation("rtd3") for _ in homes]  # as the agents drive
     with World(spec) as world:
         for _ in range(400):
             commands = {}
@@ -79,7 +79,7 @@ def test_two_robots_met_in_a_narrow_passage_both_get_out_untouched() -> None:
                 d = math.hypot(x - r.x, y - r.y)
                 if d > spec.goal_radius:
                     angle = wrap_angle(math.atan2(y - r.y, x - r.x) - r.yaw)
-                    commands[k] = drivers[k](world.scans([k])[0], d, angle, r.v, r.omega)
+                    commands[k] = drivers[k](Observation.from_raw(world.scans([k])[0], d, angle, r.v, r.omega))
             if not commands:
                 break
             world.step(commands)

@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from agents.agent import make_policy
+from agents.controller import navigation
 from agents.observation import Observation
 from agents.policy_api import load_policy
 from agents.turn_first import TurnFirst
@@ -98,13 +98,14 @@ def test_a_robot_beside_an_obstacle_that_hides_its_target_gets_there_untouched()
     layout = generate(3, 0)
     spec = replace(layout, goals=(), assignment=(), starts=(Pose2D(x=2.366, y=4.01, yaw=-0.135),))
     gx, gy = 4.3, 3.344
-    act = make_policy("rtd3")  # as the agents drive
+    act = navigation("rtd3")  # as the agents drive
     with World(spec) as world:
         r = world.robots[0]
         for _ in range(300):
             if math.hypot(gx - r.x, gy - r.y) < spec.goal_radius:
                 break
             angle = wrap_angle(math.atan2(gy - r.y, gx - r.x) - r.yaw)
-            world.step({0: act(world.scans([0])[0], math.hypot(gx - r.x, gy - r.y), angle, r.v, r.omega)})
+            d = math.hypot(gx - r.x, gy - r.y)
+            world.step({0: act(Observation.from_raw(world.scans([0])[0], d, angle, r.v, r.omega))})
         assert math.hypot(gx - r.x, gy - r.y) < spec.goal_radius, (r.x, r.y)
         assert r.collisions == 0

@@ -127,6 +127,6 @@ def test_a_lone_robot_reaches_its_goal_and_comes_home() -> None:
                 break
             _, gx, gy = task.target
             d, a = goal_polar(r.x, r.y, r.yaw, gx, gy)
-            w.step({0: policy.act(Observation.from_raw(w.scans()[0], d, a, r.v, r.omega))})
+            w.step({0: policy(Observation.from_raw(w.scans()[0], d, a, r.v, r.omega))})
         assert task.phase == "home" and task.reached == [0]
         assert w.robots[0].collisions == 0

@@ -19,8 +19,9 @@ from typing import cast
 import numpy as np
 import torch
 
+from agents.controller import load_actor
 from agents.observation import Observation
-from agents.policy_api import load_actor, observation_policy
+from agents.policy_api import observation_policy
 from agents.rtd3.env import EVAL_SEED_BASE, VALIDATION_SEED_BASE, NavEnv, resolve_level
 from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
@@ -55,7 +56,7 @@ def reactive_controller() -> Factory:
         policy = ReactivePolicy()
 
         def control(obs: np.ndarray) -> np.ndarray:
-            return from_command(*policy.act(raw()))
+            return from_command(*policy(raw()))
 
         return control
 
