@@ -231,7 +231,10 @@ class Agent:
 
     # ------------------------------------------------------------ loop
     def step(self, scan: LidarScan, odom: Odometry) -> None:
-        """Answer one tick: follow the task, ask the policy, command; then the slower bookkeeping."""
+        """Answer one tick: follow the task, ask the policy, command; then the slower bookkeeping. A step
+        that took longer than WOKE_S was stopped inside (SIGSTOP): what it would send is of the old
+        plan, so it sends nothing and wakes instead."""
+        began = time.monotonic()
         changed = self.tasks.update(odom.x, odom.y, odom.stamp)
         if self.sensor_check and blind(scan.ranges):
             self.set_state("sensor", scan.stamp, "the lidar reads nothing plausible: holding still")
@@ -243,6 +246,8 @@ class Agent:
             _, gx, gy = self.tasks.target
             dist, angle = goal_polar(odom.x, odom.y, odom.yaw, gx, gy)
             v, omega = self.policy(Observation.from_scan(scan, dist, angle, odom.v, odom.omega))
+        if self.woke_in(began):
+            return
         self.command(scan.tick, scan.stamp, v, omega)
         self.answered = scan.tick
         # after the command, so that neither the battery model nor the reports add to its latency
@@ -252,8 +257,15 @@ class Agent:
         self.turned += abs(odom.omega) * self.dt
         self.drain_battery(odom)
         self.update_map(scan, odom)
-        if changed or scan.tick % TASK_EVERY == 0:
+        if (changed or scan.tick % TASK_EVERY == 0) and not self.woke_in(began):
             self.publish_task(scan.stamp)
+
+    def woke_in(self, began: float) -> bool:
+        """Whether the process was stopped since `began` (monotonic); if so, it wakes (`wake`)."""
+        away = time.monotonic() - began
+        if away > WOKE_S:
+            self.wake(away)
+        return away > WOKE_S
 
     def update_map(self, scan: LidarScan, odom: Odometry) -> None:
         """Fuse the tick's scan into the robot's own map and publish what is due, once per tick."""
@@ -382,14 +394,18 @@ class Agent:
     def run(self, stop: threading.Event) -> None:
         self.publish_task(0.0)
         while not stop.is_set():
-            turned = time.monotonic()
             busy = self.allocation is not None and self.allocation.busy
+            turned = time.monotonic()
             try:
-                self.handle(self.inbox.get(timeout=0.005 if busy else 0.05))
+                msg: Message | Liveness | BatteryFault | None = self.inbox.get(timeout=0.005 if busy else 0.05)
             except queue.Empty:
-                pass
-            if time.monotonic() - turned > WOKE_S:  # (where a stopped process most likely stood)
+                msg = None
+            # before the message is handled: a scan that waited out the stop must not be answered on the
+            # old plan (where a stopped process most likely stood: in `get`)
+            if time.monotonic() - turned > WOKE_S:
                 self.wake(time.monotonic() - turned)
+            if msg is not None:
+                self.handle(msg)
             self.allocate()
             self.answer()
             if self.watchdog.tripped and self.state == "ok":

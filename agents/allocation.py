@@ -10,7 +10,8 @@ A round is started at mission start, when the members change (a robot died, stop
 stopped answering), when a goal is left without a holder while some robot is free to take it, and
 when a robot finds that its charge no longer covers what is left of its journey (it raises the
 view's generation; peers follow), and when a robot left out turns out to keep a member's dock. A
-robot left out keeps the dock it is on or bound for (`kept_dock`): a round shares out the others.
+robot left out keeps the dock it is on or bound for (`kept_dock`), and, alive, the goal it drives
+to (`kept_goal`): a round shares out the others.
 The rounds themselves are `allocator.consensus`; this class only feeds them and hands the agreed
 assignment to the agent.
 """
@@ -34,6 +35,11 @@ log = logging.getLogger(__name__)
 METHODS = ("gnn", "optimal", "greedy", "random", "auction")
 ENERGY_AWARE = ("gnn", "optimal", "auction")  # the methods that plan with the batteries
 MAX_BUMPS = 3  # new rounds one robot may ask for because its plan became infeasible
+#: A woken agent plans again only after this (its session has seen to links and tokens that lapsed
+#: while it was stopped), and alone only after REJOIN_S, Zenoh's liveliness lease, in which links
+#: that closed while it was stopped come back.
+WAKE_SETTLE_S = 1.0
+REJOIN_S = 10.0
 QUORUM = 2  # peers whose rounds must leave a goal closed for an agent that saw no claim of it borne out
 
 
@@ -94,7 +100,10 @@ class Allocation:
         self.spec = spec
         self._taken: object | None = None  # the round whose agreement was handed out last
         self.rounds: list[dict] = []  # what each agreed round took, for the report
-        self.lost_at: dict[str, float] = {}  # robot -> when (monotonic) its liveliness token vanished
+        self.lost_at: dict[str, float] = {}
+        self.woke_at: float | None = (
+            None  # when it woke from a stop (monotonic), until it may plan again  # robot -> when (monotonic) its liveliness token vanished
+        )
 
     # ------------------------------------------------------------ what the bus tells
     def on_alive(self, item: Liveness) -> None:
@@ -136,8 +145,13 @@ class Allocation:
 
     def woke(self) -> None:
         """This agent could not run for a while (a stopped process): ask the team for a new round,
-        as a robot whose plan no longer holds does, since its peers may have shared out its goal."""
+        as a robot whose plan no longer holds does, since its peers may have shared out its goal. Its
+        links may have closed meanwhile, and its view of who is alive is stale: it starts no round for
+        WAKE_SETTLE_S, then none while it hears no peer alive (at most REJOIN_S), for alone it would
+        take back its old goal, which a peer may hold by now (`dream faults run pause-agent-long`: 2 of
+        5 runs so)."""
         self.generation += 1
+        self.woke_at = time.monotonic()
 
     def check_plan(self, x: float, y: float, yaw: float, soc: float, goal: int | None) -> None:
         """Ask for a new round if the charge left no longer covers this robot's journey: what is left
@@ -173,11 +187,19 @@ class Allocation:
         self.suspects = {r: t for r, t in self.suspects.items() if t > now}
         members = (self.live | {self.robot}) - self.retired - set(self.suspects)
         candidates = range(self.n_goals) if frontier is None else frontier
-        done = self.reached | self.dropped
+        # a live robot left out (it did not answer: stopped, or slow) may still be driving to its goal
+        done = self.reached | self.dropped | {self.kept_goal(r) for r in self.live - members}
         taken = {self.kept_dock(r) for r in range(len(self.spec.starts)) if r not in members}
         return View(
             tuple(sorted(members)), tuple(g for g in candidates if g not in done), self.generation, tuple(sorted(taken))
         )
+
+    def kept_goal(self, robot: int) -> int:
+        """The goal that `robot`, alive but left out of a round, keeps from it (-1: none): the one its
+        task state says it drives to. A round of robots that wrongly suspect each other (a robot woke
+        from a stop while its peers had left it out) must not send two robots to one goal."""
+        task = self.tasks.get(robot)
+        return task.goal if task is not None and task.phase == "to_goal" else -1
 
     def kept_dock(self, robot: int) -> int:
         """The dock that `robot`, left out of a round, keeps from it, so that no member is sent where it
@@ -220,6 +242,13 @@ class Allocation:
             return None, None  # exploring, and the map is not in yet: there is nothing to share out
         view = self.view(now, frontier)
         rnd = self.consensus.round
+        if self.woke_at is not None:
+            since, alone = now - self.woke_at, not self.live - {self.robot}
+            if since < WAKE_SETTLE_S or (alone and since < REJOIN_S):
+                if start:
+                    return None, None  # woken, and its peers not heard yet: wait for the links to come back
+            else:
+                self.woke_at = None
         if start and self.robot in view.members and (rnd is None or rnd.view != view):
             pending = self.consensus.pending(view)
             if pending is not None or self.needs_round(view):
