@@ -542,6 +542,7 @@ def main(args: argparse.Namespace) -> int:
                 goals,
                 frontier,
                 check_claims="claim-check" not in cfg.disable,
+                joined_late=spec.tick > 0,
             )
         watchdog = math.inf if "watchdog" in cfg.disable else cfg.watchdog
         agent = Agent(

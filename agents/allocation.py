@@ -3,8 +3,7 @@
 The view comes from what every agent sees on the bus: liveliness tokens (who is alive) and task
 states (who has stopped for good, which goals are reached or given up). A goal counts as reached when
 the robot that claims it is borne out by the goal's beacon (`agents.claims`), or, for an agent that
-missed both (it restarted), when two peers' rounds leave it closed: one robot's word, which stolen
-credentials can forge, closes nothing. The goals are the mission's,
+missed both (it restarted), when a peer's round leaves it closed. The goals are the mission's,
 or, exploring, the lattice points that the shared map's frontiers make worth a visit (`frontier`).
 A round is started at mission start, when the members change (a robot died, stopped, rejoined, or
 stopped answering), when a goal is left without a holder while some robot is free to take it, and
@@ -40,7 +39,6 @@ MAX_BUMPS = 3  # new rounds one robot may ask for because its plan became infeas
 #: that closed while it was stopped come back.
 WAKE_SETTLE_S = 1.0
 REJOIN_S = 10.0
-QUORUM = 2  # peers whose rounds must leave a goal closed for an agent that saw no claim of it borne out
 
 
 @dataclass(frozen=True)
@@ -63,10 +61,13 @@ class Allocation:
         goals: np.ndarray | None = None,
         frontier: Callable[[], list[int] | None] | None = None,
         check_claims: bool = True,
+        joined_late: bool = False,
     ) -> None:
         """`seed` (with the layout's) drives the random allocator's draws. `goals` (N, 2) replaces the
         mission's goals; `frontier` then says which of them are open now (None: not known yet).
-        Without `check_claims` (a negative control) every peer's word that a goal is reached is believed."""
+        `joined_late`: the agent joined a mission under way (it restarted), and missed the claims and
+        beacons of goals reached before. Without `check_claims` (a negative control) every peer's word
+        that a goal is reached is believed."""
         if method not in METHODS:
             raise ValueError(f"unknown allocator {method!r}; choose from {METHODS}")
         self.robot, self.method = robot, method
@@ -82,8 +83,7 @@ class Allocation:
         self.retired: set[int] = set()
         self.reached: set[int] = set()
         self.claims = GoalClaims(beacons=check_claims and frontier is None)
-        self.quorum = QUORUM if check_claims else 1
-        self.closed_by: dict[int, set[int]] = {}  # goal -> peers whose rounds leave it closed
+        self.learns_from_peers = joined_late or not check_claims  # goals closed in a peer's rounds
         self.dropped: set[int] = set()
         self.following: set[int] = set()  # robots whose task state shows they follow a plan
         self.tasks: dict[int, TaskState] = {}  # each robot's latest task state
@@ -129,18 +129,14 @@ class Allocation:
 
     def on_message(self, msg: AllocMessage) -> None:
         if self.robot in msg.members:
-            # What a peer knows that this agent may not (it restarted, or missed a task state): a
-            # later generation, and goals it counts as reached (a mission's goal reached stays
-            # reached; a frontier point that is not open now may open later), once QUORUM peers
-            # (all there are, if fewer) say so.
+            # What a peer knows that this agent may not: a later generation, and, for an agent that
+            # restarted (it missed the claims and beacons of goals reached before), the goals the
+            # peer counts as reached (a mission's goal reached stays reached; a frontier point that
+            # is not open now may open later). An agent there from the start takes no peer's word
+            # for them: one robot's keys in hostile hands could close every goal so.
             self.generation = max(self.generation, msg.generation)
-            if self.frontier is None and msg.robot != self.robot:
-                need = max(1, min(self.quorum, len(self.live - {self.robot})))
-                for g in set(range(self.n_goals)) - set(msg.open_goals):
-                    said = self.closed_by.setdefault(g, set())
-                    said.add(msg.robot)
-                    if len(said) >= need:
-                        self.reached.add(g)
+            if self.frontier is None and self.learns_from_peers:
+                self.reached.update(set(range(self.n_goals)) - set(msg.open_goals))
         self.consensus.receive(msg, time.monotonic())
 
     def woke(self) -> None:

@@ -174,12 +174,20 @@ class TruthReader:
 
     def _in_turn(self, k: int) -> list[tuple[TaskState, TaskState | None]]:
         """Each of robot `k`'s task states with the next one from the same process run (incarnation):
-        a restarted agent's, or one that stolen credentials forge beside the real one, are separate
-        streams, and interleaved they would cut each other's windows short."""
-        runs: dict[int, list[TaskState]] = defaultdict(list)
-        for task in self.tasks.get(k, []):
-            runs[task.incarnation].append(task)
-        return [pair for run in runs.values() for pair in zip(run, [*run[1:], None])]
+        one that stolen credentials forge beside the real one is a stream of its own, and interleaved
+        they would cut each other's windows short. A run's last task state lasts until the first of a
+        run that begins after it (a restarted agent's), if any."""
+        tasks = self.tasks.get(k, [])
+        runs: dict[int, list[int]] = defaultdict(list)  # incarnation -> its task states' log positions
+        for i, task in enumerate(tasks):
+            runs[task.incarnation].append(i)
+        starts = sorted(run[0] for run in runs.values())
+        pairs: list[tuple[TaskState, TaskState | None]] = []
+        for run in runs.values():
+            later = [s for s in starts if s > run[-1]]  # a run that begins after this one's last word
+            ends = [*run[1:], later[0] if later else None]
+            pairs += [(tasks[i], None if j is None else tasks[j]) for i, j in zip(run, ends)]
+        return pairs
 
     def _why(self, k: int) -> str:
         battery, tasks = self.battery.get(k), self.tasks.get(k)

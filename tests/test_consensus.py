@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from conftest import spawn
 
-from agents.allocation import Allocation, Liveness
+from agents.allocation import WAKE_SETTLE_S, Allocation, Liveness
 from agents.tasks import TaskFollower
 from allocator.consensus import MAX_ATTEMPTS, Assignment, Consensus, Mission, Problem, View, f32, make_method
 from allocator.energy import fitted_model, paper_model
@@ -182,8 +182,8 @@ def tell(allocations: dict[int, Allocation], **task) -> None:
 
 def test_a_claim_of_a_goal_counts_only_once_its_beacon_saw_the_claimer_there() -> None:
     """Robot 1 (stolen credentials) claims every goal: no goal closes on its word, nor on a round of
-    its that leaves them all closed. Its beacon's word for goal 0 closes goal 0 (in either order);
-    an agent that heard no claim borne out closes a goal when two peers' rounds leave it closed."""
+    its that leaves them all closed. Its beacon's word for goal 0 closes goal 0 (in either order).
+    An agent that restarted (it missed the claims and beacons) takes its peers' rounds' word."""
     spec = generate(3, 2)
     allocations = team(spec)
     a = allocations[0]
@@ -194,8 +194,9 @@ def test_a_claim_of_a_goal_counts_only_once_its_beacon_saw_the_claimer_there() -
     a.on_beacon(GoalBeacon(robot=1, goal=0))
     a.on_beacon(GoalBeacon(robot=2, goal=1))  # robot 2 drove through goal 1, claiming nothing
     assert a.view(time.monotonic()).open_goals == (1, 2)
-    a.on_message(AllocMessage(robot=2, members=(0, 1, 2), open_goals=(1,)))
-    assert a.view(time.monotonic()).open_goals == (1,)  # goal 2: robots 1 and 2 say it is closed
+    restarted = Allocation(0, spec, "greedy", fitted_model(), joined_late=True)
+    restarted.on_message(AllocMessage(robot=2, members=(0, 1, 2), open_goals=(1,)))
+    assert restarted.view(time.monotonic()).open_goals == (1,)
 
 
 def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None:
@@ -377,8 +378,9 @@ def test_the_benchmark_round_alone_agrees_across_real_processes(endpoint) -> Non
 
 
 def test_an_agent_that_woke_from_a_stop_holds_still_and_the_team_plans_again() -> None:
-    """Paused past its lease, a robot's goal may have been shared out: on waking it waits, and its
-    call for a round brings the whole team (same members) to a new one, whose plan it then follows."""
+    """Paused past its lease, a robot's goal may have been shared out: on waking it waits (and starts
+    no round for WAKE_SETTLE_S, while what it knows of its peers may be stale), and its call for a
+    round brings the whole team (same members) to a new one, whose plan it then follows."""
     spec = generate(3, 2)
     allocations = team(spec)
     states = {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)}
@@ -391,5 +393,7 @@ def test_an_agent_that_woke_from_a_stop_holds_still_and_the_team_plans_again() -
     allocations[1].woke()
     assert tasks.phase == "waiting" and tasks.target[0] == -1
     assert allocations[1].needs_round(allocations[1].view(time.monotonic()))
+    assert allocations[1].poll(states[1]) == (None, None)
+    allocations[1].woke_at -= WAKE_SETTLE_S  # as if the settling time had passed
     again = agree(allocations, states)  # its peers follow the raised generation
     assert set(again) == {0, 1, 2} and {a.plan_view.generation for a in allocations.values()} == {1}
