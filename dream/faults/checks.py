@@ -478,10 +478,11 @@ def _pause(record: dict) -> dict:
 def pause_logger(record: dict) -> dict:
     """While the logger is stopped the fleet flies on: the clock never stands still longer than
     `max_stall_s`; the mission completes; what the log lost (if anything) is every message the
-    summary finds missing, each named by the log's sequence numbers."""
+    summary finds missing: holes named by the log's sequence numbers, and what came after the last
+    number it has of a sender whose report it lacks (`unlogged`, from the reports `dream run` heard)."""
     v = common(record)
     s, log, stall = record["summary"], record["log"], _pause(record)["stall"]
-    lost = sum(x["count"] for x in log["lost"].values())
+    lost = sum(x["count"] for x in log["lost"].values()) + sum(log["unlogged"].values())
     v["stall_s"], v["clock_ticks_in_pause"] = stall["longest_gap_s"], stall["ticks"]
     v["log_lost"], v["published_not_logged"] = lost, s["messages_published"] - s["messages_logged"]
     v["passed"] = bool(

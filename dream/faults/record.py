@@ -49,11 +49,11 @@ def envelope(data: bytes) -> tuple[Publisher, int] | None:
 
 def read_log(path: Path, heard: dict[Publisher, int] | None = None) -> dict:
     """The log's messages boiled down for the checkers (JSON-ready). `heard`: what each process's
-    final report said it published, as `dream run` heard it (a report the log lost still counts,
-    and so does every message of its sender that the log lacks)."""
+    final report said it published, as `dream run` heard it: where the log lacks the report, the
+    messages past the last one it has are `unlogged` (a log cut short, or cut off for a while)."""
     seqs: dict[Publisher, set[int]] = defaultdict(set)
     top: dict[Publisher, int] = {}  # the highest number of each incarnation's valid messages
-    published: dict[Publisher, int] = dict(heard or {})
+    published: dict[Publisher, int] = {}
     rejected: dict[Publisher, int] = {}
     statuses: list[dict] = []
     odom: dict[int, list[tuple[int, float, float]]] = defaultdict(list)
@@ -104,6 +104,7 @@ def read_log(path: Path, heard: dict[Publisher, int] | None = None) -> dict:
         "messages": info.wire_messages,
         "undecodable": undecodable,
         "lost": missing_numbers(seqs, published, top),
+        "unlogged": unlogged(heard or {}, published, top),
         "published": by_sender(published),
         "rejected": by_sender(rejected),
         "logged_by": by_sender({who: len(seen) for who, seen in seqs.items()}),
@@ -138,14 +139,24 @@ def gaps(seen: set[int], expected: int) -> tuple[int, list[int]]:
     return expected - len(have), first
 
 
+def unlogged(heard: dict[Publisher, int], logged: dict[Publisher, int], top: dict[Publisher, int]) -> dict[str, int]:
+    """Per sender: messages its heard report counts past the last number the log has of it, for the
+    incarnations whose report the log lacks (the holes below that number are `lost`)."""
+    out: dict[str, int] = defaultdict(int)
+    for who, n in sorted(heard.items()):
+        if who not in logged and n > top.get(who, -1) + 1:
+            out[who[0]] += n - top.get(who, -1) - 1
+    return dict(out)
+
+
 def missing_numbers(
     seqs: dict[Publisher, set[int]], published: dict[Publisher, int], top: dict[Publisher, int]
 ) -> dict[str, dict]:
     """Per sender: how many numbers are missing, over all its incarnations, and which, per incarnation
     in the order they started (the incarnation is the process's start time). Only incarnations that
-    sent a valid message, or whose report was heard, count: what garbage alone names is no process."""
+    sent a valid message count: what garbage alone names is no process."""
     lost: dict[str, dict] = {}
-    for who, highest in sorted({**{w: -1 for w in published}, **top}.items()):
+    for who, highest in sorted(top.items()):
         count, first = gaps(seqs[who], published.get(who, highest + 1))
         if count:
             entry = lost.setdefault(who[0], {"count": 0, "first": [], "reported": True, "incarnations": {}})
