@@ -57,7 +57,7 @@ from base.runtime import free_port, machine
 from dream.config import FleetConfig, parse_soc
 from dream.faults.checks import CHECKS
 from dream.faults.disk import SmallDisk
-from dream.faults.network import Network, NetworkUnavailable
+from dream.faults.network import LEASE_MS, Network, NetworkUnavailable
 from dream.faults.record import read_log
 from dream.fleet import Flight, fly
 from dream.secure import SecureRouter
@@ -376,6 +376,7 @@ def fly_scenario(
                     seed=cfg.world.seed,
                     transport=net.get("transport", "tcp"),
                     nftables=any(f["action"] == "loss" for f in spec["fault"]),
+                    lease_ms=net.get("lease_ms", LEASE_MS),
                 )
             )
             network.configure(cfg)
