@@ -100,10 +100,8 @@ class Allocation:
         self.spec = spec
         self._taken: object | None = None  # the round whose agreement was handed out last
         self.rounds: list[dict] = []  # what each agreed round took, for the report
-        self.lost_at: dict[str, float] = {}
-        self.woke_at: float | None = (
-            None  # when it woke from a stop (monotonic), until it may plan again  # robot -> when (monotonic) its liveliness token vanished
-        )
+        self.lost_at: dict[str, float] = {}  # robot -> when (monotonic) its liveliness token vanished
+        self.woke_at: float | None = None  # when it woke from a stop (monotonic), until it may plan again
 
     # ------------------------------------------------------------ what the bus tells
     def on_alive(self, item: Liveness) -> None:
