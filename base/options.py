@@ -22,13 +22,15 @@ def option(
     type: Callable[[str], Any] | None = None,
     metavar: str | None = None,
     required: bool = False,
+    flag: str | None = None,
 ) -> Any:
     """A field of an `Options` dataclass: its default and its help; its choices; the type of its
     value where the default does not tell (None, a list: a flag given once per value), or checks it
-    (`bounded`). A bool is a switch, off by default. A `required` option is always written."""
+    (`bounded`). A bool is a switch, off by default. A `required` option is always written. `flag`:
+    the option's flag where it is not the field's name (a name that another part already holds)."""
     if isinstance(default, bool) and default:
         raise ValueError("a switch is off by default")
-    meta = {"help": help, "choices": choices, "type": type, "metavar": metavar, "required": required}
+    meta = {"help": help, "choices": choices, "type": type, "metavar": metavar, "required": required, "flag": flag}
     if isinstance(default, list):
         return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -52,7 +54,7 @@ def _default(f: dataclasses.Field) -> Any:
 
 
 def flag(f: dataclasses.Field) -> str:
-    return "--" + f.name.replace("_", "-")
+    return f.metadata.get("flag") or "--" + f.name.replace("_", "-")
 
 
 class Options:

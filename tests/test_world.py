@@ -10,10 +10,11 @@ import pytest
 from agents.observation import Observation, goal_polar, sector_minima
 from agents.reactive import ReactivePolicy
 from agents.tasks import TaskFollower
-from base.platform import LIDAR_RANGE, ROBOT_LENGTH, ROBOT_WIDTH, V_MAX, LidarGeometry
+from base.platform import ACCEL_MAX, DECEL_MAX, LIDAR_RANGE, ROBOT_LENGTH, ROBOT_WIDTH, V_MAX, V_REVERSE, LidarGeometry
 from protocol.messages import MissionSpec, Obstacle, Pose2D
 from world.core import World
 from world.scenario import CLUTTER, CURRICULUM, FLEET, ROBOT_CLEARANCE, generate, obstacle_radius
+from world.sensors import OdometryReading, Realism
 
 
 def spec(obstacles=(), starts=(Pose2D(x=0.0, y=0.0, yaw=0.0),), arena: float = 10.0) -> MissionSpec:
@@ -51,11 +52,11 @@ def test_kinematics_and_limits() -> None:
         r = w.robots[0]
         assert (r.x, r.y, r.v) == pytest.approx((10 * 0.1 * V_MAX, 0.0, V_MAX))
         for _ in range(10):
-            w.step({0: (-1.0, 3.0)})  # forward only; 1 rad/s at most
-        assert (r.x, r.v, r.yaw, r.omega) == pytest.approx((0.5, 0.0, 1.0, 1.0))
+            w.step({0: (-1.0, 3.0)})  # backwards at V_REVERSE at most; 1 rad/s at most
+        assert (r.v, r.yaw, r.omega) == pytest.approx((-V_REVERSE, 1.0, 1.0))
         w.step({0: (math.nan, math.inf)})  # a broken command stops the robot
         assert (r.v, r.omega) == (0.0, 0.0)
-        assert r.distance == pytest.approx(0.5)
+        assert r.distance == pytest.approx(0.5 + 10 * 0.1 * V_REVERSE)
 
 
 def test_collision_is_counted_once_and_the_robot_stays_outside() -> None:
@@ -130,3 +131,87 @@ def test_a_lone_robot_reaches_its_goal_and_comes_home() -> None:
             w.step({0: policy(Observation.from_raw(w.scans()[0], d, a, r.v, r.omega))})
         assert task.phase == "home" and task.reached == [0]
         assert w.robots[0].collisions == 0
+
+
+def test_the_ideal_world_reads_the_truth_and_follows_commands_at_once() -> None:
+    box = Obstacle(shape="box", x=2.0, y=0.0, size_x=1.0, size_y=4.0)
+    with World(spec([box]), realism=None) as w:
+        r = w.robots[0]
+        w.step({0: (0.5, 0.8)})  # reached in one tick
+        assert (r.v, r.omega) == (0.5, 0.8)
+        for _ in range(20):
+            w.step({0: (0.3, -0.4)})
+            assert np.array_equal(w.scans(), w.scans(exact=True))
+            assert (
+                w.odometry(0)
+                == OdometryReading(r.x, r.y, r.yaw, r.v, r.omega)
+                == OdometryReading(r.x, r.y, r.yaw, 0.3, -0.4)
+            )
+
+
+def test_realistic_velocities_ramp_at_the_acceleration_limits() -> None:
+    """0.5 m/s at 0.3 m/s²: 1.7 s (17 ticks) from rest, as many to stop; contact still stops at once."""
+    wall = Obstacle(shape="box", x=3.0, y=0.0, size_x=0.2, size_y=2.0)
+    with World(spec([wall]), realism=Realism(seed=1)) as w:
+        r = w.robots[0]
+        speeds = []
+        for _ in range(20):
+            w.step({0: (0.5, 0.0)})
+            speeds.append(r.v)
+        assert speeds[0] == pytest.approx(ACCEL_MAX * w.dt)
+        assert speeds.index(0.5) == 16 and speeds[15] < 0.5  # reached in the 17th tick
+        assert w.odometry(0).v == pytest.approx(0.5, rel=0.05)  # as the wheels measure it: within their errors
+        braking = []
+        for _ in range(20):
+            w.step({0: (0.0, 0.0)})
+            braking.append(r.v)
+        assert braking[0] == pytest.approx(0.5 - DECEL_MAX * w.dt)
+        assert braking.index(0.0) == 16 and braking[15] > 0.0
+        while not w.step({0: (0.5, 0.0)}):  # speed up again until the wall is touched
+            pass
+        assert r.v == 0.0
+
+
+def test_realistic_lidar_noise_and_dropouts_have_their_figures() -> None:
+    realism = Realism(seed=2)
+    with World(spec(arena=4.0), realism=realism) as w:  # every ray hits a wall 2-2.9 m away
+        exact = w.scans(exact=True)[0]
+        scans = np.stack([w.scans()[0] for _ in range(60)])
+        assert np.all((scans >= 0.0) & (scans <= LIDAR_RANGE))
+        dropped = scans == LIDAR_RANGE
+        assert dropped.mean() == pytest.approx(realism.lidar_dropout, abs=0.004)
+        error = (scans - exact)[~dropped]
+        assert error.std() == pytest.approx(realism.lidar_sigma, rel=0.1)
+        assert abs(error.mean()) <= realism.lidar_bias  # the robot's constant offset
+        assert abs(error.mean()) > 3 * error.std() / math.sqrt(error.size)  # and there is one
+    with World(spec(arena=14.0), realism=realism) as w:  # nothing within range: nothing read
+        assert np.all(w.scans() == LIDAR_RANGE)
+
+
+def _odometry_after_a_loop(seed: int) -> tuple[OdometryReading, World]:
+    """Robot 0 once round a circle of 2 m radius (12.6 m)."""
+    start = Pose2D(x=0.0, y=-2.0, yaw=0.0)
+    with World(spec(starts=(start,)), realism=Realism(seed=seed)) as w:
+        assert w.odometry(0) == OdometryReading(start.x, start.y, start.yaw, 0.0, 0.0)
+        while w.robots[0].distance < 4 * math.pi:
+            w.step({0: (0.5, 0.25)})
+        assert w.robots[0].collisions == 0
+        return w.odometry(0), w
+
+
+def test_realistic_odometry_drifts_by_a_few_percent_reproducibly() -> None:
+    for seed in range(5):
+        odometry, w = _odometry_after_a_loop(seed)
+        r = w.robots[0]
+        error = math.hypot(odometry.x - r.x, odometry.y - r.y)
+        assert 0.01 < error < 0.05 * r.distance
+    assert _odometry_after_a_loop(3)[0] == _odometry_after_a_loop(3)[0]
+    assert _odometry_after_a_loop(3)[0] != _odometry_after_a_loop(4)[0]
+
+
+def test_placing_a_robot_sets_its_odometry_there() -> None:
+    with World(spec(), realism=Realism(seed=0)) as w:
+        for _ in range(30):
+            w.step({0: (0.5, 0.3)})
+        w.place_robot(0, Pose2D(x=1.0, y=-1.0, yaw=0.5))
+        assert w.odometry(0) == OdometryReading(1.0, -1.0, 0.5, 0.0, 0.0)

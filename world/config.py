@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from base.options import ProcessOptions, bounded, option
 from protocol.messages import CLOCKS, MISSIONS
 from world.scenario import DOCKS, FLEET
+from world.sensors import WORLD_MODELS
 
 
 @dataclass
@@ -24,6 +25,13 @@ class WorldConfig(ProcessOptions):
         "goals: reach the layout's goals; explore: map the arena, goals from the shared map's frontiers, until none "
         "is left or the batteries call the robots home",
         choices=MISSIONS,
+    )
+    world_model: str = option(
+        "realistic",
+        "realistic: a noisy lidar (SICK LMS200 figures), wheel odometry that drifts, the P3-DX's acceleration "
+        "limits; ideal: an exact lidar, the true pose as odometry, a commanded velocity reached in one tick",
+        choices=WORLD_MODELS,
+        flag="--world",
     )
     clock: str = option(
         "lockstep",

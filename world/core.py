@@ -6,6 +6,11 @@ them see the same lidar and the same physics. It knows nothing of Zenoh.
 Robots move kinematically (unicycle model, velocity limits of a Pioneer P3-DX); PyBullet provides
 the geometry: ray casts for the lidar and contact tests for collisions. A robot whose move would
 touch anything is put back where it was, stopped, and a collision is counted.
+
+Ideal by default: an exact lidar, the true pose as odometry, a commanded velocity reached in one
+tick. With a `Realism` (`world.sensors`) it is the realistic world: the lidar is noisy, the
+odometry integrates noisy wheel travel and drifts, and velocities ramp at the P3-DX's acceleration
+limits. `truth()` is the ground truth in both.
 """
 
 from __future__ import annotations
@@ -23,13 +28,17 @@ from base.platform import (
     ROBOT_LENGTH,
     ROBOT_WIDTH,
     V_MAX,
+    V_REVERSE,
     WALL_THICKNESS,
     LidarGeometry,
+    Ramp,
     wrap_angle,
 )
 from protocol.messages import MissionSpec, Obstacle, Pose2D, WorldTruth
+from world.sensors import NoisyLidar, OdometryReading, Realism, WheelOdometry
 
 OBSTACLE_HEIGHT = 0.5
+RAMP = Ramp()  # the P3-DX's acceleration limits, which the realistic world holds its robots to
 
 
 @dataclass
@@ -45,11 +54,18 @@ class RobotState:
 
 
 class World:
-    """A PyBullet DIRECT client holding one mission layout. Use as a context manager, or `close()`."""
+    """A PyBullet DIRECT client holding one mission layout. Use as a context manager, or `close()`.
 
-    def __init__(self, spec: MissionSpec, lidar: LidarGeometry = LidarGeometry()) -> None:
+    `realism`: the realistic world's errors and their seed (None: the ideal world)."""
+
+    def __init__(
+        self, spec: MissionSpec, lidar: LidarGeometry = LidarGeometry(), realism: Realism | None = None
+    ) -> None:
         self.spec = spec
         self.lidar = lidar
+        self.realism = realism
+        self._lidars: list[NoisyLidar] = []
+        self._odometry: list[WheelOdometry] = []
         self.dt = spec.dt
         self.tick = 0
         self.client = pb.connect(pb.DIRECT)
@@ -103,13 +119,19 @@ class World:
 
     def add_robot(self, pose: Pose2D) -> int:
         """Add a robot at `pose`; robots have mass so that PyBullet reports their contacts."""
+        k = len(self.robots)
         self.robots.append(RobotState(pose.x, pose.y, pose.yaw))
         self.robot_ids.append(self._body(self._robot_shape, pose.x, pose.y, ROBOT_HEIGHT / 2, pose.yaw, mass=1.0))
-        return len(self.robots) - 1
+        if self.realism is not None:
+            self._lidars.append(NoisyLidar(self.realism, k, self.lidar.range_max))
+            self._odometry.append(WheelOdometry(self.realism, k, pose.x, pose.y, pose.yaw))
+        return k
 
     def place_robot(self, k: int, pose: Pose2D) -> None:
-        """Teleport robot `k` (for training resets); its counters are cleared."""
+        """Teleport robot `k` (for training resets); its counters are cleared, its odometry set there."""
         self.robots[k] = RobotState(pose.x, pose.y, pose.yaw)
+        if self._odometry:
+            self._odometry[k].reset(pose.x, pose.y, pose.yaw)
         self._sync(k)
 
     def _sync(self, k: int) -> None:
@@ -125,16 +147,19 @@ class World:
     def step(self, commands: dict[int, tuple[float, float]]) -> list[int]:
         """Advance one tick; `commands` maps robot -> (v, omega), clipped to the P3-DX limits.
 
-        Robots without a command stand still. Returns the robots that collided in this tick. A robot
-        that would touch something does not move forward; it still turns in place when the turn alone
-        is free, as a differential drive can (without that, a policy that keeps asking for the same
-        blocked move while its lidar shows the same scene is stuck for good).
+        Robots without a command stand still (in the realistic world: brake to a stop at the
+        acceleration limits, as they approach any command). Returns the robots that collided in this
+        tick. A robot that would touch something does not move forward, and stops at once; it still
+        turns in place when the turn alone is free, as a differential drive can (without that, a
+        policy that keeps asking for the same blocked move while its lidar shows the same scene is
+        stuck for good).
         """
         old = [(r.x, r.y, r.yaw) for r in self.robots]
         for k, r in enumerate(self.robots):
             v, w = commands.get(k, (0.0, 0.0))
-            r.v = float(np.clip(v, 0.0, V_MAX)) if math.isfinite(v) else 0.0
-            r.omega = float(np.clip(w, -OMEGA_MAX, OMEGA_MAX)) if math.isfinite(w) else 0.0
+            v = float(np.clip(v, -V_REVERSE, V_MAX)) if math.isfinite(v) else 0.0
+            w = float(np.clip(w, -OMEGA_MAX, OMEGA_MAX)) if math.isfinite(w) else 0.0
+            r.v, r.omega = (v, w) if self.realism is None else RAMP.step(r.v, r.omega, v, w, self.dt)
             mid = r.yaw + r.omega * self.dt / 2
             r.x += r.v * math.cos(mid) * self.dt
             r.y += r.v * math.sin(mid) * self.dt
@@ -158,6 +183,8 @@ class World:
             else:
                 r.distance += math.hypot(r.x - old[k][0], r.y - old[k][1])
             r.in_contact = k in hit
+        for odometry, r, before in zip(self._odometry, self.robots, old):
+            odometry.update(before, (r.x, r.y, r.yaw), self.dt)
         self.tick += 1
         return hit
 
@@ -198,8 +225,17 @@ class World:
         )
 
     # ------------------------------------------------------------ sensing
-    def scans(self, robots: list[int] | None = None) -> np.ndarray:
-        """Raw lidar ranges in metres, one row per robot (range_max where nothing is hit).
+    def odometry(self, k: int) -> OdometryReading:
+        """What robot `k`'s wheel odometry reports: the truth in the ideal world, a drifting
+        estimate in the realistic one."""
+        if self._odometry:
+            return self._odometry[k].reading
+        r = self.robots[k]
+        return OdometryReading(r.x, r.y, r.yaw, r.v, r.omega)
+
+    def scans(self, robots: list[int] | None = None, exact: bool = False) -> np.ndarray:
+        """Lidar ranges in metres, one row per robot (range_max where nothing is hit): what the
+        lidars read, a new scan each call in the realistic world; `exact`: the true ranges.
 
         All robots' rays go to PyBullet in one batch. Rays start at the lidar inside the robot's
         own box: Bullet ignores the shape that a ray starts in, so a robot never sees itself.
@@ -217,7 +253,10 @@ class World:
         if not robots:
             return np.zeros((0, n))
         hits = pb.rayTestBatch(starts, np.concatenate(ends).tolist(), physicsClientId=self.client)
-        return np.array([h[2] for h in hits], dtype=np.float64).reshape(len(robots), n) * rng
+        ranges = np.array([h[2] for h in hits], dtype=np.float64).reshape(len(robots), n) * rng
+        if exact or not self._lidars:
+            return ranges
+        return np.stack([self._lidars[k].read(row) for k, row in zip(robots, ranges)])
 
     def close(self) -> None:
         if self.client is not None and pb.isConnected(physicsClientId=self.client):

@@ -9,6 +9,9 @@ so that a dead or slow agent cannot stall the others), and holds the clock while
 `realtime` it ticks on the wall clock at
 10 Hz and counts the ticks it could not finish in time.
 
+An agent's odometry and scan are what its sensors read (`--world realistic`: a noisy lidar and
+wheel odometry that drifts, `world.sensors`; `ideal`: the truth); the truth goes only on `truth`.
+
 Tick 0 waits for the fleet to be up and, in a goals mission, for the agents' first allocation round:
 until every agent's task state has left "waiting" (at most `PLAN_WAIT_S`). The round then has the
 cores to itself; with the first tick's lidar, its logging and every agent's reading of it beside it,
@@ -30,6 +33,7 @@ import time
 
 import zenoh
 
+from base.platform import ACCEL_MAX, ALPHA_MAX, DECEL_MAX, LIDAR_ERROR
 from base.runtime import stop_on_signals
 from base.stats import percentiles
 from protocol.bus import Bus
@@ -48,6 +52,7 @@ from protocol.session import add_arguments, open_session, options_from_args
 from world.config import WorldConfig
 from world.core import World
 from world.scenario import FLEET, generate
+from world.sensors import realism_for
 
 log = logging.getLogger(__name__)
 STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
@@ -179,10 +184,11 @@ class WorldNode:
         scans = w.scans()
         lidar = w.lidar
         for k, r in enumerate(w.robots):
+            o = w.odometry(k)  # what the wheels report; the collisions are the bumper's
             self.bus.publish(
                 self.keys.odom(k),
                 Odometry(
-                    stamp=stamp, robot=k, tick=t, x=r.x, y=r.y, yaw=r.yaw, v=r.v, omega=r.omega, collisions=r.collisions
+                    stamp=stamp, robot=k, tick=t, x=o.x, y=o.y, yaw=o.yaw, v=o.v, omega=o.omega, collisions=r.collisions
                 ),
                 reliable=False,
             )
@@ -268,6 +274,7 @@ class WorldNode:
 
     def summary(self) -> dict:
         return {
+            "world": "ideal" if self.world.realism is None else "realistic",
             "ticks": self.world.tick,
             "sim_time_s": round(self.world.sim_time, 3),
             "wall_s": round(self.wall_s, 3),
@@ -294,10 +301,12 @@ def main(args: argparse.Namespace) -> int:
     spec: MissionSpec = generate(cfg.robots, cfg.seed, level, arena=cfg.arena, docks=cfg.docks)
     if cfg.mission == "explore":
         spec = dataclasses.replace(spec, goals=(), assignment=())
+    if cfg.world_model == "realistic":  # the robots' own platform: velocities that ramp, a lidar that errs
+        spec = dataclasses.replace(spec, accel=ACCEL_MAX, decel=DECEL_MAX, alpha=ALPHA_MAX, lidar_error=LIDAR_ERROR)
     keys = Keys(cfg.run)
     with (
         open_session(options_from_args(args)) as session,
-        World(spec) as world,
+        World(spec, realism=realism_for(cfg.world_model, spec.seed)) as world,
         Bus(session, keys, "world", block_all=cfg.clock == "lockstep", trust_payload="identity" in cfg.disable) as bus,
     ):
         node = WorldNode(bus, world, cfg.clock, cfg.lockstep_timeout, fresh_only="freshness" not in cfg.disable)
@@ -322,11 +331,12 @@ def main(args: argparse.Namespace) -> int:
             node.wait_for_plans(stop)
         bus.publish(keys.mission, spec)
         log.info(
-            "mission seed %d: %d robots, %d obstacles, clock %s",
+            "mission seed %d: %d robots, %d obstacles, clock %s, %s world",
             spec.seed,
             len(spec.starts),
             len(spec.obstacles),
             cfg.clock,
+            cfg.world_model,
         )
         node.run(stop)
         node.publish_truth()  # where the last step left the robots: no tick published that

@@ -16,6 +16,10 @@ the goal is. (The exactly invariant discounted form, gamma * Phi(s') - Phi(s), p
 per tick for standing still far away, and in trial runs here the policy learned to stand still.)
 Off (k = 0) by default: the reward is then exactly the paper's.
 
+`world_model="realistic"` runs the realistic world core (`world.sensors`): the policy then sees a
+noisy lidar, velocities that ramp at the acceleration limits, and the wheels' measured velocities.
+The goal vector and the reward keep the true pose (localization is not the policy's problem).
+
 Step limit: 250 ticks, raised for far goals to twice the straight-line driving time so that an
 8 m goal (16 s at full speed) leaves as much slack for detours as a 4 m one.
 """
@@ -35,6 +39,7 @@ from base.platform import DT, V_MAX
 from protocol.messages import MissionSpec
 from world.core import World
 from world.scenario import CLUTTER, CURRICULUM, Level, generate
+from world.sensors import realism_for
 
 GOAL_REWARD = 200.0
 COLLISION_REWARD = -100.0
@@ -79,21 +84,28 @@ def step_limit(distance: float, base: int = MAX_STEPS) -> int:
 
 class WorldCache:
     """Holds one `World` and rebuilds it only when the obstacles change (≈17 ms a build);
-    a fixed layout is then a teleport, not a new PyBullet scene."""
+    a fixed layout is then a teleport, not a new PyBullet scene. A realistic world is seeded by the
+    layout seed, and rebuilt for a new one, so that an episode's noise depends on its layout alone."""
 
-    def __init__(self) -> None:
+    def __init__(self, world_model: str = "ideal") -> None:
+        self.world_model = world_model
         self.world: World | None = None
 
     def get(self, spec: MissionSpec) -> World:
-        w = self.world
-        if w is not None and w.spec.obstacles == spec.obstacles and len(w.robots) == len(spec.starts):
+        w, realism = self.world, realism_for(self.world_model, spec.seed)
+        if (
+            w is not None
+            and w.spec.obstacles == spec.obstacles
+            and len(w.robots) == len(spec.starts)
+            and w.realism == realism
+        ):
             for k, pose in enumerate(spec.starts):
                 w.place_robot(k, pose)
             w.spec = spec
             w.tick = 0
             return w
         self.close()
-        self.world = World(spec)
+        self.world = World(spec, realism=realism)
         return self.world
 
     def close(self) -> None:
@@ -113,6 +125,8 @@ class NavEnv(gym.Env):
     of observation vectors -> a batch of actions; training passes the learner's own actor). To the
     learning robot they are moving obstacles, as its team mates are in a fleet. A peer that reaches
     its goal or collides stands still for the rest of the episode.
+
+    `world_model`: "ideal" (training's world) or "realistic" (see the module's docstring).
     """
 
     metadata = {"render_modes": []}
@@ -129,6 +143,7 @@ class NavEnv(gym.Env):
         shaping: float = 0.0,
         peers: int = 0,
         peer_policy: Callable[[np.ndarray], np.ndarray] | None = None,
+        world_model: str = "ideal",
     ) -> None:
         if collision not in ("contact", "lidar"):
             raise ValueError(f"collision must be 'contact' or 'lidar', not {collision!r}")
@@ -145,7 +160,7 @@ class NavEnv(gym.Env):
         self._moving: list[int] = []  # the peers still driving
         self.observation_space = observation_space()
         self.action_space = action_space()
-        self._cache = WorldCache()
+        self._cache = WorldCache(world_model)
         self.mission: MissionSpec | None = None
         self.steps = 0
         self.limit = max_steps
@@ -168,11 +183,11 @@ class NavEnv(gym.Env):
 
     def raw_observation(self, k: int = 0) -> Observation:
         """Robot k's observation in SI units (what a non-learned controller such as the reactive one
-        takes); robot 0 is the one that learns."""
-        r = self.world.robots[k]
+        takes); robot 0 is the one that learns. The goal from the true pose, the velocities measured."""
+        r, o = self.world.robots[k], self.world.odometry(k)
         g = self._spec.goals[k]
         d, a = goal_polar(r.x, r.y, r.yaw, g.x, g.y)
-        return Observation.from_raw(self._ranges[k], d, a, r.v, r.omega)
+        return Observation.from_raw(self._ranges[k], d, a, o.v, o.omega)
 
     def _at_goal(self, k: int) -> bool:
         r, g = self.world.robots[k], self._spec.goals[k]

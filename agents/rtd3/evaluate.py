@@ -4,6 +4,8 @@ Layout seeds start at `EVAL_SEED_BASE` (training draws its layouts below `VALIDA
 so `--seed S` picks a set of unseen arenas; the RTD3 and the reactive policy meet the very same
 arenas for the same seed. `mean_path_ratio` (path length over the start-goal distance) is over the
 successful episodes only: a path that ends at an obstacle says nothing about efficiency.
+`--world realistic` (the default, as `dream run`'s) evaluates in the realistic world core, with a
+noisy lidar and acceleration limits; `ideal` in the world that training sees.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ from agents.policy_api import observation_policy
 from agents.rtd3.env import EVAL_SEED_BASE, VALIDATION_SEED_BASE, NavEnv, resolve_level
 from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
-from base.platform import OMEGA_MAX, V_MAX
+from base.platform import LIDAR_ERROR, OMEGA_MAX, V_MAX, Ramp
+from world.sensors import WORLD_MODELS
 
 #: obs vector -> action in [-1, 1]^2; a fresh one per robot and episode (controllers may keep state).
 Controller = Callable[[np.ndarray], np.ndarray]
@@ -33,13 +36,20 @@ Controller = Callable[[np.ndarray], np.ndarray]
 Factory = Callable[[Callable[[], Observation]], Controller]
 
 
-def actor_controller(actor: torch.nn.Module, shield: bool = False, turn_first: bool = False) -> Factory:
+def actor_controller(
+    actor: torch.nn.Module, shield: bool = False, turn_first: bool = False, realistic: bool = False
+) -> Factory:
     """A deterministic controller from an actor network (in eval mode: no dropout); with `turn_first`
     and `shield`, it turns to a target well off its heading first and its commands pass the safety
-    shield, as in the agents."""
+    shield, as in the agents (`realistic`: allowing for the realistic world's acceleration limits and
+    lidar error)."""
 
     def make(raw: Callable[[], Observation]) -> Controller:
-        command = observation_policy(actor, shield, turn_first)
+        command = (
+            observation_policy(actor, shield, turn_first, Ramp(), LIDAR_ERROR)
+            if realistic
+            else observation_policy(actor, shield, turn_first)
+        )
         return lambda obs: from_command(*command(raw()))
 
     return make
@@ -173,6 +183,13 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         default="contact",
         help="what ends an episode as a collision (see agents.rtd3.env)",
     )
+    parser.add_argument(
+        "--world",
+        choices=WORLD_MODELS,
+        default="realistic",
+        help="realistic: a noisy lidar, acceleration limits, measured velocities (as `dream run`); "
+        "ideal: the exact world that training sees",
+    )
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
 
 
@@ -185,12 +202,16 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit("--episodes and --robots must be >= 1 and --seed >= 0")
     if args.policy == "rtd3":
         actor = load_actor(args.weights)
-        make = actor_controller(actor, args.shield, args.turn_first)
+        make = actor_controller(actor, args.shield, args.turn_first, args.world == "realistic")
         counts = parameter_counts("rtd3" if isinstance(actor, Actor) else "td3")
     else:
         make = reactive_controller()
         counts = {"actor_params": 0, "critic_params": 0}
-    env = NavEnv(level, collision=args.collision) if args.robots == 1 else MultiNavEnv(args.robots, level)
+    env = (
+        NavEnv(level, collision=args.collision, world_model=args.world)
+        if args.robots == 1
+        else MultiNavEnv(args.robots, level, world_model=args.world)
+    )
     try:
         rates = evaluate(env, make, eval_seeds(args.seed, args.episodes, args.split))
         result = {
@@ -199,6 +220,7 @@ def main(args: argparse.Namespace) -> int:
             "turn_first": args.policy == "rtd3" and args.turn_first,
             "seed": args.seed,
             "split": args.split,
+            "world": args.world,
             "robots": args.robots,
             "arenas": args.episodes,
             "level": vars(level),

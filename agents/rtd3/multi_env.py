@@ -40,7 +40,8 @@ OBSERVATION_SPACE, ACTION_SPACE = observation_space(), action_space()
 class MultiNavEnv(ParallelEnv):
     """`robots` robots named "robot_0" ... on one layout per episode of the chosen level.
 
-    `reset(options={"layout_seed": s})` fixes the layout, as in `NavEnv`.
+    `reset(options={"layout_seed": s})` fixes the layout, and `world_model` picks the world core's
+    model, as in `NavEnv`.
     """
 
     metadata = {"name": "dream_multi_nav_v0", "render_modes": []}
@@ -53,6 +54,7 @@ class MultiNavEnv(ParallelEnv):
         max_steps: int = MAX_STEPS,
         scale_steps: bool = True,
         arena: float = 10.0,
+        world_model: str = "ideal",
     ) -> None:
         self.n = robots
         self.level = resolve_level(level)
@@ -61,7 +63,7 @@ class MultiNavEnv(ParallelEnv):
         self.arena = arena
         self.possible_agents = [f"robot_{k}" for k in range(robots)]
         self.agents: list[str] = []
-        self._cache = WorldCache()
+        self._cache = WorldCache(world_model)
         self.mission: MissionSpec | None = None
         self.steps = 0
         self.limit = max_steps
@@ -86,9 +88,9 @@ class MultiNavEnv(ParallelEnv):
         return self.mission
 
     def raw_observation(self, k: int) -> Observation:
-        r, g = self.world.robots[k], self._spec.goals[k]
+        r, o, g = self.world.robots[k], self.world.odometry(k), self._spec.goals[k]
         d, a = goal_polar(r.x, r.y, r.yaw, g.x, g.y)
-        return Observation.from_raw(self._ranges[k], d, a, r.v, r.omega)
+        return Observation.from_raw(self._ranges[k], d, a, o.v, o.omega)
 
     def path_ratio(self, k: int) -> float:
         """Robot `k`'s path length so far over its start-goal distance."""

@@ -29,6 +29,7 @@ from agents.rtd3.evaluate import actor_controller, evaluate, reactive_controller
 from agents.rtd3.networks import ACT_DIM, OBS_DIM, build
 from agents.rtd3.td3 import TD3, TD3Config
 from world.scenario import CURRICULUM
+from world.sensors import WORLD_MODELS
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +88,13 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         help="other robots in each training arena, driven by the learner's own actor: moving "
         "obstacles, as team mates are in a fleet (validation stays one robot alone)",
     )
+    parser.add_argument(
+        "--world",
+        choices=WORLD_MODELS,
+        default="ideal",
+        help="the world core trained (and validated) in: ideal (exact, as the shipped weights were trained), "
+        "or realistic (a noisy lidar, acceleration limits, measured velocities)",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
 
 
@@ -103,7 +111,12 @@ class Run:
         self.top = len(CURRICULUM) - 1
         self.level = 0 if args.curriculum else self.top
         self.env = NavEnv(
-            self.level, collision=args.collision, shaping=args.shaping, peers=args.peers, peer_policy=self.peer_actions
+            self.level,
+            collision=args.collision,
+            shaping=args.shaping,
+            peers=args.peers,
+            peer_policy=self.peer_actions,
+            world_model=args.world,
         )
         self.env.reset(seed=args.seed)
         self.step = self.episode = 0
@@ -230,7 +243,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         with curve.open("w", newline="") as f:
             csv.writer(f).writerow(CURVE_FIELDS)
-    val_env = NavEnv(CURRICULUM[-1], collision=args.collision)
+    val_env = NavEnv(CURRICULUM[-1], collision=args.collision, world_model=args.world)
     obs, _ = run.env.reset()
     warmup_steps = args.learning_starts if args.warmup_steps is None else args.warmup_steps
     reactive = reactive_controller() if args.warmup == "reactive" else None
