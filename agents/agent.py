@@ -1,10 +1,16 @@
 """`dream agent --id K`: one robot's process, a small loop over clearly named parts.
 
-    scan + odometry of tick t  ->  task follower (where to go)  ->  policy (how)  ->  command for tick t
+    scan + odometry of tick t  ->  localizer (where it is)  ->  task follower (where to go)  ->  policy (how)
+                               ->  command for tick t
                                ->  battery (what the last tick drew)  ->  battery state
                                ->  mapper (its own occupancy grid)  ->  map bands, once a second
     peers' allocation messages, task states, liveliness  ->  allocation (who goes where)  ->  task follower
     peers' map bands (exploring)  ->  mapper (the merged map's frontiers)  ->  allocation's open goals
+
+The world sends a robot only what its sensors read: the lidar and the wheel odometry (which drifts in
+the realistic world). Where the robot is, the localizer says (`slam.Localizer`, scan-to-map matching
+on the mapper's map); that estimate is what every part above works with, and it is published
+(`PoseEstimate`) for `/tf` and for peers that map around each other.
 
 The Zenoh callbacks only put messages into the inbox; all work happens in the loop. A watchdog
 commands a stop when scans have not arrived for a while (the world died, or the link did).
@@ -22,6 +28,7 @@ import time
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from agents.allocation import METHODS, Allocation, Liveness
@@ -34,7 +41,9 @@ from agents.tasks import TaskFollower
 from allocator.energy import MODELS as ENERGY_MODELS
 from allocator.energy import energy_model
 from base.options import ProcessOptions, bounded, option
+from base.platform import Ramp
 from base.runtime import stop_on_signals
+from base.stats import percentiles
 from mapping.grid import MapError
 from protocol.bus import Bus
 from protocol.identity import decode_from
@@ -50,11 +59,13 @@ from protocol.messages import (
     Message,
     MissionSpec,
     Odometry,
+    PoseEstimate,
     RobotStatus,
     TaskState,
     VelocityCommand,
 )
 from protocol.session import add_arguments, open_session, options_from_args
+from slam.localizer import Localizer
 
 log = logging.getLogger(__name__)
 POLICIES = ("reactive", "rtd3")  # `agents.controller.navigation` builds them
@@ -70,6 +81,14 @@ TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 FIRST_PLAN_WAIT_S = 0.4
 ROUND_GRACE_S = 1.0  # how long a stopping agent lets a round under way end (as --alloc-timeout by default)
 DISABLE = ("watchdog", "sensor-check", "identity", "claim-check")  # handlings a negative control may switch off
+#: slam: each scan matched to the robot's map (the realistic world's default); odometry: dead reckoning,
+#: the wheel odometry taken for the pose (exact in the ideal world)
+LOCALIZATION = ("slam", "odometry")
+#: m. A robot whose sensors err (the realistic world: `MissionSpec.lidar_error` > 0) counts a goal or
+#: its dock reached this much inside the goal radius of where it believes it is, so that it truly is
+#: within the radius (judged by the world's truth): its estimate is off by 0.02-0.09 m (8 robots,
+#: seed 3), and at the full radius 2 of 8 goals were claimed but not truly reached.
+ARRIVAL_SLACK = 0.15
 #: A loop that has not turned for this long (wall time; it turns every 5-50 ms) was stopped: its
 #: process was paused, and past the liveliness lease its peers have shared out its goal.
 WOKE_S = 2.0
@@ -107,6 +126,9 @@ class AgentReport:
     peers_lost: dict[str, float]  # robot -> when (monotonic) its liveliness token vanished
     watchdog_trips: list[float]  # when (monotonic) the watchdog stopped the robot
     claims_unconfirmed: dict[str, list[int]]  # robot -> the goals it claimed that no beacon bore out
+    #: scans matched, rejected (a bad fit), skipped (no map yet, too few returns); the distance field's
+    #: rebuilds; CPU per matching call (`base.stats.percentiles`; none by dead reckoning)
+    localization: dict[str, Any]
 
 
 class Agent:
@@ -122,10 +144,12 @@ class Agent:
         mapper: Mapper | None = None,
         explore: bool = False,
         sensor_check: bool = True,
+        localizer: Localizer | None = None,
     ) -> None:
         """Without `allocation` the robot follows the mission's fixed assignment. `explore`: the goals
         are the frontiers of the shared map (`allocation` built on `mapper`'s). Without `sensor_check`
-        a lidar that reads nothing plausible is driven on (a negative control)."""
+        a lidar that reads nothing plausible is driven on (a negative control). Without `localizer`
+        the odometry is taken for the pose."""
         self.bus, self.keys, self.robot = bus, bus.keys, robot
         self.spec = spec
         self.policy = policy
@@ -133,9 +157,15 @@ class Agent:
         self.dt = spec.dt
         self.allocation = allocation
         self.mapper = mapper or Mapper(robot, spec)
+        self.localizer = localizer or Localizer(self.mapper.grid, match=False)
+        self.pose: tuple[float, float, float] | None = None  # the estimate at tick `located`
+        self.located = -1
+        self.matched = False  # whether the scan of tick `located` was matched to the map
         self.explore = explore
         self.sensor_check = sensor_check
         self.tasks = TaskFollower.for_robot(spec, robot, allocated=allocation is not None)
+        if spec.lidar_error > 0:  # sensors that err: aim closer, so that the true pose is within reach
+            self.tasks.radius = spec.goal_radius - ARRIVAL_SLACK
         if explore:
             self.tasks.give_up_s = GIVE_UP_S
         self.mapped = -1
@@ -155,11 +185,11 @@ class Agent:
 
     def subscribe(self) -> None:
         self.bus.subscribe(self.keys.scan(self.robot), LidarScan, self.inbox.put)
-        # exploring, every robot's odometry too, so that peers are not mapped as obstacles; not otherwise:
-        # N robots hearing N odometries a tick slowed 10-robot allocation rounds by about a quarter
-        odom = self.keys.robots("odom") if self.explore else self.keys.odom(self.robot)
-        self.bus.subscribe(odom, Odometry, self.inbox.put)
+        self.bus.subscribe(self.keys.odom(self.robot), Odometry, self.inbox.put)
         if self.explore:
+            # every robot's pose too, so that peers are not mapped as obstacles; not otherwise: N robots
+            # hearing N odometries a tick slowed 10-robot allocation rounds by about a quarter
+            self.bus.subscribe(self.keys.robots("pose"), PoseEstimate, self.inbox.put)
             self.bus.subscribe(self.keys.robots("map"), LocalMap, self.inbox.put)
         if self.allocation is not None:
             self.bus.subscribe(self.keys.alloc("*"), AllocMessage, self.inbox.put)
@@ -172,7 +202,14 @@ class Agent:
     def publishes(self) -> list[str]:
         """Every key this agent publishes on (declared before it joins)."""
         k = self.robot
-        keys = [self.keys.cmd_vel(k), self.keys.battery(k), self.keys.task(k), self.keys.status(k), self.keys.map(k)]
+        keys = [
+            self.keys.cmd_vel(k),
+            self.keys.pose(k),
+            self.keys.battery(k),
+            self.keys.task(k),
+            self.keys.status(k),
+            self.keys.map(k),
+        ]
         return keys + ([self.keys.alloc(str(k))] if self.allocation is not None else [])
 
     def publish_task(self, stamp: float) -> None:
@@ -235,7 +272,8 @@ class Agent:
         that took longer than WOKE_S was stopped inside (SIGSTOP): what it would send is of the old
         plan, so it sends nothing and wakes instead."""
         began = time.monotonic()
-        changed = self.tasks.update(odom.x, odom.y, odom.stamp)
+        x, y, yaw = self.locate(scan, odom)
+        changed = self.tasks.update(x, y, odom.stamp)
         if self.sensor_check and blind(scan.ranges):
             self.set_state("sensor", scan.stamp, "the lidar reads nothing plausible: holding still")
         elif self.state == "sensor":
@@ -244,8 +282,10 @@ class Agent:
             v, omega = 0.0, 0.0
         else:
             _, gx, gy = self.tasks.target
-            dist, angle = goal_polar(odom.x, odom.y, odom.yaw, gx, gy)
+            dist, angle = goal_polar(x, y, yaw, gx, gy)
             v, omega = self.policy(Observation.from_scan(scan, dist, angle, odom.v, odom.omega))
+            if self.tasks.phase == "to_home" and self.spec.decel > 0:  # brake so as to stand at the dock
+                v = min(v, math.sqrt(2 * self.spec.decel * dist))
         if self.woke_in(began):
             return
         self.command(scan.tick, scan.stamp, v, omega)
@@ -257,6 +297,7 @@ class Agent:
         self.turned += abs(odom.omega) * self.dt
         self.drain_battery(odom)
         self.update_map(scan, odom)
+        self.publish_pose(scan, odom)
         if (changed or scan.tick % TASK_EVERY == 0) and not self.woke_in(began):
             self.publish_task(scan.stamp)
 
@@ -267,13 +308,49 @@ class Agent:
             self.wake(away)
         return away > WOKE_S
 
+    def locate(self, scan: LidarScan, odom: Odometry) -> tuple[float, float, float]:
+        """Where the robot is at this tick (map frame): the localizer's estimate, once per tick."""
+        if self.pose is None or scan.tick != self.located:
+            logodds, version = self.mapper.reference()
+            accepted = self.localizer.accepted
+            self.pose = self.localizer.locate(
+                (odom.x, odom.y, odom.yaw),
+                np.asarray(scan.ranges),
+                scan.angle_min,
+                scan.angle_increment,
+                scan.range_max,
+                logodds,
+                version,
+            )
+            self.located, self.matched = scan.tick, self.localizer.accepted > accepted
+        return self.pose
+
+    def publish_pose(self, scan: LidarScan, odom: Odometry) -> None:
+        x, y, yaw = self.locate(scan, odom)
+        self.bus.publish(
+            self.keys.pose(self.robot),
+            PoseEstimate(
+                stamp=scan.stamp,
+                robot=self.robot,
+                tick=scan.tick,
+                x=x,
+                y=y,
+                yaw=yaw,
+                odom_x=odom.x,
+                odom_y=odom.y,
+                odom_yaw=odom.yaw,
+                matched=self.matched,
+            ),
+            reliable=False,
+        )
+
     def update_map(self, scan: LidarScan, odom: Odometry) -> None:
         """Fuse the tick's scan into the robot's own map and publish what is due, once per tick."""
         if scan.tick <= self.mapped:
             return
         self.mapped = scan.tick
         if not blind(scan.ranges):
-            self.mapper.on_scan(scan, odom)
+            self.mapper.on_scan(scan, *self.locate(scan, odom))
         for band in self.mapper.messages(scan.tick, scan.stamp):
             self.bus.publish(self.keys.map(self.robot), band)
 
@@ -285,8 +362,8 @@ class Agent:
         odometry: its robot is where it stopped."""
         if self.allocation is None:
             return
-        if self.odom is not None:
-            pose = (self.odom.x, self.odom.y, self.odom.yaw)
+        if self.pose is not None:
+            pose = self.pose
         elif self.spec.tick == 0 and len(self.allocation.live | {self.robot}) == len(self.spec.starts):
             origin = self.spec.starts[self.robot]
             pose = (origin.x, origin.y, origin.yaw)
@@ -347,10 +424,10 @@ class Agent:
         if isinstance(msg, LidarScan):
             self.scan = msg
             self.watchdog.feed()
-        elif isinstance(msg, Odometry):
+        elif isinstance(msg, PoseEstimate):
             self.mapper.on_peer(msg)
-            if msg.robot != self.robot:
-                return
+            return
+        elif isinstance(msg, Odometry):
             self.odom = msg
         self.answer()
 
@@ -378,9 +455,22 @@ class Agent:
     def report(self) -> AgentReport:
         """What the final report adds (`AgentReport`); only the first and the latest allocation rounds:
         an exploration has many, and the report must fit one message."""
+        loc = self.localizer
+        localization = {
+            "matched": loc.accepted,
+            "rejected": loc.rejected,
+            "skipped": loc.skipped,
+            "field_rebuilds": loc.rebuilds,
+            "cpu_ms": percentiles([t * 1000 for t, _ in loc.timings]),
+        }
         if self.allocation is None:
             return AgentReport(
-                allocation=[], rounds_total=0, peers_lost={}, watchdog_trips=self.watchdog_trips, claims_unconfirmed={}
+                allocation=[],
+                rounds_total=0,
+                peers_lost={},
+                watchdog_trips=self.watchdog_trips,
+                claims_unconfirmed={},
+                localization=localization,
             )
         rounds = self.allocation.rounds
         return AgentReport(
@@ -389,6 +479,7 @@ class Agent:
             peers_lost=self.allocation.lost_at,
             watchdog_trips=self.watchdog_trips,
             claims_unconfirmed=self.allocation.claims.unconfirmed(),
+            localization=localization,
         )
 
     def run(self, stop: threading.Event) -> None:
@@ -487,6 +578,12 @@ class AgentConfig(ProcessOptions):
         choices=METHODS + ("fixed",),
     )
     energy_model: str = option("fitted", "energy model the allocation plans with", choices=ENERGY_MODELS)
+    localization: str = option(
+        "slam",
+        "slam: match every scan to the robot's map to correct its odometry; odometry: dead reckoning, the wheel "
+        "odometry taken for the pose (exact in the ideal world)",
+        choices=LOCALIZATION,
+    )
     alloc_seed: int = option(0, "seed of the random allocator's draws")
     alloc_timeout: float = option(
         1.0, "seconds a peer may take to answer an allocation stage before it is left out", type=bounded(float, 0, True)
@@ -527,7 +624,8 @@ def main(args: argparse.Namespace) -> int:
         if explore and cfg.allocator == "fixed":
             log.error("robot %d: an exploration mission needs an allocator (its goals come from the map)", cfg.id)
             return 2
-        policy = navigation(cfg.policy, cfg.weights, spec.dt)
+        ramp = Ramp(spec.accel, spec.decel, spec.alpha) if spec.accel > 0 else None
+        policy = navigation(cfg.policy, cfg.weights, spec.dt, ramp, spec.lidar_error)
         mapper = Mapper(cfg.id, spec)
         allocation = None
         if cfg.allocator != "fixed":
@@ -556,6 +654,7 @@ def main(args: argparse.Namespace) -> int:
             mapper,
             explore,
             sensor_check="sensor-check" not in cfg.disable,
+            localizer=Localizer(mapper.grid, match=cfg.localization == "slam"),
         )
         agent.subscribe()
         if cfg.expect_logger and not wait_alive(bus, "logger", stop, cfg.startup_timeout):

@@ -22,7 +22,7 @@ from agents.recovery import Recovering
 from agents.rtd3.networks import build, to_command
 from agents.shield import SafetyShield
 from agents.turn_first import TurnFirst
-from base.platform import DT
+from base.platform import DT, Ramp
 
 #: The shipped actor, trained by `dream train policy` (command and seed in docs/policy.md).
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "rtd3" / "weights" / "rtd3_actor.pt"
@@ -73,11 +73,16 @@ class Shielded:
         return self.shield.filter(obs, *self.inner(obs))
 
 
-def navigation(policy: str, weights: str | None = None, dt: float = DT) -> Controller:
+def navigation(
+    policy: str, weights: str | None = None, dt: float = DT, ramp: Ramp | None = None, lidar_error: float = 0.0
+) -> Controller:
     """One robot's controller (it keeps state): `rtd3`, the shipped actor (or `weights`) with its
-    recovery behind the shield, or `reactive`, the classical baseline alone. `dt`: the mission's tick."""
+    recovery behind the shield, or `reactive`, the classical baseline alone. `dt`: the mission's tick;
+    `ramp` and `lidar_error`: the robot's acceleration limits and its lidar's error, which the shield
+    allows for (`agents.shield`)."""
     if policy == "rtd3":
-        return Shielded(Recovering(Turning(Actor(load_actor(weights))), ReactivePolicy()), SafetyShield(dt=dt))
+        shield = SafetyShield(dt=dt, ramp=ramp, error=lidar_error)
+        return Shielded(Recovering(Turning(Actor(load_actor(weights))), ReactivePolicy()), shield)
     if policy == "reactive":
         return ReactivePolicy()
     raise ValueError(f"unknown policy {policy!r}")

@@ -5,8 +5,11 @@ grid, in bands of rows, once a second of sim time. Nobody owns the fleet's map: 
 (the other agents when exploring, the logger, `dream run`) sums the latest grids. There is no
 mapping process to fail or to wait for, each robot's map is its own evidence, and a sum of log-odds
 does not depend on who receives what in which order. Exploring, peers are not obstacles: hits within
-reach of a peer's latest odometry clear up to the peer and mark nothing (in a goal mission the agent
-hears only its own odometry, and a peer it sees is mapped until its cells are seen free again).
+reach of a peer's latest pose estimate clear up to the peer and mark nothing (in a goal mission the
+agent hears no peer's pose, and a peer it sees is mapped until its cells are seen free again).
+
+Scans are fused at the pose the robot's localization estimates (`slam.Localizer`), which matches
+each scan against `reference()`: this robot's own map as it is now, plus its peers' latest maps.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import numpy as np
 
 from mapping.frontiers import interior, lattice, open_points
 from mapping.grid import FleetMap, GridSpec, LocalGrid
-from protocol.messages import LidarScan, LocalMap, MissionSpec, Odometry
+from protocol.messages import LidarScan, LocalMap, MissionSpec, PoseEstimate
 
 SCAN_EVERY = 2  # ticks between scans fused: the robot moves at most 10 cm in between
 MAP_EVERY = 10  # ticks between map messages: 1 Hz of sim time
@@ -33,18 +36,18 @@ class Mapper:
         self.scans = 0
         self._open: tuple[int, list[int]] | None = None  # (fleet map version, open lattice points)
 
-    def on_peer(self, odom: Odometry) -> None:
-        self.peers[odom.robot] = (odom.x, odom.y)
+    def on_peer(self, pose: PoseEstimate) -> None:
+        self.peers[pose.robot] = (pose.x, pose.y)
 
-    def on_scan(self, scan: LidarScan, odom: Odometry) -> None:
-        """Fuse the scan of the tick (with the pose of the same tick), every `SCAN_EVERY` ticks."""
+    def on_scan(self, scan: LidarScan, x: float, y: float, yaw: float) -> None:
+        """Fuse the scan of the tick (taken at the pose estimated for it), every `SCAN_EVERY` ticks."""
         if scan.tick % SCAN_EVERY:
             return
         others = [p for k, p in self.peers.items() if k != self.robot]
         self.own.integrate(
-            odom.x,
-            odom.y,
-            odom.yaw,
+            x,
+            y,
+            yaw,
             np.asarray(scan.ranges),
             scan.angle_min,
             scan.angle_increment,
@@ -77,6 +80,15 @@ class Mapper:
                 )
             )
         return out
+
+    def reference(self) -> tuple[np.ndarray, int]:
+        """The map a scan is matched against, and a number that changes when it does: this robot's own
+        map as it is now (the fleet map holds it only as last sent) plus every peer's latest."""
+        total = self.own.logodds.astype(np.int16)
+        for k, cells in self.fleet.maps.items():
+            if k != self.robot:
+                total += cells
+        return total, self.scans + self.fleet.version
 
     def on_map(self, msg: LocalMap) -> None:
         """A peer's band; `mapping.grid.MapError` if it does not fit this mission's grid."""

@@ -22,18 +22,26 @@ import torch
 
 from agents.controller import Actor, Shielded, Turning, load_actor
 from agents.observation import Controller, Observation
+from agents.shield import SafetyShield
+from base.platform import Ramp
 
 Act = Callable[[np.ndarray | Sequence[float], float, float, float, float], tuple[float, float]]
 
 
-def observation_policy(actor: torch.nn.Module, shield: bool = True, turn_first: bool = True) -> Controller:
+def observation_policy(
+    actor: torch.nn.Module,
+    shield: bool = True,
+    turn_first: bool = True,
+    ramp: Ramp | None = None,
+    lidar_error: float = 0.0,
+) -> Controller:
     """The actor as a controller on an SI `Observation`, as the agents stack it: with `turn_first` a
     target well off the heading is turned to on the spot; with `shield` the command then passes the
-    safety shield."""
+    safety shield (which allows for the robot's acceleration limits `ramp` and its lidar's error)."""
     command: Controller = Actor(actor.eval())
     if turn_first:
         command = Turning(command)
-    return Shielded(command) if shield else command
+    return Shielded(command, SafetyShield(ramp=ramp, error=lidar_error)) if shield else command
 
 
 def load_policy(weights_path: str | Path | None = None, shield: bool = True, turn_first: bool = True) -> Act:

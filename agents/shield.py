@@ -18,6 +18,15 @@ what is beside or behind it when it turns. The lidar sees the front half only, s
 remembers the returns near the robot, moved by its own motion (each observation's v and omega,
 held for one control tick, `dt`: the mission's), and checks those that have gone out of view too.
 
+A robot whose velocities ramp (the P3-DX's acceleration limits, `base.platform.Ramp`: 1.7 s and
+0.42 m to stop from full speed) cannot stop at once: the shield then predicts the command as the
+robot would follow it, from its speeds now, held over the horizon and braked to a stop after it, so
+that a command passes only if the robot can still stop clear once it has obeyed it. A lidar that
+errs (the realistic world's: ±15 mm systematic, 5 mm noise) may read a return further than it is:
+the shield then takes every return `error` nearer (`base.platform.LIDAR_ERROR`); without that, a
+robot wedged down to the last 5 mm turned its corner into a cylinder (the reckless driver of
+tests/test_shield.py, 1 of 8 arenas).
+
 It works on the raw ranges, ray by ray, in the directions the scan itself names (`Observation`
 keeps both); a reading that is not
 finite or lies inside the robot is no obstacle (a broken ray: the agent stops on a lidar that is
@@ -31,7 +40,7 @@ import math
 import numpy as np
 
 from agents.observation import BLIND_RANGE, Observation
-from base.platform import DT, LIDAR_RANGE, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX
+from base.platform import DT, LIDAR_RANGE, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX, Ramp
 
 OMEGAS = tuple(np.linspace(-OMEGA_MAX, OMEGA_MAX, 9))  # turn rates tried when the policy's is not clear
 #: How much more losing speed weighs than changing the turn rate, in choosing a fallback: a robot
@@ -49,6 +58,15 @@ MEMORY_RANGE = 1.0  # m: returns further from the robot than this are forgotten
 #: in a passage 1.2 m wide (exploring, 3 robots, seed 0) each had the other's corner a centimetre
 #: outside the circle its own corners sweep, and stood for 450 s.
 TURN_FLOOR = 0.005
+#: Ticks of turning in place, the policy's own command blocked all along, after which the robot is
+#: boxed in (a corner inside the circle its own corners sweep: it turns one way, then back, for
+#: good; exploring seed 0 in the realistic world, 450 s between a box's corner and the wall) ...
+BOXED_TICKS = 40
+#: ... and then backs up this fast for this many ticks, straight, if what it remembers behind it
+#: leaves room: about 10 cm, with the ramp.
+BACK_SPEED = 0.15
+BACK_TICKS = 10
+BRAKE_STEP = 0.1  # s between the poses checked while a ramped robot brakes after the horizon
 
 
 def box_clearance(px: np.ndarray, py: np.ndarray) -> np.ndarray:
@@ -83,7 +101,11 @@ class SafetyShield:
         substeps: int = 6,
         speeds: tuple[float, ...] = (1.0, 0.5, 0.25, 0.0),
         dt: float = DT,
+        ramp: Ramp | None = None,
+        error: float = 0.0,
     ) -> None:
+        """`ramp`: the robot's acceleration limits (None: its velocities jump to the command);
+        `error`: how much further than it is the lidar may read a return (m)."""
         # margin and horizon: 6 cm kept free over 0.3 s, chosen on the validation arenas (clutter,
         # alone and four robots); two robots closing head-on at full speed cover 0.1 m a tick
         self.margin = margin  # m of free space the footprint keeps from every return
@@ -91,18 +113,24 @@ class SafetyShield:
         self.times = np.linspace(horizon / substeps, horizon, substeps)
         self.speeds = speeds  # fractions of the commanded speed tried, in order
         self.dt = dt  # s a command is held for: the mission's tick
+        self.ramp = ramp
+        self.error = error
+        self._now = (0.0, 0.0)  # the robot's velocities this tick (the observation's)
         self._memory = np.empty((2, 0))  # x, y of remembered returns, in this tick's frame
-        self._escape: tuple[float, int] | None = None  # the turn in place under way, and its ticks left
+        self._escape: tuple[float, float, int] | None = None  # the escape under way (v, omega), its ticks left
+        self._boxed = 0  # ticks in a row the policy's command was blocked and the robot turned in place
+        self.backups = 0  # times it backed out of a place where it could not turn
         self.vetoes = 0  # commands changed so far
 
-    @staticmethod
-    def returns(obs: Observation) -> tuple[np.ndarray, np.ndarray]:
-        """The lidar returns (x ahead, y to the left, m) in the robot's frame; nothing seen: none."""
+    def returns(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+        """The lidar returns (x ahead, y to the left, m) in the robot's frame, each `error` nearer than
+        it reads; nothing seen: none."""
         angles = obs.ray_angles()
         r = obs.ranges
         assert r is not None  # (ray_angles needs them)
         seen = np.isfinite(r) & (r >= BLIND_RANGE) & (r < LIDAR_RANGE - 1e-6)
-        return r[seen] * np.cos(angles[seen]), r[seen] * np.sin(angles[seen])
+        near = r[seen] - self.error
+        return near * np.cos(angles[seen]), near * np.sin(angles[seen])
 
     def remember(self, obs: Observation, px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """This tick's returns and the remembered ones now out of view (behind the robot's centre).
@@ -122,35 +150,60 @@ class SafetyShield:
         self._memory = np.vstack([np.r_[mx, px[near]], np.r_[my, py[near]]])
         return np.r_[px, mx], np.r_[py, my]
 
+    def poses(self, v: float, omega: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The robot's poses (x, y, heading, in this tick's frame) over the horizon, commanded (v,
+        omega): on arcs at once, or ramped from its speeds now and then braked to a stop."""
+        if self.ramp is None:
+            theta = omega * self.times
+            if abs(omega) > 1e-9:
+                return v / omega * np.sin(theta), v / omega * (1.0 - np.cos(theta)), theta
+            return v * self.times, np.zeros_like(theta), theta
+        ramp, (cv, cw) = self.ramp, self._now
+        step = self.times[0]
+        xs, ys, ths, x, y, th = [], [], [], 0.0, 0.0, 0.0
+        ticks = self.times.size + math.ceil(max(abs(cv), abs(v)) / ramp.decel / BRAKE_STEP) + 1
+        for i in range(ticks):
+            if i == self.times.size:
+                step = BRAKE_STEP
+            target = (v, omega) if i < self.times.size else (0.0, 0.0)
+            nv, nw = ramp.step(cv, cw, *target, step)
+            mid = th + (cw + nw) / 4 * step
+            x, y = x + (cv + nv) / 2 * step * math.cos(mid), y + (cv + nv) / 2 * step * math.sin(mid)
+            th += (cw + nw) / 2 * step
+            cv, cw = nv, nw
+            xs.append(x)
+            ys.append(y)
+            ths.append(th)
+            if i >= self.times.size and cv == 0.0 and cw == 0.0:
+                break
+        return np.array(xs), np.array(ys), np.array(ths)
+
     def clearance(self, px: np.ndarray, py: np.ndarray, v: float, omega: float) -> float:
         """The least clearance of the returns (px, py) from the footprint over the horizon, driving (v, omega)."""
         if px.size == 0:
             return math.inf
-        t = self.times
-        theta = omega * t
-        if abs(omega) > 1e-9:
-            x = v / omega * np.sin(theta)
-            y = v / omega * (1.0 - np.cos(theta))
-        else:
-            x, y = v * t, np.zeros_like(t)
+        x, y, theta = self.poses(v, omega)
         c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
         dx, dy = px[None, :] - x[:, None], py[None, :] - y[:, None]
         return float(clearance_to_turn(c * dx + s * dy, -s * dx + c * dy).min())
 
     def filter(self, obs: Observation, v: float, omega: float) -> tuple[float, float]:
+        self._now = (obs.v, obs.omega)
         px, py = self.remember(obs, *self.returns(obs))
         if px.size == 0:
             return v, omega
         clear = clearance_to_turn(px, py)
         need = min(self.margin, float(clear.min())) - 1e-9
         if self._escape is not None:
-            w, left = self._escape
-            if self.clearance(px, py, 0.0, w) >= TURN_FLOOR and (left > 0 or self.clearance(px, py, v, omega) < need):
-                self._escape = (w, left - 1)
+            ev, w, left = self._escape
+            blocked = ev == 0.0 and self.clearance(px, py, v, omega) < need  # a backup lasts its ticks only
+            if self.clearance(px, py, ev, w) >= TURN_FLOOR and (left > 0 or blocked):
+                self._escape = (ev, w, left - 1)
                 self.vetoes += 1
-                return 0.0, w
+                return self.boxed_in(px, py) or (ev, w)
             self._escape = None
         if self.clearance(px, py, v, omega) >= need:
+            self._boxed = 0
             return v, omega
         self.vetoes += 1
         best, best_cost = (0.0, 0.0), math.inf
@@ -171,6 +224,18 @@ class SafetyShield:
             for least in (need / 2, TURN_FLOOR):
                 for w in (away, -away):
                     if self.clearance(px, py, 0.0, w) >= least:
-                        self._escape = (w, ESCAPE_TICKS - 1)
-                        return 0.0, w
+                        self._escape = (0.0, w, ESCAPE_TICKS - 1)
+                        return self.boxed_in(px, py) or (0.0, w)
         return best
+
+    def boxed_in(self, px: np.ndarray, py: np.ndarray) -> tuple[float, float] | None:
+        """Called on every tick of a turn in place: after `BOXED_TICKS` of them in a row, a backup
+        (straight back for `BACK_TICKS`, if the returns remembered behind leave `TURN_FLOOR`), or
+        None to go on turning."""
+        self._boxed += 1
+        if self._boxed < BOXED_TICKS or self.clearance(px, py, -BACK_SPEED, 0.0) < TURN_FLOOR:
+            return None
+        self._boxed = 0
+        self.backups += 1
+        self._escape = (-BACK_SPEED, 0.0, BACK_TICKS - 1)
+        return -BACK_SPEED, 0.0

@@ -4,11 +4,16 @@ A secure run is a star around one Zenoh router that knows every process's passwo
 these rules on what each one sends it (ingress). Everything the router forwards (egress) is allowed:
 a process may listen to the whole run, it just cannot speak for another.
 
-    world        scans, odometry, the clock, the mission, its truth; its report and liveliness token
-    agent-<k>    robot k's commands and state (cmd_vel, battery, task, status, map), its allocation
+    world        scans, odometry, the clock, the mission, its truth, the goals' beacons; its report and
+                 liveliness token
+    agent-<k>    robot k's commands and state (cmd_vel, pose, battery, task, status, map), its allocation
                  messages alloc/<k>, its report and token, its `ctl` queryable
     logger       its report, token and `ctl` queryable
     operator     `dream run` and the fault runner: queries (the mission, every `ctl`), nothing else
+
+No agent hears the world's truth (`world/truth`: true poses and contacts, what a run is judged by):
+the router neither takes an agent's subscription to it nor forwards it to an agent, so a robot
+knows where it is only from its own sensors.
 
 A session without a password in the router's list is refused at the handshake; a put outside the
 sender's rules is dropped by the router and reaches no one. The rules name exact keys of one run
@@ -50,8 +55,8 @@ def users(robots: int) -> list[str]:
     return [WORLD, LOGGER, OPERATOR] + [agent_user(k) for k in range(robots)]
 
 
-def _rule(rule_id: str, messages: list[str], keys: list[str], flow: str = "ingress") -> dict:
-    return {"id": rule_id, "messages": messages, "flows": [flow], "permission": "allow", "key_exprs": keys}
+def _rule(rule_id: str, messages: list[str], keys: list[str], flow: str = "ingress", permission: str = "allow") -> dict:
+    return {"id": rule_id, "messages": messages, "flows": [flow], "permission": permission, "key_exprs": keys}
 
 
 def access_control(keys: Keys, robots: int, default: str = "deny") -> dict:
@@ -81,6 +86,8 @@ def access_control(keys: Keys, robots: int, default: str = "deny") -> dict:
         _rule("logger-token", ["liveliness_token"], [keys.alive(LOGGER)]),
         _rule("logger-serves", _SERVE, [keys.ctl(LOGGER)]),
         _rule("operator-asks", ["query"], [keys.ctl("**"), keys.mission]),
+        _rule("truth-hidden", ["declare_subscriber"], [keys.truth], permission="deny"),
+        _rule("truth-withheld", ["put"], [keys.truth], flow="egress", permission="deny"),
     ]
     subjects = [{"id": user, "usernames": [user]} for user in users(robots)]
     common = ["listen", "receive"]
@@ -101,6 +108,7 @@ def access_control(keys: Keys, robots: int, default: str = "deny") -> dict:
                 ["put"],
                 [
                     keys.cmd_vel(k),
+                    keys.pose(k),
                     keys.battery(k),
                     keys.task(k),
                     keys.status(k),
@@ -116,7 +124,8 @@ def access_control(keys: Keys, robots: int, default: str = "deny") -> dict:
             {
                 "id": user,
                 "subjects": [user],
-                "rules": common + ["ask-mission", f"{user}-says", f"{user}-token", f"{user}-serves"],
+                "rules": common
+                + ["ask-mission", f"{user}-says", f"{user}-token", f"{user}-serves", "truth-hidden", "truth-withheld"],
             }
         )
     return {"enabled": True, "default_permission": default, "rules": rules, "subjects": subjects, "policies": policies}

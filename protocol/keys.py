@@ -45,6 +45,10 @@ class Keys:
     def odom(self, k: int) -> str:
         return self.robot(k, "odom")
 
+    def pose(self, k: int) -> str:
+        """Robot k's own estimate of its pose (`PoseEstimate`)."""
+        return self.robot(k, "pose")
+
     def cmd_vel(self, k: int) -> str:
         return self.robot(k, "cmd_vel")
 

@@ -78,7 +78,9 @@ class LidarScan(Message):
 
 @dataclass(frozen=True, kw_only=True)
 class Odometry(Message):
-    """Pose in the map frame and body velocities, as the world measured them this tick."""
+    """The robot's wheel odometry this tick: its pose in its odometry frame (which starts at the
+    robot's dock, in the map frame) and its body velocities. In the ideal world this is the truth;
+    in the realistic one it drifts (`world.sensors`)."""
 
     TYPE: ClassVar[str] = "odom"
     robot: int = field(default=0, metadata=_lim(0, 10_000))
@@ -89,6 +91,23 @@ class Odometry(Message):
     v: float = field(default=0.0, metadata=_lim(-10.0, 10.0))
     omega: float = field(default=0.0, metadata=_lim(-10.0, 10.0))
     collisions: int = field(default=0, metadata=_lim(0, 2**31))
+
+
+@dataclass(frozen=True, kw_only=True)
+class PoseEstimate(Message):
+    """Where an agent believes its robot is at tick `tick` (map frame), and the odometry pose it
+    corrected: `/tf`'s map -> odom correction is the one composed with the other's inverse."""
+
+    TYPE: ClassVar[str] = "pose"
+    robot: int = field(default=0, metadata=_lim(0, 10_000))
+    tick: int = field(default=0, metadata=_lim(0, 2**53))
+    x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    yaw: float = field(default=0.0, metadata=_lim(-4.0, 4.0))
+    odom_x: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    odom_y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
+    odom_yaw: float = field(default=0.0, metadata=_lim(-4.0, 4.0))
+    matched: bool = False  # whether this tick's scan was matched to the map (else: odometry alone)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -205,6 +224,13 @@ class MissionSpec(Message):
     assignment: tuple[int, ...] = field(default=(), metadata=_lim(-1, 1024, max_len=1024))
     goal_radius: float = field(default=0.3, metadata=_lim(0.0, 100.0))
     tick: int = field(default=0, metadata=_lim(0, 2**53))  # the world's tick when it sent this copy
+    #: The robots' acceleration limits (m/s² up, down; rad/s²), as a robot knows its own platform;
+    #: 0: a commanded velocity is reached in one tick (the ideal world)
+    accel: float = field(default=0.0, metadata=_lim(0.0, 100.0))
+    decel: float = field(default=0.0, metadata=_lim(0.0, 100.0))
+    alpha: float = field(default=0.0, metadata=_lim(0.0, 100.0))
+    #: How much further than it is the robots' lidar may read a return (m; its datasheet's figures)
+    lidar_error: float = field(default=0.0, metadata=_lim(0.0, 1.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -286,6 +312,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         ClockTick,
         LidarScan,
         Odometry,
+        PoseEstimate,
         VelocityCommand,
         BatteryState,
         TaskState,

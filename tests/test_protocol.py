@@ -29,6 +29,7 @@ from protocol.messages import (
     Obstacle,
     Odometry,
     Pose2D,
+    PoseEstimate,
     ProcessReport,
     RobotStatus,
     TaskState,
@@ -51,6 +52,9 @@ SAMPLES = [
         ranges=tuple(0.25 * (i % 20) for i in range(180)),
     ),
     Odometry(**HEADER, robot=2, tick=125, x=1.25, y=-3.5, yaw=0.75, v=0.5, omega=-0.25, collisions=1),
+    PoseEstimate(
+        **HEADER, robot=2, tick=125, x=1.5, y=-3.25, yaw=0.5, odom_x=1.25, odom_y=-3.5, odom_yaw=0.75, matched=True
+    ),
     VelocityCommand(**HEADER, robot=2, tick=125, v=0.25, omega=1.0),
     BatteryState(**HEADER, robot=2, soc=0.5, voltage=24.5, current=2.25, energy_wh=3.5, depleted=False),
     TaskState(

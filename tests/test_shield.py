@@ -8,12 +8,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+import agents.shield as shield_module
 from agents.controller import navigation
-from agents.observation import Observation
+from agents.observation import Observation, goal_polar
 from agents.rtd3.env import NavEnv, resolve_level
 from agents.rtd3.evaluate import from_command
 from agents.shield import TURN_SLACK, SafetyShield, clearance_to_turn
 from base.platform import (
+    LIDAR_ERROR,
     LIDAR_RANGE,
     LIDAR_RAYS,
     OMEGA_MAX,
@@ -22,22 +24,31 @@ from base.platform import (
     ROBOT_WIDTH,
     V_MAX,
     LidarGeometry,
+    Ramp,
     wrap_angle,
 )
 from protocol.messages import Pose2D
 from world.core import World
-from world.scenario import generate
+from world.scenario import FLEET, generate
+from world.sensors import Realism
 
 
-def reckless_collisions(shield: bool, arenas: int = 8, ticks: int = 200) -> int:
+def reckless_collisions(
+    shield: bool,
+    arenas: int = 8,
+    ticks: int = 200,
+    world_model: str = "ideal",
+    ramp: Ramp | None = None,
+    error: float = 0.0,
+) -> int:
     """Episodes that end in contact when a driver goes full speed with a random turn held for 1 s."""
-    env = NavEnv(resolve_level("clutter"), max_steps=ticks, scale_steps=False)
+    env = NavEnv(resolve_level("clutter"), max_steps=ticks, scale_steps=False, world_model=world_model)
     rng = np.random.default_rng(0)
     collisions = 0
     try:
         for arena in range(arenas):
             env.reset(options={"layout_seed": 10_000 + arena})
-            guard = SafetyShield()
+            guard = SafetyShield(ramp=ramp, error=error)
             for tick in range(ticks):
                 if tick % 10 == 0:
                     omega = rng.uniform(-OMEGA_MAX, OMEGA_MAX)
@@ -54,6 +65,16 @@ def reckless_collisions(shield: bool, arenas: int = 8, ticks: int = 200) -> int:
 def test_a_reckless_driver_behind_the_shield_never_touches_anything() -> None:
     assert reckless_collisions(shield=False) >= 4  # the same driver without it: the test can fail
     assert reckless_collisions(shield=True) == 0
+
+
+def test_in_the_realistic_world_the_shield_brakes_in_time() -> None:
+    """In the realistic world a robot needs 0.42 m to stop from full speed: a shield that predicts with
+    the P3-DX's ramp keeps the reckless driver clear; one that assumes it stops at once does not. (Its
+    allowance for the lidar's error, `LIDAR_ERROR`, no longer shows here since a boxed-in robot backs
+    up: before, 1 of these 8 arenas touched without it.)"""
+    realistic = {"world_model": "realistic", "arenas": 8}
+    assert reckless_collisions(shield=True, ramp=None, error=LIDAR_ERROR, **realistic) >= 3
+    assert reckless_collisions(shield=True, ramp=Ramp(), error=LIDAR_ERROR, **realistic) == 0
 
 
 def test_two_robots_met_in_a_narrow_passage_both_get_out_untouched() -> None:
@@ -149,3 +170,32 @@ def test_what_went_out_of_view_is_remembered() -> None:
     later = _obs(empty, v=V_MAX)
     assert SafetyShield().filter(later, *turn_right) == turn_right  # a shield that never saw it
     assert shield.filter(later, *turn_right) != turn_right
+
+
+def drive_home_from_a_pocket(boxed_ticks: int, monkeypatch) -> tuple[bool, int, int]:
+    """Exploring seed 0 in the realistic world: robot 2 came to stand between a cylinder and the north
+    wall, its goal behind it, the cylinder inside the circle its corners sweep. Whether the shipped
+    controller gets it to within 0.3 m of the goal in 60 s, its collisions, its backups."""
+    monkeypatch.setattr(shield_module, "BOXED_TICKS", boxed_ticks)
+    spec = replace(generate(3, 0, FLEET, arena=10.0), starts=(Pose2D(x=3.34, y=4.49, yaw=0.1),))
+    goal = (0.92, 1.97)
+    controller = navigation("rtd3", None, spec.dt, Ramp(), LIDAR_ERROR)
+    lidar = LidarGeometry()
+    with World(spec, realism=Realism(seed=0)) as world:
+        for _ in range(600):
+            r, odom = world.robots[0], world.odometry(0)
+            dist, angle = goal_polar(r.x, r.y, r.yaw, *goal)
+            if dist < 0.3:
+                break
+            obs = Observation.from_raw(
+                tuple(world.scans()[0]), dist, angle, odom.v, odom.omega, lidar.angle_min, lidar.increment
+            )
+            world.step({0: controller(obs)})
+        return dist < 0.3, world.robots[0].collisions, controller.shield.backups
+
+
+def test_a_robot_boxed_in_backs_out_and_goes_on(monkeypatch) -> None:
+    boxed_ticks = shield_module.BOXED_TICKS
+    assert drive_home_from_a_pocket(10**9, monkeypatch)[0] is False  # without backing up: stuck for good
+    arrived, collisions, backups = drive_home_from_a_pocket(boxed_ticks, monkeypatch)
+    assert arrived and collisions == 0 and backups >= 1
