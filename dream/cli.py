@@ -53,6 +53,10 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
                 "the paper's table: allocation energy of random vs GNN (and more) in full missions",
             ),
             "explore": ("benchmarks.explore", "exploration missions per seed: coverage and map IoU of the shared map"),
+            "slam": (
+                "benchmarks.slam",
+                "the same missions in the ideal world, by dead reckoning and with SLAM: ATE, IoU",
+            ),
             "ablation": (
                 "benchmarks.ablation",
                 "RTD3 categorized vs uniform buffer vs TD3 800/600: learning curves, same budget",

@@ -27,8 +27,8 @@ from world.scenario import FLEET, LayoutError, generate
 AGENT_BYTES = 350 * 2**20
 #: The options of the fleet's processes that `dream run` takes (`--mission` sets the world's and the agents').
 FLEET_OPTIONS = {
-    "world": ("robots", "seed", "obstacles", "arena", "docks", "mission", "clock"),
-    "agent": ("policy", "battery_model", "allocator", "energy_model", "alloc_seed"),
+    "world": ("robots", "seed", "obstacles", "arena", "docks", "mission", "clock", "world_model"),
+    "agent": ("policy", "battery_model", "allocator", "energy_model", "alloc_seed", "localization"),
     "logger": ("out",),
 }
 
@@ -80,6 +80,12 @@ class FleetConfig:
         assert self.logger.out is not None, "a fleet's logger writes to a named file"
         return self.logger.out
 
+    @property
+    def localization(self) -> str:
+        """The agents' localization: as asked in the realistic world; the odometry in the ideal one,
+        where it is the truth and there is nothing to correct."""
+        return self.agent.localization if self.world.world_model == "realistic" else "odometry"
+
     def commands(self) -> dict[str, list[str]]:
         """Role name -> the command line of each process of the fleet."""
         dream = [sys.executable, "-m", "dream.cli"]
@@ -90,7 +96,7 @@ class FleetConfig:
         }
         for k in range(self.robots):
             soc = self.soc_per_robot[k] if self.soc_per_robot else self.agent.soc
-            agent = replace(self.agent, run=self.run, id=k, soc=soc)
+            agent = replace(self.agent, run=self.run, id=k, soc=soc, localization=self.localization)
             cmds[f"agent/{k}"] = dream + ["agent", *agent.argv()] + common
         for role, cmd in cmds.items():
             if role in self.role_connect:

@@ -53,6 +53,8 @@ class RobotSummary:
     unconfirmed_goals: list[int]  # claimed, and the truth says otherwise
     journey: Journey | None  # None: it never got home
     idle: Idle | None
+    ate_m: float | None  # localization: RMSE of its pose estimates against the truth (`logs.truth`)
+    final_error_m: float | None  # ... at its last estimate
 
 
 @dataclass
@@ -106,6 +108,8 @@ class RunSummary:
     robots: int
     seed: int
     clock: str
+    world_model: str  # realistic: sensors and motors that err; ideal: exact
+    localization: str  # the agents': slam or odometry
     policy: str
     mission: str
     goals_total: int | None  # none fixed when exploring
@@ -200,6 +204,8 @@ def summarize(
                 )
                 if arrived and last
                 else None,
+                ate_m=seen.ate_m,
+                final_error_m=seen.final_error_m,
             )
         )
     reached_by = truth.reached_by
@@ -212,6 +218,8 @@ def summarize(
         robots=cfg.robots,
         seed=cfg.world.seed,
         clock=cfg.world.clock,
+        world_model=cfg.world.world_model,
+        localization=cfg.localization,
         policy=cfg.agent.policy,
         mission=cfg.world.mission,
         goals_total=monitor.goals,
@@ -296,6 +304,13 @@ def print_summary(summary: RunSummary) -> None:
     )
     if summary.coverage is not None:
         print(f"shared map: coverage {summary.coverage:.3f}, map IoU {summary.map_iou:.3f}")
+    ates = [r.ate_m for r in summary.per_robot if r.ate_m is not None]
+    finals = [r.final_error_m for r in summary.per_robot if r.final_error_m is not None]
+    if ates:
+        print(
+            f"{summary.world_model} world, {summary.localization} localization: ATE {min(ates):.3f}-{max(ates):.3f} m, "
+            f"final error at most {max(finals):.3f} m (against the world's truth)"
+        )
     print(
         f"{'robot':>5} {'goals':>5} {'distance m':>10} {'collisions':>10} {'home':>5} {'SoC start':>9} "
         f"{'SoC end':>7} {'energy Wh':>9} {'stranded':>8}"

@@ -49,7 +49,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.message import Message as ProtoMessage
 from google.protobuf.timestamp_pb2 import Timestamp
 
-from base.platform import ROBOT_HEIGHT, ROBOT_LENGTH, ROBOT_WIDTH, WALL_THICKNESS
+from base.platform import ROBOT_HEIGHT, ROBOT_LENGTH, ROBOT_WIDTH, WALL_THICKNESS, wrap_angle
 from mapping.grid import FleetMap, MapError, occupancy_percent
 from protocol.messages import (
     BatteryState,
@@ -60,6 +60,7 @@ from protocol.messages import (
     MissionSpec,
     Obstacle,
     Odometry,
+    PoseEstimate,
     ProcessReport,
     RobotStatus,
     TaskState,
@@ -104,7 +105,7 @@ STATUS_LEVEL = {
 
 # the last part of every key whose messages are drawn; the rest (allocation rounds: most of an
 # allocating fleet's traffic) is only logged raw, and not even decoded
-SOURCE_TOPICS = frozenset({"scan", "odom", "cmd_vel", "battery", "task", "status", "clock", "mission", "map"})
+SOURCE_TOPICS = frozenset({"scan", "odom", "pose", "cmd_vel", "battery", "task", "status", "clock", "mission", "map"})
 
 
 def derives_from(key: str) -> bool:
@@ -170,18 +171,23 @@ def transform(parent: str, child: str, t_ns: int, x: float = 0.0, y: float = 0.0
     )
 
 
-def frame_transforms(odom: Odometry, t_ns: int) -> FrameTransforms:
+def frame_transforms(pose: PoseEstimate, t_ns: int) -> FrameTransforms:
     """One robot's chain map -> robot_k/map -> robot_k/odom -> robot_k/base_link, as in the paper.
 
-    The world's odometry is its ground truth, so each robot's map and odom frames coincide with the
-    shared map; the chain keeps the shape a SLAM-based robot would have.
+    Robots start at known docks in the shared frame, so each robot's map frame is the shared map's;
+    its odom frame is where its wheel odometry puts it, and the localization's correction is the
+    map -> odom transform: the estimate composed with the odometry pose's inverse.
     """
-    k = odom.robot
+    k = pose.robot
+    yaw = wrap_angle(pose.yaw - pose.odom_yaw)
+    c, s = math.cos(yaw), math.sin(yaw)
+    x = pose.x - (c * pose.odom_x - s * pose.odom_y)
+    y = pose.y - (s * pose.odom_x + c * pose.odom_y)
     return FrameTransforms(
         transforms=[
             transform(MAP, f"robot_{k}/map", t_ns),
-            transform(f"robot_{k}/map", f"robot_{k}/odom", t_ns),
-            transform(f"robot_{k}/odom", base_link(k), t_ns, odom.x, odom.y, odom.yaw),
+            transform(f"robot_{k}/map", f"robot_{k}/odom", t_ns, x, y, yaw),
+            transform(f"robot_{k}/odom", base_link(k), t_ns, pose.odom_x, pose.odom_y, pose.odom_yaw),
         ]
     )
 
@@ -491,7 +497,7 @@ class FoxgloveView:
             out += self.on_map(msg, t)
         elif isinstance(msg, LidarScan):
             out.append(Out(robot_topic(msg.robot, "scan"), t, laser_scan(msg, t)))
-        elif isinstance(msg, Odometry):
+        elif isinstance(msg, PoseEstimate):
             self.robots.add(msg.robot)
             self.extend_path(msg)
             out.append(Out(TF_TOPIC, t, frame_transforms(msg, t)))
@@ -579,15 +585,16 @@ class FoxgloveView:
                 )
         return out
 
-    def extend_path(self, odom: Odometry) -> None:
-        path = self.paths.setdefault(odom.robot, [])
-        step = self.path_step.setdefault(odom.robot, PATH_STEP_M)
-        if path and math.hypot(odom.x - path[-1][0], odom.y - path[-1][1]) < step:
+    def extend_path(self, pose: PoseEstimate) -> None:
+        """The path the robot believes it drove (its estimates)."""
+        path = self.paths.setdefault(pose.robot, [])
+        step = self.path_step.setdefault(pose.robot, PATH_STEP_M)
+        if path and math.hypot(pose.x - path[-1][0], pose.y - path[-1][1]) < step:
             return
-        path.append((odom.x, odom.y))
+        path.append((pose.x, pose.y))
         if len(path) > PATH_POINTS:
             path[:] = path[::2]
-            self.path_step[odom.robot] = 2 * step
+            self.path_step[pose.robot] = 2 * step
 
     def scene(self, t_ns: int) -> SceneUpdate:
         reached = {j for task in self.tasks.values() for j in task.goals_reached}

@@ -17,7 +17,7 @@ from logs.stream import WIRE_ENCODING, read_stream
 from mapping.grid import FleetMap, MapError, known_free, known_occupied
 from mapping.truth import score
 from protocol.identity import decode_from
-from protocol.messages import DecodeError, LocalMap, MissionSpec, Odometry
+from protocol.messages import DecodeError, LocalMap, MissionSpec, PoseEstimate
 
 
 class Replayed:
@@ -33,14 +33,14 @@ class Replayed:
         if channel.message_encoding != WIRE_ENCODING:
             return
         topic = channel.topic.rsplit("/", 1)[-1]
-        if topic not in ("map", "odom", "mission"):
+        if topic not in ("map", "pose", "mission"):
             return
         try:
             msg = decode_from(channel.topic, record.data)
             if isinstance(msg, LocalMap):
                 self.map = self.map or FleetMap.like(msg)
                 self.map.receive(msg)
-            elif isinstance(msg, Odometry):
+            elif isinstance(msg, PoseEstimate):  # where the robots believed they were: where they mapped
                 self.paths.setdefault(msg.robot, []).append((msg.x, msg.y))
             elif isinstance(msg, MissionSpec):
                 self.mission = msg

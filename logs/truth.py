@@ -16,7 +16,10 @@ what each robot meant to do; they never decide what it did. Per robot:
   the point is the target the task state names, measured against the logged true pose;
 - home: the last truth has r within reach of a dock (`dock` says which); stranded: it has not.
   `why` is a stranded robot's own last word (its battery cut off, its task phase): an explanation,
-  never a verdict.
+  never a verdict;
+- localization: `ate_m`, the root mean square of the distance between r's pose estimates
+  (`PoseEstimate`) and its true positions at the same ticks, and `final_error_m`, that distance at
+  its last estimate.
 """
 
 from __future__ import annotations
@@ -29,14 +32,14 @@ from pathlib import Path
 
 from logs.stream import WIRE_ENCODING, read_stream
 from protocol.identity import decode_from
-from protocol.messages import BatteryState, DecodeError, Message, MissionSpec, TaskState, WorldTruth
+from protocol.messages import BatteryState, DecodeError, Message, MissionSpec, PoseEstimate, TaskState, WorldTruth
 
 #: Logged poses are float32: a few micrometres off in an arena of 10 m. Exploring, a robot that the
 #: agent (float64) saw at exactly the goal radius must not be judged out of reach by that rounding.
 POSE_SLACK_M = 1e-4
 MAX_LISTED = 20  # contact ticks listed per robot (all collisions are counted)
 WORLD_TOPICS: dict[str, type[Message]] = {"truth": WorldTruth, "mission": MissionSpec}
-ROBOT_TOPICS: dict[str, type[Message]] = {"task": TaskState, "battery": BatteryState}
+ROBOT_TOPICS: dict[str, type[Message]] = {"task": TaskState, "battery": BatteryState, "pose": PoseEstimate}
 
 
 @dataclass
@@ -50,6 +53,8 @@ class RobotTruth:
     unconfirmed: list[int] = field(default_factory=list)  # claimed, not borne out by the truth
     dock: int | None = None  # the dock the last truth has it at
     why: str | None = None  # for a stranded robot: what its agent last said
+    ate_m: float | None = None  # None: no estimate at a tick with a truth
+    final_error_m: float | None = None
 
     @property
     def home(self) -> bool:
@@ -108,6 +113,7 @@ class TruthReader:
         self.truths: list[WorldTruth] = []
         self.tasks: dict[int, list[TaskState]] = defaultdict(list)  # in log order: each agent's own order
         self.battery: dict[int, BatteryState] = {}
+        self.poses: dict[int, dict[int, tuple[float, float]]] = defaultdict(dict)  # robot -> tick -> estimate
 
     def on_message(self, schema, channel, record) -> None:
         kind = topic_type(channel.topic) if channel.message_encoding == WIRE_ENCODING else None
@@ -123,8 +129,10 @@ class TruthReader:
             self.mission = self.mission or msg
         elif isinstance(msg, TaskState):
             self.tasks[msg.robot].append(msg)
-        elif isinstance(msg, BatteryState):  # the last of `ROBOT_TOPICS`, `WORLD_TOPICS`
+        elif isinstance(msg, BatteryState):
             self.battery[msg.robot] = msg
+        elif isinstance(msg, PoseEstimate):  # the last of `ROBOT_TOPICS`, `WORLD_TOPICS`
+            self.poses[msg.robot][msg.tick] = (msg.x, msg.y)
 
     def verdict(self) -> Truth:
         spec = self.mission
@@ -145,6 +153,7 @@ class TruthReader:
             r.unconfirmed = sorted(claimed - set(r.goals))
             if r.stranded:
                 r.why = self._why(r.id)
+            r.ate_m, r.final_error_m = self._localization(r.id, truths)
         return Truth(
             spec,
             robots,
@@ -188,6 +197,14 @@ class TruthReader:
             ends = [*run[1:], later[0] if later else None]
             pairs += [(tasks[i], None if j is None else tasks[j]) for i, j in zip(run, ends)]
         return pairs
+
+    def _localization(self, k: int, truths: list[WorldTruth]) -> tuple[float | None, float | None]:
+        """Robot `k`'s ATE and final error (m) against the truths of the ticks it estimated."""
+        poses = self.poses.get(k, {})
+        errors = [math.hypot(poses[t.tick][0] - t.x[k], poses[t.tick][1] - t.y[k]) for t in truths if t.tick in poses]
+        if not errors:
+            return None, None
+        return round(math.sqrt(sum(e * e for e in errors) / len(errors)), 4), round(errors[-1], 4)
 
     def _why(self, k: int) -> str:
         battery, tasks = self.battery.get(k), self.tasks.get(k)

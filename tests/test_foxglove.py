@@ -239,8 +239,8 @@ def test_scene_holds_the_mission(mission) -> None:
         robot = last[f"robot_{k}"]
         assert robot.frame_id == f"robot_{k}/base_link" and robot.frame_locked
         path = [(p.x, p.y) for p in last[f"path_{k}"].lines[0].points]
-        odoms = [(o.x, o.y) for o in log.wire(keys, k, "odom")]
-        assert len(path) > 10 and path[0] == odoms[0] and set(path) <= set(odoms), "where the robot was"
+        poses = [(p.x, p.y) for p in log.wire(keys, k, "pose")]
+        assert len(path) > 10 and path[0] == poses[0] and set(path) <= set(poses), "where it believed it was"
         assert all(math.dist(a, b) >= PATH_STEP_M for a, b in zip(path, path[1:]))
         targets = {(t.target_x, t.target_y) for t in log.wire(keys, k, "task") if t.phase == "to_goal"}
         drawn_targets = {
@@ -251,7 +251,7 @@ def test_scene_holds_the_mission(mission) -> None:
             for c in e.cylinders
         }
         assert drawn_targets and drawn_targets <= targets, "the goal the robot was heading for"
-        assert math.dist(path[-1], odoms[-1]) < PATH_STEP_M + 0.5 * V_MAX, "at most one scene period behind"
+        assert math.dist(path[-1], poses[-1]) < PATH_STEP_M + 0.5 * V_MAX, "at most one scene period behind"
 
 
 def test_json_channels_validate_and_plot_state_of_charge(mission) -> None:

@@ -10,6 +10,7 @@ import shutil
 import stat
 import subprocess
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,9 @@ import zenoh
 from conftest import DREAM, ROOT
 
 from base.runtime import free_port, wait_listening
+from dream.secure import SecureRouter
+from protocol.access import LOGGER, WORLD, agent_user
+from protocol.keys import Keys
 from protocol.session import ZenohOptions, open_session
 
 needs_openssl = pytest.mark.skipif(
@@ -164,3 +168,35 @@ def test_credentials_command_writes_private_files_that_its_commands_name(tmp_pat
         assert stat.S_IMODE(path.stat().st_mode) == 0o600
     users = dict(line.split(":", 1) for line in (tmp_path / "users.txt").read_text().split())
     assert users["agent-1"] == (tmp_path / "agent-1.password").read_text() != users["agent-0"]
+
+
+def test_no_agent_hears_the_truth_in_a_secure_run() -> None:
+    """The router keeps the world's truth from every agent (and gives it to the logger); an agent still
+    hears its own scans, so a silent subscriber is the rule at work, not a broken link."""
+    keys = Keys("acl-truth")
+
+    def session_of(router: SecureRouter, user: str) -> zenoh.Session:
+        options = ZenohOptions(
+            mode="client", listen=[], connect=[router.endpoint], user=user, password_file=str(router.passwords[user])
+        )
+        return open_session(options)
+
+    with SecureRouter(keys.run, robots=1) as router:
+        with (
+            session_of(router, WORLD) as world,
+            session_of(router, agent_user(0)) as agent,
+            session_of(router, LOGGER) as logger,
+        ):
+            heard: dict[str, list[str]] = {"agent": [], "logger": []}
+            for name, session in (("agent", agent), ("logger", logger)):
+                for key in (keys.truth, keys.scan(0)):
+                    session.declare_subscriber(key, lambda s, name=name: heard[name].append(str(s.key_expr)))
+            time.sleep(1.0)
+            for _ in range(5):
+                world.put(keys.truth, b"truth")
+                world.put(keys.scan(0), b"scan")
+                time.sleep(0.1)
+            time.sleep(1.0)
+    assert heard["logger"].count(keys.truth) == 5 and heard["logger"].count(keys.scan(0)) == 5
+    assert heard["agent"].count(keys.scan(0)) == 5
+    assert keys.truth not in heard["agent"]

@@ -177,9 +177,9 @@ def test_a_world_killed_mid_run_is_judged_by_its_truth_up_to_the_kill(tmp_path: 
 
 
 def test_a_real_run_is_judged_by_the_truth_the_world_logged(tmp_path: Path) -> None:
-    """`dream run`: the world logs one truth a tick (and one for where its last step left the robots),
-    each the same pose as that tick's odometry; the summary's verdicts are the checker's."""
-    summary = dream_run(tmp_path, "--robots", "2", "--seed", "4")
+    """`dream run` in the ideal world: the world logs one truth a tick (and one for where its last step
+    left the robots), each the same pose as that tick's odometry; the summary's verdicts are the checker's."""
+    summary = dream_run(tmp_path, "--robots", "2", "--seed", "4", "--world", "ideal")
     path, keys = Path(summary["mcap"]), Keys(summary["run"])
     truths: list[WorldTruth] = []
     odom: dict[tuple[int, int], Odometry] = {}

@@ -168,11 +168,12 @@ def garbage(record: dict) -> dict:
 
     alloc = sum(n for key, n in sent.items() if "/alloc/" in key)
     # an agent hears its own scans and odometry, every task state and allocation message; exploring,
-    # also every robot's odometry and map bands
+    # also every robot's pose estimate and map bands
     explore = s.get("mission") == "explore"
     expected = {
         f"agent/{k}": on("scan", str(k))
-        + (on("odom") + on("map") if explore else on("odom", str(k)))
+        + on("odom", str(k))
+        + (on("pose") + on("map") if explore else 0)
         + on("task")
         + alloc
         for k in range(s["robots"])

@@ -46,7 +46,7 @@ from protocol.messages import (
 )
 from protocol.session import add_arguments, open_session, options_from_args
 
-ROBOT_TOPICS = ("scan", "odom", "cmd_vel", "battery", "task", "status", "map")
+ROBOT_TOPICS = ("scan", "odom", "pose", "cmd_vel", "battery", "task", "status", "map")
 
 
 OVERSIZED_EVERY = 10  # rounds of payloads per oversized one: 64 KiB each, they are kept to about 1 %

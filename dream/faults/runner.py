@@ -4,7 +4,8 @@ A scenario is a TOML file (the built-in ones are in `dream/faults/scenarios/`):
 
     description = "what is injected and what must happen"
     check = "kill-agent"                  # the verdict function (dream.faults.checks)
-    [mission]                             # dream run options (robots, seed, allocator, soc, secure, ...)
+    [mission]                             # dream run options (robots, seed, allocator, soc, secure,
+                                          # world_model: the ideal world unless it says realistic, ...)
     robots = 3
     [[fault]]                             # one or more, each at a sim time
     at = 2.0
@@ -356,6 +357,10 @@ def fly_scenario(
     mission.update(switch.get("mission", {}))
     if seed is not None:
         mission["seed"] = seed
+    # The ideal world unless the scenario says otherwise: the checks hold what the world applied to
+    # what was commanded, tick by tick, and in the realistic world a commanded velocity is only
+    # approached (a stop too), and the odometry that says what was applied is noisy.
+    mission.setdefault("world_model", "ideal")
     soc = mission.pop("soc", None)
     secure = mission.pop("secure", False)
     try:
