@@ -130,6 +130,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", choices=("explore", "goals"), default="explore")
     parser.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}")
     parser.add_argument(
+        "--max-sim-time",
+        type=float,
+        default=300.0,
+        help="sim seconds a mission may take (a robot lost may never end it)",
+    )
+    parser.add_argument(
         "--plot", type=Path, default=Path("docs/slam-paths.png"), help="paths of the first SLAM mission"
     )
     parser.add_argument(
@@ -148,9 +154,11 @@ def main(args: argparse.Namespace) -> int:
     runs = [(seed, mode, i) for seed in seeds for i in range(args.repeats) for mode in modes]
     rows, plotted = [], False
     for seed, mode, i in tqdm(runs, desc="missions", file=sys.stderr):
+        (where := tmp / f"{mode}-{seed}-{i}").mkdir()
         s = fleet(
-            tmp / f"{mode}-{seed}-{i}",
+            where,
             *("--mission", args.mission, "--robots", str(args.robots), "--seed", str(seed)),
+            *("--max-sim-time", str(args.max_sim_time)),
             *MODES[mode],
         )
         rows.append(row(mode, seed, s))
