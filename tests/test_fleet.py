@@ -126,9 +126,10 @@ def check_beacons(path: Path, keys: Keys, summary: dict) -> None:
     assert truly and truly <= seen
 
 
-@pytest.mark.parametrize("seed", [0, 17])
-def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int) -> None:
-    summary = dream_run(tmp_path, "--robots", "3", "--seed", str(seed))
+@pytest.mark.parametrize(("seed", "world"), [(0, "realistic"), (17, "ideal")])
+def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int, world: str) -> None:
+    summary = dream_run(tmp_path, "--robots", "3", "--seed", str(seed), "--world", world)
+    assert summary["world_model"] == world
     check_mission(summary, 3)
     check_schema(summary)
     assert summary["clock"] == "lockstep"
@@ -236,7 +237,10 @@ def test_every_seed_completes(tmp_path: Path, robots: int, seed: int) -> None:
 def test_a_robot_too_low_to_come_back_is_stranded_without_allocation(tmp_path: Path) -> None:
     """Robot 1 starts with 10 % charge: enough to reach its goal, not to drive home (issue 4). With the
     mission's fixed assignment it goes anyway and is stranded."""
-    summary = dream_run(tmp_path, "--robots", "3", "--seed", "0", "--soc", "1,0.1,1", "--allocator", "fixed")
+    # (the battery and allocation tests fly the ideal world they were measured in: their margins are Wh)
+    summary = dream_run(
+        tmp_path, "--robots", "3", "--seed", "0", "--soc", "1,0.1,1", "--allocator", "fixed", "--world", "ideal"
+    )
     low, *others = [summary["per_robot"][i] for i in (1, 0, 2)]
     assert low["stranded"] and not low["home"] and low["soc_start"] == 0.1
     assert summary["stranded"] == 1
@@ -247,7 +251,7 @@ def test_a_robot_too_low_to_come_back_is_stranded_without_allocation(tmp_path: P
 def test_the_allocation_keeps_a_low_robot_home_and_its_goal_is_taken(tmp_path: Path) -> None:
     """The same mission allocated by the agents (gnn, the default): robot 1 cannot afford any journey,
     so it stays docked, and a robot that has finished its own goal takes robot 1's."""
-    summary = dream_run(tmp_path, "--robots", "3", "--seed", "0", "--soc", "1,0.1,1")
+    summary = dream_run(tmp_path, "--robots", "3", "--seed", "0", "--soc", "1,0.1,1", "--world", "ideal")
     assert summary["stranded"] == 0 and summary["robots_home"] == 3 and summary["collisions"] == 0
     assert summary["per_robot"][1]["goals_reached"] == 0
     assert sorted(summary["reached_by"]) == ["0", "1", "2"] and all(len(r) == 1 for r in summary["reached_by"].values())
@@ -260,7 +264,9 @@ def test_gnn_spares_the_low_robot_that_random_strands(tmp_path: Path, allocator:
     The GNN gives it those (0.12 Wh by the planning model, within its 0.13 Wh budget); the paper's
     random allocation sends it four times as far (0.49 Wh), and it is stranded. (At 12.1 % it can
     afford no goal at all by this model, and every allocator keeps it home.)"""
-    summary = dream_run(tmp_path, "--robots", "3", "--seed", "6", "--soc", "1,0.123,1", "--allocator", allocator)
+    summary = dream_run(
+        tmp_path, "--robots", "3", "--seed", "6", "--soc", "1,0.123,1", "--allocator", allocator, "--world", "ideal"
+    )
     low = summary["per_robot"][1]
     assert low["soc_start"] == 0.123
     if allocator == "gnn":

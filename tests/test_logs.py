@@ -81,7 +81,7 @@ def test_killed_logger_loses_at_most_its_last_chunk(tmp_path: Path, hub, endpoin
 
 
 def test_log_info_reports_channels_and_completeness(tmp_path: Path) -> None:
-    summary = dream_run(tmp_path, "--robots", "1", "--seed", "1")
+    summary = dream_run(tmp_path, "--robots", "1", "--seed", "1", "--world", "ideal")
     out = subprocess.run(
         DREAM + ["log", "info", summary["mcap"], "--json"], cwd=ROOT, capture_output=True, text=True, check=True
     ).stdout
