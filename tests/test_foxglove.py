@@ -211,10 +211,14 @@ def test_transforms_form_one_tree_rooted_at_map(mission) -> None:
             "map",
         ]
         scans = {proto_ns(d.value.timestamp) for d in log.messages[f"/robot_{k}/scan"]}
-        assert tf_times[f"robot_{k}/base_link"] == scans, "every scan has the robot's pose at its own time"
-        for odom in log.wire(keys, k, "odom"):
-            tf = poses[f"robot_{k}/base_link", log.epoch_ns + sim_ns(odom.stamp)]
-            assert (tf.translation.x, tf.translation.y) == (odom.x, odom.y)
+        answered = tf_times[f"robot_{k}/base_link"]  # the agent's estimates: one per scan it answered
+        assert answered <= scans and all(t > max(answered) for t in scans - answered), (
+            "every scan has the robot's pose at its own time, but those the mission ended before"
+        )
+        odoms = {o.tick: o for o in log.wire(keys, k, "odom")}
+        for est in log.wire(keys, k, "pose"):
+            tf, odom = poses[f"robot_{k}/base_link", log.epoch_ns + sim_ns(est.stamp)], odoms[est.tick]
+            assert (tf.translation.x, tf.translation.y) == (odom.x, odom.y) == (est.odom_x, est.odom_y)
             assert 2 * math.atan2(tf.rotation.z, tf.rotation.w) == pytest.approx(odom.yaw, abs=1e-9)
 
 
