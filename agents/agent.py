@@ -35,7 +35,7 @@ from agents.allocation import METHODS, Allocation, Liveness
 from agents.battery import MODELS as BATTERY_MODELS
 from agents.battery import Battery
 from agents.mapper import Mapper
-from agents.observation import Controller, Observation, blind, goal_polar
+from agents.observation import Controller, Observation, Peer, blind, goal_polar
 from agents.power import power
 from agents.tasks import TaskFollower
 from allocator.energy import MODELS as ENERGY_MODELS
@@ -65,7 +65,7 @@ from protocol.messages import (
     VelocityCommand,
 )
 from protocol.session import add_arguments, open_session, options_from_args
-from slam.localizer import Localizer
+from slam.localizer import Localizer, compose, inverse
 
 log = logging.getLogger(__name__)
 POLICIES = ("reactive", "rtd3")  # `agents.controller.navigation` builds them
@@ -92,6 +92,10 @@ ARRIVAL_SLACK = 0.15
 #: A loop that has not turned for this long (wall time; it turns every 5-50 ms) was stopped: its
 #: process was paused, and past the liveliness lease its peers have shared out its goal.
 WOKE_S = 2.0
+PEER_STALE = 5  # ticks: a peer's estimate older than this no longer says where it is
+#: m: how far apart two robots' estimates may put them from where they are (each 0.02-0.09 m off,
+#: `ARRIVAL_SLACK`; two at a time rarely both at the worst, in opposite directions)
+PEER_ERROR = 0.1
 
 
 class Watchdog:
@@ -169,6 +173,7 @@ class Agent:
         if explore:
             self.tasks.give_up_s = GIVE_UP_S
         self.mapped = -1
+        self.peer_poses: dict[int, PoseEstimate] = {}  # each peer's latest estimate
         self.watchdog = Watchdog(watchdog)
         self.watchdog_trips: list[float] = []  # when (monotonic) it stopped the robot: its status may not get out
         # a Queue, not a SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout) can block until the next
@@ -186,10 +191,10 @@ class Agent:
     def subscribe(self) -> None:
         self.bus.subscribe(self.keys.scan(self.robot), LidarScan, self.inbox.put)
         self.bus.subscribe(self.keys.odom(self.robot), Odometry, self.inbox.put)
+        # every robot's pose estimate: the shield keeps clear of robots its lidar does not see, and an
+        # explorer does not map its peers as obstacles
+        self.bus.subscribe(self.keys.robots("pose"), PoseEstimate, self.inbox.put)
         if self.explore:
-            # every robot's pose too, so that peers are not mapped as obstacles; not otherwise: N robots
-            # hearing N odometries a tick slowed 10-robot allocation rounds by about a quarter
-            self.bus.subscribe(self.keys.robots("pose"), PoseEstimate, self.inbox.put)
             self.bus.subscribe(self.keys.robots("map"), LocalMap, self.inbox.put)
         if self.allocation is not None:
             self.bus.subscribe(self.keys.alloc("*"), AllocMessage, self.inbox.put)
@@ -283,7 +288,8 @@ class Agent:
         else:
             _, gx, gy = self.tasks.target
             dist, angle = goal_polar(x, y, yaw, gx, gy)
-            v, omega = self.policy(Observation.from_scan(scan, dist, angle, odom.v, odom.omega))
+            peers = self.peers_near(scan.tick, (x, y, yaw))
+            v, omega = self.policy(Observation.from_scan(scan, dist, angle, odom.v, odom.omega, peers))
             if self.tasks.phase == "to_home" and self.spec.decel > 0:  # brake so as to stand at the dock
                 v = min(v, math.sqrt(2 * self.spec.decel * dist))
         if self.woke_in(began):
@@ -300,6 +306,19 @@ class Agent:
         self.publish_pose(scan, odom)
         if (changed or scan.tick % TASK_EVERY == 0) and not self.woke_in(began):
             self.publish_task(scan.stamp)
+
+    def peers_near(self, tick: int, pose: tuple[float, float, float]) -> tuple[Peer, ...]:
+        """The peers as their latest estimates put them, in this robot's frame, moved on at their
+        speeds to `tick`; none whose latest is older than `PEER_STALE` ticks (or from the future)."""
+        near = []
+        back = inverse(pose)
+        for p in self.peer_poses.values():
+            age = tick - p.tick
+            if 0 <= age <= PEER_STALE:
+                ahead = p.v * age * self.dt
+                x, y, yaw = compose(back, (p.x + ahead * math.cos(p.yaw), p.y + ahead * math.sin(p.yaw), p.yaw))
+                near.append(Peer(x, y, yaw, p.v, p.omega))
+        return tuple(near)
 
     def woke_in(self, began: float) -> bool:
         """Whether the process was stopped since `began` (monotonic); if so, it wakes (`wake`)."""
@@ -340,6 +359,8 @@ class Agent:
                 odom_y=odom.y,
                 odom_yaw=odom.yaw,
                 matched=self.matched,
+                v=odom.v,
+                omega=odom.omega,
             ),
             reliable=False,
         )
@@ -425,7 +446,9 @@ class Agent:
             self.scan = msg
             self.watchdog.feed()
         elif isinstance(msg, PoseEstimate):
-            self.mapper.on_peer(msg)
+            if msg.robot != self.robot:
+                self.peer_poses[msg.robot] = msg
+                self.mapper.on_peer(msg)
             return
         elif isinstance(msg, Odometry):
             self.odom = msg
@@ -625,7 +648,9 @@ def main(args: argparse.Namespace) -> int:
             log.error("robot %d: an exploration mission needs an allocator (its goals come from the map)", cfg.id)
             return 2
         ramp = Ramp(spec.accel, spec.decel, spec.alpha) if spec.accel > 0 else None
-        policy = navigation(cfg.policy, cfg.weights, spec.dt, ramp, spec.lidar_error)
+        # in the realistic world each robot's estimate may be some centimetres off (`ARRIVAL_SLACK`)
+        peer_error = PEER_ERROR if spec.lidar_error > 0 else 0.0
+        policy = navigation(cfg.policy, cfg.weights, spec.dt, ramp, spec.lidar_error, peer_error)
         mapper = Mapper(cfg.id, spec)
         allocation = None
         if cfg.allocator != "fixed":

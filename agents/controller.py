@@ -74,14 +74,19 @@ class Shielded:
 
 
 def navigation(
-    policy: str, weights: str | None = None, dt: float = DT, ramp: Ramp | None = None, lidar_error: float = 0.0
+    policy: str,
+    weights: str | None = None,
+    dt: float = DT,
+    ramp: Ramp | None = None,
+    lidar_error: float = 0.0,
+    peer_error: float = 0.0,
 ) -> Controller:
     """One robot's controller (it keeps state): `rtd3`, the shipped actor (or `weights`) with its
     recovery behind the shield, or `reactive`, the classical baseline alone. `dt`: the mission's tick;
-    `ramp` and `lidar_error`: the robot's acceleration limits and its lidar's error, which the shield
-    allows for (`agents.shield`)."""
+    `ramp`, `lidar_error` and `peer_error`: the robot's acceleration limits, its lidar's error and how
+    far off the robots' estimates of each other may be, which the shield allows for (`agents.shield`)."""
     if policy == "rtd3":
-        shield = SafetyShield(dt=dt, ramp=ramp, error=lidar_error)
+        shield = SafetyShield(dt=dt, ramp=ramp, error=lidar_error, peer_error=peer_error)
         return Shielded(Recovering(Turning(Actor(load_actor(weights))), ReactivePolicy()), shield)
     if policy == "reactive":
         return ReactivePolicy()

@@ -54,6 +54,18 @@ def sector_angles(sectors: int = SECTORS, fov: float = math.pi) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class Peer:
+    """Another robot as this one believes it to be now, in this robot's frame (x ahead, y to the
+    left), with its own velocities (v along its heading, omega): from the pose estimates it sends."""
+
+    x: float
+    y: float
+    yaw: float
+    v: float
+    omega: float
+
+
+@dataclass(frozen=True)
 class Observation:
     """The policy input in SI units; `vector()` is the normalised 34-value array."""
 
@@ -65,6 +77,7 @@ class Observation:
     ranges: np.ndarray | None = None  # the raw ranges it was reduced from (the safety shield's input)
     angle_min: float = LIDAR.angle_min  # rad: the first ray's direction, relative to the heading
     angle_increment: float = LIDAR.increment  # rad between rays
+    peers: tuple[Peer, ...] = ()  # the robots near, whether the lidar sees them or not (the shield's)
 
     @classmethod
     def from_raw(
@@ -76,19 +89,30 @@ class Observation:
         omega: float,
         angle_min: float = LIDAR.angle_min,
         angle_increment: float = LIDAR.increment,
+        peers: tuple[Peer, ...] = (),
     ) -> Observation:
         """From raw ranges over the ray directions `angle_min` + i `angle_increment` (default: the
         platform's 180° lidar)."""
         raw = np.asarray(ranges, dtype=np.float64)
         return cls(
             sector_minima(raw), float(goal_distance), float(goal_angle), float(v), float(omega), raw,
-            float(angle_min), float(angle_increment),
+            float(angle_min), float(angle_increment), peers,
         )  # fmt: skip
 
     @classmethod
-    def from_scan(cls, scan: LidarScan, goal_distance: float, goal_angle: float, v: float, omega: float) -> Observation:
+    def from_scan(
+        cls,
+        scan: LidarScan,
+        goal_distance: float,
+        goal_angle: float,
+        v: float,
+        omega: float,
+        peers: tuple[Peer, ...] = (),
+    ) -> Observation:
         """From a scan as the world sent it, with the scan's own ray geometry."""
-        return cls.from_raw(scan.ranges, goal_distance, goal_angle, v, omega, scan.angle_min, scan.angle_increment)
+        return cls.from_raw(
+            scan.ranges, goal_distance, goal_angle, v, omega, scan.angle_min, scan.angle_increment, peers
+        )
 
     def ray_angles(self) -> np.ndarray:
         """The direction of each raw range (rad, relative to the heading)."""

@@ -27,6 +27,15 @@ the shield then takes every return `error` nearer (`base.platform.LIDAR_ERROR`);
 robot wedged down to the last 5 mm turned its corner into a cylinder (the reckless driver of
 tests/test_shield.py, 1 of 8 arenas).
 
+Other robots move, and the lidar sees only the front half: the robots near that the observation
+names (`Observation.peers`, from their own pose estimates) are kept clear of too, each as its
+footprint where it will be over the same horizon. A robot with ramped velocities is taken to brake
+from its speeds now (its own shield answers for the rest: each of two robots that can still stop
+clear of where the other stops if it brakes keeps them apart when both do); a robot without ramps
+can stop at once, and is taken to stand where it is. Two robots that met side by side at the edge
+of each other's lidar (goal missions, 8 robots, seed 7, the realistic world) touched and stood in
+contact for good without this. Their estimates err (`peer_error`: both robots' localization).
+
 It works on the raw ranges, ray by ray, in the directions the scan itself names (`Observation`
 keeps both); a reading that is not
 finite or lies inside the robot is no obstacle (a broken ray: the agent stops on a lidar that is
@@ -36,10 +45,11 @@ mostly broken, `agents.observation.blind`). One shield per robot, called once pe
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
-from agents.observation import BLIND_RANGE, Observation
+from agents.observation import BLIND_RANGE, Observation, Peer
 from base.platform import DT, LIDAR_RANGE, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX, Ramp
 
 OMEGAS = tuple(np.linspace(-OMEGA_MAX, OMEGA_MAX, 9))  # turn rates tried when the policy's is not clear
@@ -67,6 +77,21 @@ BOXED_TICKS = 40
 BACK_SPEED = 0.15
 BACK_TICKS = 10
 BRAKE_STEP = 0.1  # s between the poses checked while a ramped robot brakes after the horizon
+PEER_RANGE = 2.0  # m: robots further than this cannot reach this one within the horizon and braking
+
+
+def outline(spacing: float = 0.06) -> np.ndarray:
+    """Points along the footprint's edge, at most `spacing` apart, in the robot's frame: (2, n)."""
+    hx, hy = ROBOT_LENGTH / 2, ROBOT_WIDTH / 2
+    corners = np.array([(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy), (hx, hy)])
+    points = []
+    for a, b in zip(corners, corners[1:]):
+        n = math.ceil(math.dist(a, b) / spacing)
+        points.append(a + (b - a) * np.arange(n)[:, None] / n)
+    return np.concatenate(points).T
+
+
+OUTLINE = outline()
 
 
 def box_clearance(px: np.ndarray, py: np.ndarray) -> np.ndarray:
@@ -103,9 +128,11 @@ class SafetyShield:
         dt: float = DT,
         ramp: Ramp | None = None,
         error: float = 0.0,
+        peer_error: float = 0.0,
     ) -> None:
         """`ramp`: the robot's acceleration limits (None: its velocities jump to the command);
-        `error`: how much further than it is the lidar may read a return (m)."""
+        `error`: how much further than it is the lidar may read a return (m); `peer_error`: how far
+        another robot may be from where the two robots' estimates put it (m)."""
         # margin and horizon: 6 cm kept free over 0.3 s, chosen on the validation arenas (clutter,
         # alone and four robots); two robots closing head-on at full speed cover 0.1 m a tick
         self.margin = margin  # m of free space the footprint keeps from every return
@@ -115,6 +142,9 @@ class SafetyShield:
         self.dt = dt  # s a command is held for: the mission's tick
         self.ramp = ramp
         self.error = error
+        self.peer_error = peer_error
+        #: the robots near this tick, each with its poses over the longest horizon a command may need
+        self._peers: list[tuple[Peer, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
         self._now = (0.0, 0.0)  # the robot's velocities this tick (the observation's)
         self._memory = np.empty((2, 0))  # x, y of remembered returns, in this tick's frame
         self._escape: tuple[float, float, int] | None = None  # the escape under way (v, omega), its ticks left
@@ -150,50 +180,65 @@ class SafetyShield:
         self._memory = np.vstack([np.r_[mx, px[near]], np.r_[my, py[near]]])
         return np.r_[px, mx], np.r_[py, my]
 
-    def poses(self, v: float, omega: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def poses(self, v: float, omega: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The robot's poses (x, y, heading, in this tick's frame) over the horizon, commanded (v,
-        omega): on arcs at once, or ramped from its speeds now and then braked to a stop."""
+        omega), and their times: on arcs at once, or ramped from its speeds now and then braked to a
+        stop."""
         if self.ramp is None:
             theta = omega * self.times
             if abs(omega) > 1e-9:
-                return v / omega * np.sin(theta), v / omega * (1.0 - np.cos(theta)), theta
-            return v * self.times, np.zeros_like(theta), theta
-        ramp, (cv, cw) = self.ramp, self._now
-        step = self.times[0]
-        xs, ys, ths, x, y, th = [], [], [], 0.0, 0.0, 0.0
-        ticks = self.times.size + math.ceil(max(abs(cv), abs(v)) / ramp.decel / BRAKE_STEP) + 1
-        for i in range(ticks):
-            if i == self.times.size:
-                step = BRAKE_STEP
-            target = (v, omega) if i < self.times.size else (0.0, 0.0)
-            nv, nw = ramp.step(cv, cw, *target, step)
-            mid = th + (cw + nw) / 4 * step
-            x, y = x + (cv + nv) / 2 * step * math.cos(mid), y + (cv + nv) / 2 * step * math.sin(mid)
-            th += (cw + nw) / 2 * step
-            cv, cw = nv, nw
-            xs.append(x)
-            ys.append(y)
-            ths.append(th)
-            if i >= self.times.size and cv == 0.0 and cw == 0.0:
-                break
-        return np.array(xs), np.array(ys), np.array(ths)
+                return v / omega * np.sin(theta), v / omega * (1.0 - np.cos(theta)), theta, self.times
+            return v * self.times, np.zeros_like(theta), theta, self.times
+        (cv, cw), n = self._now, self.times.size
+        steps = [self.times[0]] * n + [BRAKE_STEP] * (
+            math.ceil(max(abs(cv), abs(v)) / self.ramp.decel / BRAKE_STEP) + 1
+        )
+        x, y, th = roll(self.ramp, cv, cw, steps, lambda i: (v, omega) if i < n else (0.0, 0.0), stop_after=n)
+        return x, y, th, np.cumsum(steps[: x.size])
+
+    def peer_poses(self, peer: Peer, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where `peer` will be at `times` (this robot's frame): braking from its speeds now, or standing."""
+        if self.ramp is None:
+            return np.full(times.size, peer.x), np.full(times.size, peer.y), np.full(times.size, peer.yaw)
+        x, y, th = roll(self.ramp, peer.v, peer.omega, list(np.diff(times, prepend=0.0)), lambda i: (0.0, 0.0))
+        c, s = math.cos(peer.yaw), math.sin(peer.yaw)
+        return peer.x + c * x - s * y, peer.y + s * x + c * y, peer.yaw + th
 
     def clearance(self, px: np.ndarray, py: np.ndarray, v: float, omega: float) -> float:
-        """The least clearance of the returns (px, py) from the footprint over the horizon, driving (v, omega)."""
-        if px.size == 0:
+        """The least clearance of the returns (px, py), and of the robots near, from the footprint over
+        the horizon, driving (v, omega)."""
+        if px.size == 0 and not self._peers:
             return math.inf
-        x, y, theta = self.poses(v, omega)
+        x, y, theta, times = self.poses(v, omega)
         c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
         dx, dy = px[None, :] - x[:, None], py[None, :] - y[:, None]
-        return float(clearance_to_turn(c * dx + s * dy, -s * dx + c * dy).min())
+        least = float(clearance_to_turn(c * dx + s * dy, -s * dx + c * dy).min()) if px.size else math.inf
+        for _, path in self._peers:
+            qx, qy, qth = (a[: times.size] for a in path)
+            qc, qs = np.cos(qth)[:, None], np.sin(qth)[:, None]
+            ox = qx[:, None] + qc * OUTLINE[0] - qs * OUTLINE[1] - x[:, None]
+            oy = qy[:, None] + qs * OUTLINE[0] + qc * OUTLINE[1] - y[:, None]
+            least = min(least, float(box_clearance(c * ox + s * oy, -s * ox + c * oy).min()) - self.peer_error)
+        return least
+
+    def peer_clearance(self) -> float:
+        """The least clearance of the robots near from the footprint now."""
+        least = math.inf
+        for p, _ in self._peers:
+            c, s = math.cos(p.yaw), math.sin(p.yaw)
+            ox, oy = p.x + c * OUTLINE[0] - s * OUTLINE[1], p.y + s * OUTLINE[0] + c * OUTLINE[1]
+            least = min(least, float(box_clearance(ox, oy).min()) - self.peer_error)
+        return least
 
     def filter(self, obs: Observation, v: float, omega: float) -> tuple[float, float]:
         self._now = (obs.v, obs.omega)
+        longest = self.poses(max(V_MAX, abs(v)), 0.0)[3]  # every command's times are a prefix of these
+        self._peers = [(p, self.peer_poses(p, longest)) for p in obs.peers if math.hypot(p.x, p.y) < PEER_RANGE]
         px, py = self.remember(obs, *self.returns(obs))
-        if px.size == 0:
+        if px.size == 0 and not self._peers:
             return v, omega
         clear = clearance_to_turn(px, py)
-        need = min(self.margin, float(clear.min())) - 1e-9
+        need = min(self.margin, float(clear.min()) if clear.size else math.inf, self.peer_clearance()) - 1e-9
         if self._escape is not None:
             ev, w, left = self._escape
             blocked = ev == 0.0 and self.clearance(px, py, v, omega) < need  # a backup lasts its ticks only
@@ -220,7 +265,7 @@ class SafetyShield:
             # again every tick, and over the horizon it is three ticks' worth. It goes on
             # for ESCAPE_TICKS, then while the policy's command stays blocked: a policy that wants
             # the blocked way round would otherwise win back what the turn gained, for good.
-            away = OMEGA_MAX if py[int(np.argmin(clear))] < 0.0 else -OMEGA_MAX
+            away = OMEGA_MAX if clear.size and py[int(np.argmin(clear))] < 0.0 else -OMEGA_MAX
             for least in (need / 2, TURN_FLOOR):
                 for w in (away, -away):
                     if self.clearance(px, py, 0.0, w) >= least:
@@ -239,3 +284,28 @@ class SafetyShield:
         self.backups += 1
         self._escape = (-BACK_SPEED, 0.0, BACK_TICKS - 1)
         return -BACK_SPEED, 0.0
+
+
+def roll(
+    ramp: Ramp,
+    v: float,
+    omega: float,
+    steps: list[float],
+    target: Callable[[int], tuple[float, float]],
+    stop_after: int | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The poses (from the origin) of a robot at speeds (v, omega) that ramps toward `target(i)` over
+    each of `steps` (s); with `stop_after`, done at the first standstill from that step on."""
+    xs, ys, ths, x, y, th = [], [], [], 0.0, 0.0, 0.0
+    for i, step in enumerate(steps):
+        nv, nw = ramp.step(v, omega, *target(i), step)
+        mid = th + (omega + nw) / 4 * step
+        x, y = x + (v + nv) / 2 * step * math.cos(mid), y + (v + nv) / 2 * step * math.sin(mid)
+        th += (omega + nw) / 2 * step
+        v, omega = nv, nw
+        xs.append(x)
+        ys.append(y)
+        ths.append(th)
+        if stop_after is not None and i >= stop_after and v == 0.0 and omega == 0.0:
+            break
+    return np.array(xs), np.array(ys), np.array(ths)

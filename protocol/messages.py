@@ -108,6 +108,8 @@ class PoseEstimate(Message):
     odom_y: float = field(default=0.0, metadata=_lim(-1e4, 1e4))
     odom_yaw: float = field(default=0.0, metadata=_lim(-4.0, 4.0))
     matched: bool = False  # whether this tick's scan was matched to the map (else: odometry alone)
+    v: float = field(default=0.0, metadata=_lim(-10.0, 10.0))  # m/s, the odometry's: for peers' shields
+    omega: float = field(default=0.0, metadata=_lim(-10.0, 10.0))  # rad/s
 
 
 @dataclass(frozen=True, kw_only=True)

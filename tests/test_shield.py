@@ -10,7 +10,7 @@ import pytest
 
 import agents.shield as shield_module
 from agents.controller import navigation
-from agents.observation import Observation, goal_polar
+from agents.observation import Observation, Peer, goal_polar
 from agents.rtd3.env import NavEnv, resolve_level
 from agents.rtd3.evaluate import from_command
 from agents.shield import TURN_SLACK, SafetyShield, clearance_to_turn
@@ -28,9 +28,10 @@ from base.platform import (
     wrap_angle,
 )
 from protocol.messages import Pose2D
+from slam.localizer import compose, inverse
 from world.core import World
 from world.scenario import FLEET, generate
-from world.sensors import Realism
+from world.sensors import Realism, realism_for
 
 
 def reckless_collisions(
@@ -106,6 +107,40 @@ def test_two_robots_met_in_a_narrow_passage_both_get_out_untouched() -> None:
             world.step(commands)
         assert not commands, [(round(r.x, 2), round(r.y, 2)) for r in world.robots]
         assert [r.collisions for r in world.robots] == [0, 0]
+
+
+def meet_at_the_lidars_edge(peers: bool) -> tuple[list[int], bool]:
+    """Goal missions, 8 robots, seed 7, the realistic world, from tick 26: robot 3 slows onto its goal
+    heading south while robot 6, turning right past it, has it at the very left edge of its lidar;
+    they touched at tick 62 and stood in contact for the rest of the mission. Here the two fly from
+    their logged poses (at rest) to their logged targets, the shield told where the other is (its
+    true pose, as an estimate would say) or not: each robot's collisions, and whether both got there."""
+    starts = ((0.518, -2.057, -0.22), (0.968, -3.922, 1.004))
+    targets = ((1.651, -2.575), (4.023, -2.451))
+    spec = replace(generate(8, 7), goals=(), assignment=(), starts=tuple(Pose2D(x=x, y=y, yaw=t) for x, y, t in starts))
+    spec = replace(spec, accel=0.3, decel=0.3, alpha=math.radians(100))
+    drivers = [navigation("rtd3", ramp=Ramp(), lidar_error=LIDAR_ERROR, peer_error=0.1) for _ in targets]
+    with World(spec, realism=realism_for("realistic", 7)) as world:
+        for _ in range(300):
+            commands = {}
+            for k, (r, (x, y)) in enumerate(zip(world.robots, targets)):
+                d, angle = goal_polar(r.x, r.y, r.yaw, x, y)
+                if d > spec.goal_radius:
+                    others = [o for o in world.robots if o is not r] if peers else []
+                    near = tuple(
+                        Peer(*compose(inverse((r.x, r.y, r.yaw)), (o.x, o.y, o.yaw)), o.v, o.omega) for o in others
+                    )
+                    obs = Observation.from_raw(world.scans([k], exact=False)[0], d, angle, r.v, r.omega, peers=near)
+                    commands[k] = drivers[k](obs)
+            if not commands:
+                break
+            world.step(commands)
+        return [r.collisions for r in world.robots], not commands
+
+
+def test_robots_that_cannot_see_each_other_keep_apart_by_their_estimates() -> None:
+    assert meet_at_the_lidars_edge(peers=False)[0] == [1, 1]  # on the lidar alone they touch
+    assert meet_at_the_lidars_edge(peers=True) == ([0, 0], True)
 
 
 ANGLES = LidarGeometry().angles()
