@@ -99,7 +99,7 @@ def watchdog_reported(record: dict, fault: dict) -> dict[int, bool]:
     limit_ns = fault["t_wall_ns"] + int(1e9 * (record["check"]["watchdog_s"] + record["check"]["slack_s"]))
     return {
         k: any(
-            st["robot"] == k and st["state"] == "watchdog" and fault["t_wall_ns"] <= st["log_ns"] <= limit_ns
+            st["robot"] == k and st["state"] == "watchdog" and fault["t_wall_ns"] <= st["wall_ns"] <= limit_ns
             for st in record["log"]["statuses"]
         )
         for k in range(record["summary"]["robots"])
@@ -167,13 +167,14 @@ def garbage(record: dict) -> dict:
         )
 
     alloc = sum(n for key, n in sent.items() if "/alloc/" in key)
-    # an agent hears its own scans and odometry, every task state and allocation message; exploring,
-    # also every robot's pose estimate and map bands
+    # an agent hears its own scans and odometry, every robot's pose estimate, every task state and
+    # allocation message; exploring, also every robot's map bands
     explore = s.get("mission") == "explore"
     expected = {
         f"agent/{k}": on("scan", str(k))
         + on("odom", str(k))
-        + (on("pose") + on("map") if explore else 0)
+        + on("pose")
+        + (on("map") if explore else 0)
         + on("task")
         + alloc
         for k in range(s["robots"])
@@ -263,7 +264,7 @@ def lidar_fault(record: dict) -> dict:
             {
                 st["state"]
                 for st in log["statuses"]
-                if st["robot"] == k and st["state"] in ("sensor", "watchdog") and since <= st["log_ns"] <= until
+                if st["robot"] == k and st["state"] in ("sensor", "watchdog") and since <= st["wall_ns"] <= until
             }
         )
         windows.append(
@@ -288,15 +289,15 @@ def battery_fault(record: dict) -> dict:
     # (a reading or two sent before the agent took the fault in may still arrive after it)
     after = [
         soc
-        for log_ns, soc in log["charge"].get(str(k), [])
-        if f["t_wall_ns"] < log_ns <= f["t_wall_ns"] + FAULT_EFFECT_S * 1e9
+        for wall_ns, soc in log["charge"].get(str(k), [])
+        if f["t_wall_ns"] < wall_ns <= f["t_wall_ns"] + FAULT_EFFECT_S * 1e9
     ]
     v["charge_after"] = min(after, default=None)
     v["charge_fell"] = bool(after) and min(after) <= f["soc"] + 1e-3
     bound = [
         goal
-        for log_ns, robot, phase, goal in sorted(log["tasks"])
-        if robot == k and phase == "to_goal" and log_ns < f["t_wall_ns"]
+        for wall_ns, robot, phase, goal in sorted(log["tasks"])
+        if robot == k and phase == "to_goal" and wall_ns < f["t_wall_ns"]
     ]
     v["goal_at_fault"] = bound[-1] if bound else None
     v["goal_taken_by"] = record["summary"]["reached_by"].get(str(v["goal_at_fault"]))
@@ -347,7 +348,7 @@ def partition(record: dict) -> dict:
     v["odom_ticks_while_cut"] = len(seen)
     v["moving_while_cut"] = [t for t, speed, turn in seen if speed != 0.0 or turn != 0.0][:20]
     v["watchdog_cleared_after_heal"] = any(
-        st["robot"] == k and st["state"] == "ok" and st["log_ns"] >= heal["t_wall_ns"] for st in log["statuses"]
+        st["robot"] == k and st["state"] == "ok" and st["wall_ns"] >= heal["t_wall_ns"] for st in log["statuses"]
     )
     reports = s["agent_reports"]
     peers = {r: rep for r, rep in reports.items() if r != role}
@@ -419,9 +420,9 @@ def netem(record: dict) -> dict:
     stamps: dict[int, list[int]] = {}
     for key, cmds in log["commands"].items():
         by_tick = commands_by_tick(log, int(key))
-        for tick, _, _, log_ns in cmds:
+        for tick, _, _, wall_ns in cmds:
             if fault["tick"] < tick <= (end if end is not None else tick):
-                stamps.setdefault(tick, []).append(log_ns)
+                stamps.setdefault(tick, []).append(wall_ns)
         for t, speed, turn in log["odom"].get(key, []):
             sent = by_tick.get(t - 1)
             if t - 1 <= fault["tick"] or sent is None:
@@ -462,12 +463,12 @@ def goals_held_twice(log: dict, frozen: tuple[int, int] | None = None) -> list[d
     holding: dict[int, int] = {}
     twice = []
     stop = [(frozen[1], frozen[0], "frozen", -1)] if frozen else []
-    for log_ns, robot, phase, goal in sorted([*map(tuple, log["tasks"]), *stop]):
+    for wall_ns, robot, phase, goal in sorted([*map(tuple, log["tasks"]), *stop]):
         holding.pop(robot, None)
         if phase == "to_goal" and goal >= 0:
             others = [r for r, g in holding.items() if g == goal]
             if others:
-                twice.append({"goal": goal, "robots": sorted([robot, *others]), "log_ns": log_ns})
+                twice.append({"goal": goal, "robots": sorted([robot, *others]), "wall_ns": wall_ns})
             holding[robot] = goal
     return twice[:20]
 
@@ -579,9 +580,9 @@ def tick_rate(log: dict, first: int, last: int | None) -> float | None:
     got each tick's first command."""
     seen: dict[int, int] = {}
     for cmds in log["commands"].values():
-        for tick, _, _, log_ns in cmds:
+        for tick, _, _, wall_ns in cmds:
             if first <= tick and (last is None or tick <= last):
-                seen[tick] = min(log_ns, seen.get(tick, log_ns))
+                seen[tick] = min(wall_ns, seen.get(tick, wall_ns))
     if len(seen) < 2:
         return None
     (t0, ns0), (t1, ns1) = min(seen.items()), max(seen.items())
