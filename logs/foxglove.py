@@ -10,12 +10,12 @@ The functions here are pure: decoded protocol messages in, foxglove messages out
 holds the little state that spans messages (the mission, each robot's path, the last task and
 status) and knows no Zenoh, so the logger's writer thread calls it and tests can too.
 
-Times: every derived message is stamped with sim time, offset by one epoch per file (the wall
-time at which the first converted message arrived, less its sim stamp). Pure sim time (ns since
-1970-01-01) beside the raw channels' wall-clock log times would make Foxglove's timeline span 56
-years; one fixed offset keeps all derived channels on the sim clock and the file's time span sane.
-The epoch is written as MCAP metadata `dream.sim_time`, so that `(log_time - epoch_ns) / 1e9` is
-the message's sim `stamp`.
+Times: every derived message is logged at its sim stamp, offset by one epoch per file (the wall
+time at which the logger's first message arrived, less the sim time then: 0). The raw channels are
+logged at the world's sim time when they arrived (`stamp`, moved by clock ticks only: the world's
+clock, not a peer's claim), on the same epoch, so that one file has one timeline; pure sim time (ns
+since 1970-01-01) would put the run in 1970. The epoch is written as MCAP metadata
+`dream.sim_time`, so that `(log_time - epoch_ns) / 1e9` is a message's sim time.
 """
 
 from __future__ import annotations
@@ -459,7 +459,7 @@ class FoxgloveView:
         self.scene_period = scene_period
         self.mission: MissionSpec | None = None
         self.epoch_ns: int | None = None
-        self.stamp = 0.0  # the latest sim time seen: the time of events that carry none
+        self.stamp = 0.0  # the world's latest clock tick: the time of what carries no stamp of its own
         self.next_scene = 0.0
         self.robots: set[int] = set()
         self.paths: dict[int, list[tuple[float, float]]] = {}
@@ -479,7 +479,8 @@ class FoxgloveView:
         return self.epoch_ns + sim_ns(stamp)
 
     def on_message(self, msg: Message, log_ns: int) -> list[Out]:
-        self.stamp = max(self.stamp, msg.stamp)
+        if isinstance(msg, ClockTick):
+            self.stamp = max(self.stamp, msg.stamp)
         t = self.time_ns(msg.stamp, log_ns)
         out: list[Out] = []
         if has_json_topic(msg):

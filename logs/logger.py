@@ -1,9 +1,11 @@
 """`dream logger`: every message under the run prefix into one MCAP file, as it came off the wire.
 
 One channel per key expression; each record holds the exact wire bytes, the publisher's timestamp
-(Zenoh's, from the publishing session's clock) as publish time and the arrival time as log time.
-Beside these raw msgpack channels the logger writes channels that Foxglove draws (`logs.foxglove`):
-protobuf and JSON, on topics that start with `/`, stamped with sim time.
+(Zenoh's, from the publishing session's wall clock) as publish time, and as log time the sim time at
+which it arrived (the world's clock as the logger last heard it). Beside these raw msgpack channels
+the logger writes channels that Foxglove draws (`logs.foxglove`): protobuf and JSON, on topics that
+start with `/`, stamped with their messages' sim time. Every channel of a file is on one sim-time
+timeline (`logs.foxglove.FoxgloveView.time_ns`: one epoch per file); wall time is in publish times.
 Chunks are small, so a logger killed mid-mission loses little. The Zenoh callback only queues; a
 writer thread does the file work, decoding and converting included. A `ctl/logger` query answers
 how much has been received and written (raw messages only: they are what the processes published),
@@ -339,8 +341,9 @@ class Logger:
             except queue.Empty:
                 return
             if isinstance(item, Record):
-                self.out.write(item)
-                self.write_all(self.derive(item))
+                derived = self.derive(item)  # first: a clock tick moves the sim time it is logged at
+                self.out.write(item._replace(log_ns=self.view.time_ns(self.view.stamp, item.log_ns)))
+                self.write_all(derived)
             else:
                 self.write_all(self.view.on_alive(item.role, item.index, item.alive, item.log_ns))
 

@@ -67,7 +67,7 @@ def unhandled_stranded(record: dict) -> None:
 def unhandled_said_only_later(record: dict) -> None:
     """Robot statuses about the broken lidar logged only a minute after the fault."""
     for st in record["log"]["statuses"]:
-        st["log_ns"] += 60 * 10**9
+        st["wall_ns"] += 60 * 10**9
 
 
 def unhandled_charge_kept(record: dict) -> None:
@@ -160,8 +160,8 @@ def unhandled_stalled(record: dict) -> None:
 
 def unhandled_goal_held_twice(record: dict) -> None:
     """Robot 0 bound for the goal robot 1 holds, at the moment robot 1 set out for it."""
-    log_ns, _, _, goal = next(t for t in sorted(record["log"]["tasks"]) if t[1] == 1 and t[2] == "to_goal")
-    record["log"]["tasks"].append([log_ns + 1, 0, "to_goal", goal])
+    wall_ns, _, _, goal = next(t for t in sorted(record["log"]["tasks"]) if t[1] == 1 and t[2] == "to_goal")
+    record["log"]["tasks"].append([wall_ns + 1, 0, "to_goal", goal])
 
 
 def unhandled_insider_drove_victim(record: dict) -> None:

@@ -93,7 +93,6 @@ def check_log(path: Path, keys: Keys, robots: int, expected: int) -> None:
     assert keys.clock in topics and keys.mission in topics
     assert all(t.startswith(keys.prefix + "/") for t in topics)
     for _, _, message in messages[:200]:
-        assert message.log_time >= message.publish_time - 50_000_000  # clocks of one machine
         decode(message.data)  # the exact wire bytes: they decode
 
 

@@ -295,6 +295,20 @@ def test_derived_channels_share_the_sim_clock(mission) -> None:
             assert d.log_ns == own, topic
 
 
+def test_every_channel_lies_on_the_missions_sim_time(mission) -> None:
+    """One clock: every channel's messages, raw and derived, are logged within the mission's sim-time
+    span (on the file's epoch), and a raw message no earlier than the world's clock tick it followed."""
+    summary, log = mission
+    ticks = [d for d in log.messages[Keys(summary["run"]).clock]]
+    end = max(d.value.stamp for d in ticks)
+    assert end == pytest.approx(summary["sim_time_s"], abs=0.2)
+    for topic, decoded in log.messages.items():
+        first, last = min(d.log_ns for d in decoded), max(d.log_ns for d in decoded)
+        assert log.epoch_ns <= first and last <= log.epoch_ns + sim_ns(end), topic
+    for d in ticks:
+        assert d.log_ns == log.epoch_ns + sim_ns(d.value.stamp)
+
+
 def test_a_clean_mission_logs_joins_and_leaves_and_no_error(mission) -> None:
     _, log = mission
     lines = [(LEVELS[d.value.level], d.value.message) for d in log.messages["/log"]]

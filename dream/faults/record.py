@@ -58,9 +58,9 @@ def read_log(path: Path, heard: dict[Publisher, int] | None = None) -> dict:
     statuses: list[dict] = []
     odom: dict[int, list[tuple[int, float, float]]] = defaultdict(list)
     commands: dict[int, list[tuple[int, float, float, int]]] = defaultdict(list)
-    tasks: list[tuple[int, int, str, int]] = []  # (log ns, robot, phase, goal), in log order
-    charge: dict[int, list[tuple[int, float]]] = defaultdict(list)  # robot -> (log ns, state of charge)
-    clock: dict[int, int] = {}  # tick -> when the logger had its clock message (ns)
+    tasks: list[tuple[int, int, str, int]] = []  # (publish ns, robot, phase, goal): the publishers' wall clocks
+    charge: dict[int, list[tuple[int, float]]] = defaultdict(list)  # robot -> (publish ns, state of charge)
+    clock: dict[int, int] = {}  # tick -> when the world published it (wall ns)
     undecodable = 0
 
     def on_message(schema, channel, record) -> None:
@@ -85,17 +85,19 @@ def read_log(path: Path, heard: dict[Publisher, int] | None = None) -> dict:
             published[who] = msg.published
             rejected[who] = msg.rejected
         elif isinstance(msg, RobotStatus):
-            statuses.append({"robot": msg.robot, "state": msg.state, "stamp": msg.stamp, "log_ns": record.log_time})
+            statuses.append(
+                {"robot": msg.robot, "state": msg.state, "stamp": msg.stamp, "wall_ns": record.publish_time}
+            )
         elif isinstance(msg, Odometry):
             odom[msg.robot].append((msg.tick, msg.v, msg.omega))
         elif isinstance(msg, VelocityCommand):
-            commands[msg.robot].append((msg.tick, msg.v, msg.omega, record.log_time))
+            commands[msg.robot].append((msg.tick, msg.v, msg.omega, record.publish_time))
         elif isinstance(msg, TaskState):
-            tasks.append((record.log_time, msg.robot, msg.phase, msg.goal))
+            tasks.append((record.publish_time, msg.robot, msg.phase, msg.goal))
         elif isinstance(msg, BatteryState):
-            charge[msg.robot].append((record.log_time, msg.soc))
+            charge[msg.robot].append((record.publish_time, msg.soc))
         elif isinstance(msg, ClockTick):
-            clock[msg.tick] = record.log_time
+            clock[msg.tick] = record.publish_time
 
     info = read_stream(path, on_message)
     return {
