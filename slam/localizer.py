@@ -6,9 +6,6 @@ corrects it. The correction is kept as the transform map -> odom (what /tf publi
 starts at the robot's true start pose, so the two frames begin as one and the transform starts at
 identity. A match that fits badly is rejected, and the prediction stands: the robot dead-reckons
 until the scans agree with the map again.
-
-Accepted matches are kept as keyframes (odometry and matched pose, one per `KEYFRAME_STEP` of
-travel): the nodes that a pose graph with loop closures will join.
 """
 
 from __future__ import annotations
@@ -16,7 +13,6 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,7 +26,6 @@ from slam.matcher import MIN_HITS, MIN_OCCUPIED, Match, NearestMap, Pose, match,
 #: the same errors as every 5th scan (worst 0.09 m) at 1.7 ms against 0.7 ms a scan (median); every
 #: 10th or 20th, 0.12 m and 0.23 m: matching misses the newest walls for too long.
 REBUILD_EVERY = 5
-KEYFRAME_STEP = 0.25  # m (or rad) of motion between keyframes: a pose graph's node spacing
 TIMINGS = 10_000  # per-call CPU times kept for benchmarks (1000 s of scans at 10 Hz)
 
 
@@ -45,12 +40,6 @@ def inverse(a: Pose) -> Pose:
     return -c * a[0] - s * a[1], s * a[0] - c * a[1], wrap_angle(-a[2])
 
 
-@dataclass(frozen=True)
-class Keyframe:
-    odom: Pose
-    pose: Pose  # matched, in the map frame
-
-
 class Localizer:
     """One per robot: call `locate` with every scan and the odometry of the same tick."""
 
@@ -62,7 +51,6 @@ class Localizer:
         self._near_version: int | None = None
         self._since_rebuild = 0
         self.last: Match | None = None  # the latest fit tried, accepted or not
-        self.keyframes: list[Keyframe] = []
         self.accepted = 0
         self.rejected = 0
         self.skipped = 0  # scans not matched: no map yet, or too few hits
@@ -101,7 +89,6 @@ class Localizer:
             if self.last.accepted:
                 pose = self.last.pose
                 self._correction = compose(pose, inverse(odom))
-                self._keep(odom, pose)
                 self.accepted += 1
             else:
                 self.rejected += 1
@@ -121,11 +108,3 @@ class Localizer:
         self._since_rebuild = 0
         self.rebuilds += 1
         return True
-
-    def _keep(self, odom: Pose, pose: Pose) -> None:
-        if self.keyframes:
-            last = self.keyframes[-1].pose
-            moved = math.hypot(pose[0] - last[0], pose[1] - last[1])
-            if moved < KEYFRAME_STEP and abs(wrap_angle(pose[2] - last[2])) < KEYFRAME_STEP:
-                return
-        self.keyframes.append(Keyframe(odom, pose))

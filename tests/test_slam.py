@@ -17,7 +17,7 @@ import pytest
 from base.platform import OMEGA_MAX, V_MAX, LidarGeometry, wrap_angle
 from mapping.grid import GridSpec, LocalGrid
 from protocol.messages import Pose2D
-from slam.localizer import KEYFRAME_STEP, REBUILD_EVERY, Localizer, compose, inverse
+from slam.localizer import REBUILD_EVERY, Localizer, compose, inverse
 from slam.matcher import NearestMap, match, scan_hits
 from world.core import World
 from world.scenario import FLEET, generate
@@ -117,8 +117,6 @@ def test_matching_holds_the_pose_along_the_path(path: Drive) -> None:
     assert position.max() < 0.10, f"max position error {position.max():.3f} m"
     assert math.degrees(heading[-1]) < 2.0, f"final heading error {math.degrees(heading[-1]):.2f}°"
     assert loc.accepted > 0.9 * len(poses)
-    spacing = [math.dist(a.pose[:2], b.pose[:2]) for a, b in zip(loc.keyframes, loc.keyframes[1:])]
-    assert len(loc.keyframes) > path.distance / (2 * KEYFRAME_STEP) and max(spacing) < KEYFRAME_STEP + 0.1
 
 
 def test_dead_reckoning_drifts_on_the_same_path(path: Drive) -> None:
