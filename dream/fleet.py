@@ -8,18 +8,16 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import zenoh
-from tqdm import tqdm
 
 from base.runtime import stop_on_signals
 from dream.config import FleetConfig
-from dream.monitor import Monitor
+from dream.monitor import Monitor, Progress
 from dream.summary import RunSummary, summarize
 from dream.supervisor import GRACE_S, Fleet
 from protocol.bus import Bus
@@ -49,12 +47,13 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
     """Run one mission end to end and return its summary. `inject` is called every few tenths of a
     second while the mission runs (fault-injection scenarios act through it)."""
     keys = Keys(cfg.run)
-    fleet = Fleet(cfg.commands())
     stop = stop_on_signals(watch_parent=False)
     t0 = time.monotonic()
     with open_session(cfg.own_session or ZenohOptions(listen=[cfg.endpoint])) as session:
         bus = Bus(session, keys, "run")
         monitor = Monitor(bus, cfg.robots, cfg.world.arena, explore=cfg.world.mission == "explore")
+        shown = Progress(monitor, cfg.max_sim_time, enabled=progress)
+        fleet = Fleet(cfg.commands(), relay=shown.write if progress else None)
         flight = Flight(cfg, monitor, fleet, session, keys)
         logger_up, logger_live = threading.Event(), threading.Event()
 
@@ -66,30 +65,30 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
                 logger_live.clear()
 
         bus.watch_alive("logger", on_logger)
-        fleet.start_all(logger_up, stop)
-        bar = tqdm(
-            total=round(cfg.max_sim_time),
-            unit="sim s",
-            disable=not progress,
-            file=sys.stderr,
-            desc=f"{cfg.robots} robots",
-        )
-        stalled = False
+        try:
+            fleet.start_all(logger_up, stop)
+        except BaseException:
+            shown.close(None)  # the start-up failed: it says why
+            raise
+        ended: str | None = None  # why the mission ended: a key of `ENDED`
         last_tick = (monitor.sim_time, time.monotonic())
         try:
-            while (
-                not stop.is_set()
-                and not (monitor.complete and fleet.agents_up(monitor.live))
-                and monitor.sim_time < cfg.max_sim_time
-            ):
-                if monitor.sim_time != last_tick[0]:
+            while ended is None:
+                if stop.is_set():
+                    ended = "interrupted"
+                elif monitor.complete and fleet.agents_up(monitor.live):
+                    ended = "complete"
+                elif monitor.sim_time >= cfg.max_sim_time:
+                    ended = "time limit"
+                elif monitor.sim_time != last_tick[0]:
                     last_tick = (monitor.sim_time, time.monotonic())
                 elif monitor.sim_time > 0 and time.monotonic() - last_tick[1] > STALL_S:
                     # A lockstep world waits for every live agent: one that hangs stops the clock.
                     log.error(
                         "no clock tick for %.0f s at %.1f s sim: ending the stalled mission", STALL_S, monitor.sim_time
                     )
-                    stalled = True
+                    ended = "stalled"
+                if ended is not None:
                     break
                 if not fleet.alive("world"):
                     # The mission cannot go on: a new world would start from a new layout, not from
@@ -97,18 +96,15 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
                     # robots and report it), then end the run in order.
                     log.error("the world process exited: ending the mission in %.0f s", WORLD_GONE_S)
                     stop.wait(WORLD_GONE_S)
+                    ended = "world exited"
                     break
                 monitor.changed.wait(0.2)
                 monitor.changed.clear()
                 if inject is not None:
                     inject(flight)
-                bar.n = min(round(monitor.sim_time), bar.total)
-                bar.set_postfix(
-                    goals=f"{monitor.goals_reached}/{monitor.goals or '-'}",
-                    home=sum(t.phase == "home" for t in monitor.tasks.values()),
-                )
+                shown.update()
         finally:
-            bar.close()
+            shown.close(ended)  # None: an error, which says why
             rss = fleet.rss_mb()
             if fleet.alive("logger") and not logger_live.is_set():
                 # Running but not heard (stopped past its liveliness lease, cut off): the last truth and
@@ -126,12 +122,14 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
             logger = wait_logged(session, keys, expected, GRACE_S)
             fleet.interrupt(["logger"])
             fleet.wait(["logger"], GRACE_S)
+            fleet.join_relays()
     wall = time.monotonic() - t0
     startup = [monitor.joined_at[k] - fleet.started_at[f"agent/{k}"] for k in monitor.joined_at]
     summary = summarize(cfg, monitor, wall, rss, startup, logger)
     summary.exit_codes = {role: proc.returncode for role, proc in fleet.procs.items()}
-    summary.stalled = stalled
+    summary.stalled = ended == "stalled"
     summary.interrupted = stop.is_set()
+    summary.ended = ended
     return summary
 
 

@@ -5,9 +5,13 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 import threading
 import time
 from collections.abc import Mapping
+from typing import TextIO
+
+from tqdm import tqdm
 
 from agents.agent import AgentReport
 from agents.claims import GoalClaims
@@ -19,6 +23,15 @@ from protocol.messages import BatteryState, ClockTick, GoalBeacon, LocalMap, Mis
 log = logging.getLogger(__name__)
 
 SETTLE_S = 2.0
+
+#: Why a mission ended (`RunSummary.ended`), and how the summary says it.
+ENDED = {
+    "complete": "complete",
+    "time limit": "ended at its sim-time limit",
+    "interrupted": "interrupted",
+    "stalled": "stalled (its clock stopped)",
+    "world exited": "ended when its world process exited",
+}
 
 
 class Monitor:
@@ -138,3 +151,72 @@ class Monitor:
         now = time.monotonic()
         self.idle_since = self.idle_since or now
         return now - self.idle_since >= SETTLE_S
+
+
+class Progress:
+    """What `dream run` shows on stderr while a mission flies: the agents starting (`starting 8
+    agents… 3/8 live`: they take tens of seconds to load), then the goals reached (exploring: the map's
+    coverage) with the sim time and the real-time factor, then why it ended. The children's lines go
+    through `write`, above the bar, never onto it. Disabled (`--quiet`), it shows nothing at all."""
+
+    SCORE_EVERY_S = 1.0  # the map's coverage takes some 20 ms (2 cores): not at every update
+
+    def __init__(self, monitor: Monitor, max_sim_time: float, enabled: bool, file: TextIO = sys.stderr) -> None:
+        self.monitor, self.max_sim_time, self.file = monitor, max_sim_time, file
+        self.bar: tqdm | None = None
+        self.flying = False  # past the start-up
+        self.first_tick: tuple[float, float] | None = None  # (wall, sim) when the clock was first seen ticking
+        self.scored_at = 0.0
+        if enabled:
+            n = monitor.robots
+            self.bar = tqdm(
+                total=n, file=file, desc=f"starting {n} agents…", bar_format="{desc} {n}/{total} live [{elapsed}]"
+            )
+
+    def update(self) -> None:
+        m, bar, now = self.monitor, self.bar, time.monotonic()
+        if bar is None:
+            return
+        if m.sim_time > 0 and self.first_tick is None:
+            self.first_tick = (now, m.sim_time)
+        if not self.flying:
+            bar.n = len(m.live)
+            if bar.n < m.robots and self.first_tick is None:
+                bar.refresh()
+                return
+            bar.close()  # it stays, saying how long the start-up took
+            self.flying = True
+            shows = "{n}/{total} goals" if m.goals is not None else "{n}% of the map seen"
+            bar = self.bar = tqdm(
+                total=m.goals or 100,
+                file=self.file,
+                desc=f"{m.robots} robots",
+                bar_format="{desc} |{bar:24}| " + shows + "{postfix}",
+            )
+        if m.goals is not None:
+            bar.n = m.goals_reached
+        elif now - self.scored_at >= self.SCORE_EVERY_S:
+            self.scored_at = now
+            bar.n = round(100 * (m.map_score()["coverage"] or 0.0))
+        rtf = ""
+        if self.first_tick is not None and now - self.first_tick[0] > 0.5:  # a few ticks: a rate worth showing
+            rtf = f", {(m.sim_time - self.first_tick[1]) / (now - self.first_tick[0]):.1f}x real time"
+        home = sum(t.phase == "home" for t in m.tasks.values())
+        bar.set_postfix_str(f"sim {m.sim_time:.1f} of {self.max_sim_time:g} s{rtf}, {home}/{m.robots} home")
+
+    def write(self, line: str) -> None:
+        """A child's line, above the bar (tqdm's lock keeps the threads' lines whole)."""
+        tqdm.write(line, file=self.file)
+
+    def close(self, ended: str | None) -> None:
+        """The last state, and why the mission ended (None: it did not begin, or an error ended it):
+        the fleet's stop (its last reports, the log: seconds) follows."""
+        if self.bar is None:
+            return
+        if self.flying:
+            self.update()
+        self.bar.close()
+        self.bar = None
+        if ended is None:
+            return
+        self.write(f"ended ({ended}) at {self.monitor.sim_time:.1f} s sim: stopping the fleet and closing the log…")

@@ -5,15 +5,25 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Any
 
 from agents.agent import AgentReport
 from base.stats import percentiles
 from dream.config import FleetConfig
-from dream.monitor import Monitor
-from logs.stream import read_stream
+from dream.faults.record import Publisher, envelope
+from dream.monitor import ENDED, Monitor
+from logs.stream import WIRE_ENCODING, read_stream
 from logs.truth import TruthReader
+from protocol.identity import decode_from, speaker
+from protocol.messages import DecodeError, ProcessReport
+
+#: What is sent best-effort on the realtime clock (its publisher drops a message rather than wait on a
+#: congested link): the world's clock, odometry and scans (`world.process`). On the lockstep clock the
+#: world blocks on these too (`Bus(block_all=True)`); every agent declares all its keys reliable before
+#: it joins (`agents.agent`), so its pose estimates' later `reliable=False` changes nothing.
+REALTIME_BEST_EFFORT = ("world/clock", "robot/*/odom", "robot/*/scan")
 
 
 @dataclass
@@ -100,6 +110,104 @@ class ProcessesSummary:
 
 
 @dataclass
+class MessageCount:
+    """Raw messages of one kind: published (the processes' final reports; for one that sent none, up
+    to its last message logged), logged, and lost: published and missing from the log, by their
+    sequence numbers. `published == logged + lost`."""
+
+    published: int
+    logged: int
+    lost: int
+    lost_by_sender: dict[str, int]  # only the senders that lost some
+
+
+@dataclass
+class MessagesSummary:
+    """Every raw message of the run, sent reliably (a congested link makes its publisher wait) or
+    best-effort (it drops the message instead)."""
+
+    reliable: MessageCount
+    best_effort: MessageCount
+    best_effort_topics: list[str]  # what was sent best-effort in this run: none on the lockstep clock
+    unnumbered: int  # logged, naming no sender that may speak on its key (a rogue's garbage): in no kind
+
+
+def topic_family(topic: str) -> str:
+    """A wire topic less its run prefix, robot indices as `*`: `robot/*/scan`, `world/clock`."""
+    parts = topic.split("/")[2:]
+    if len(parts) == 3 and parts[0] == "robot":
+        parts[1] = "*"
+    return "/".join(parts)
+
+
+class MessageCounter:
+    """Who published what, from the envelope every raw message carries (sender, incarnation and a
+    sequence number counted per incarnation): pass `on_message` to `read_stream`. Only the envelope
+    is read (a whole decode of every message takes some three times as long as reading the log)."""
+
+    def __init__(self, best_effort: tuple[str, ...]) -> None:
+        self.best_effort = best_effort
+        self.seqs: dict[Publisher, set[int]] = defaultdict(set)
+        self.logged: dict[tuple[str, bool], int] = defaultdict(int)  # (sender, best-effort) -> logged
+        self.reported: dict[Publisher, int] = {}  # what each incarnation's logged report says it published
+        self.unnumbered = 0
+
+    def on_message(self, schema, channel, record) -> None:
+        if channel.message_encoding != WIRE_ENCODING:
+            return
+        numbered = envelope(record.data)
+        try:
+            bound = speaker(channel.topic)
+        except DecodeError:
+            bound = None
+        if numbered is None or bound is None or bound[0] != numbered[0][0]:
+            self.unnumbered += 1
+            return
+        who, seq = numbered
+        self.seqs[who].add(seq)
+        self.logged[(who[0], topic_family(channel.topic) in self.best_effort)] += 1
+        if channel.topic.split("/")[2] == "report":
+            try:
+                self.reported[who] = decode_from(channel.topic, record.data, ProcessReport).published
+            except DecodeError:
+                pass
+
+    def tally(self, heard: dict[Publisher, int], reliable_missing: dict[str, int]) -> MessagesSummary:
+        """`heard`: what each process's final report said it published, as `dream run` heard it (the
+        log may lack it). A sender that sends both kinds (the world on the realtime clock) has its
+        losses put down as best-effort, less `reliable_missing`: its reliable messages that the log
+        shows missing by their own numbering (the world's truth, one per tick)."""
+        lost: dict[str, int] = defaultdict(int)
+        published: dict[str, int] = defaultdict(int)
+        for who in sorted({*self.seqs, *heard}):
+            seen = self.seqs.get(who, set())
+            n = heard.get(who) or self.reported.get(who) or max(seen, default=-1) + 1
+            published[who[0]] += n
+            lost[who[0]] += n - sum(s < n for s in seen)
+        counts = {kind: MessageCount(0, 0, 0, {}) for kind in (False, True)}
+        for sender in sorted(published):
+            kinds = [be for be in (False, True) if self.logged.get((sender, be))] or [False]
+            split = {kinds[0]: lost[sender]}
+            if len(kinds) == 2:
+                split[False] = min(lost[sender], reliable_missing.get(sender, 0))
+                split[True] = lost[sender] - split[False]
+            for be in (False, True):
+                c, logged, gone = counts[be], self.logged.get((sender, be), 0), split.get(be, 0)
+                c.logged += logged
+                c.lost += gone
+                # one kind: as reported; two: the report's count split as the log and the losses show it
+                c.published += published[sender] if len(kinds) == 1 and be in kinds else logged + gone
+                if gone:
+                    c.lost_by_sender[sender] = gone
+        return MessagesSummary(
+            reliable=counts[False],
+            best_effort=counts[True],
+            best_effort_topics=list(self.best_effort),
+            unnumbered=self.unnumbered,
+        )
+
+
+@dataclass
 class RunSummary:
     """A run's summary, judged by the world's logged truth; `to_dict` is the JSON of `dream run
     --summary` (its schema: docs/summary.schema.json, made by `dream schema`)."""
@@ -127,6 +235,7 @@ class RunSummary:
     wall_time_s: float
     messages_published: int
     messages_logged: int
+    messages: MessagesSummary  # ... by kind, with what was lost
     mcap: str
     logger: dict[str, Any]  # the logger's last word (`logs.logger.Logger.stats`)
     truth: TruthSummary
@@ -141,6 +250,7 @@ class RunSummary:
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     stalled: bool = False
     interrupted: bool = False
+    ended: str = "complete"  # why the mission ended: a key of `ENDED`
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -160,7 +270,13 @@ def summarize(
     # messages) cannot show the rest of the run: there the agents' word is taken for what the log holds
     # no trace of (goals claimed after its end, and being home), and `truth.taken_from_claims` lists it.
     reader = TruthReader()
-    log_info = read_stream(cfg.out, reader.on_message) if cfg.out.exists() else None
+    counter = MessageCounter(REALTIME_BEST_EFFORT if cfg.world.clock == "realtime" else ())
+
+    def on_message(schema, channel, record) -> None:
+        reader.on_message(schema, channel, record)
+        counter.on_message(schema, channel, record)
+
+    log_info = read_stream(cfg.out, on_message) if cfg.out.exists() else None
     truth = reader.verdict()
     cut = log_info is not None and (not log_info.complete or logger.get("dropped", 0) > 0)
     logged_claims = {k: {g for t in tasks for g in t.goals_reached} for k, tasks in reader.tasks.items()}
@@ -237,6 +353,10 @@ def summarize(
         wall_time_s=round(wall, 3),
         messages_published=sum(r.published for r in monitor.reports.values()),
         messages_logged=logged,
+        messages=counter.tally(
+            {(r.sender, r.incarnation): r.published for r in monitor.reports.values()},
+            {"world": missing_truth(reader)},
+        ),
         mcap=str(cfg.out),
         logger=logger,
         truth=TruthSummary(
@@ -259,6 +379,13 @@ def summarize(
         ),
         per_robot=per_robot,
     )
+
+
+def missing_truth(reader: TruthReader) -> int:
+    """The world's reliable messages that the log shows missing by their own numbering: a truth for
+    each tick up to the last one logged, and the mission."""
+    ticks = {t.tick for t in reader.truths}
+    return (max(ticks, default=-1) + 1 - len(ticks)) + (reader.mission is None)
 
 
 def allocation_summary(cfg: FleetConfig, monitor: Monitor) -> AllocationSummary:
@@ -298,7 +425,7 @@ def print_summary(summary: RunSummary) -> None:
         else f"explored {summary.goals_reached} frontier goals ({summary.goals_dropped} given up)"
     )
     print(
-        f"\nmission {summary.mission}{' interrupted' if summary.interrupted else ''}: {goals}, "
+        f"\nmission {summary.mission} {ENDED.get(summary.ended, summary.ended)}: {goals}, "
         f"{summary.robots_home}/{summary.robots} home, {summary.collisions} collisions, "
         f"{summary.sim_time_s:.1f} s sim in {summary.wall_time_s:.1f} s wall"
     )
@@ -323,12 +450,37 @@ def print_summary(summary: RunSummary) -> None:
             f"{'YES' if r.stranded else 'no':>8}"
         )
     print(f"energy drawn: {summary.energy_wh:.3f} Wh in all, {summary.stranded} robots stranded")
-    print(
-        f"messages: {summary.messages_published} published, {summary.messages_logged} logged "
-        f"in {summary.channels} channels -> {summary.mcap}"
-    )
+    print_messages(summary.messages, summary.messages_logged, summary.channels, summary.mcap)
     if summary.logger.get("disk_full"):
         print(
             f"logger: its disk was full: {summary.logger['written']} messages written, "
             f"{summary.logger['dropped']} dropped for lack of room (the log is cut short)"
+        )
+
+
+def print_messages(m: MessagesSummary, logged: int, channels: int, mcap: str) -> None:
+    """The messages of the run by kind, naming every loss; a warning where one sent reliably was lost
+    (it reaches the log unless its process died, its link was cut or the logger's disk was full)."""
+    published, lost = m.reliable.published + m.best_effort.published, m.reliable.lost + m.best_effort.lost
+    print(f"messages: {published} published, {logged} logged in {channels} channels, {lost} lost -> {mcap}")
+
+    def kind(name: str, c: MessageCount) -> str:
+        who = ", ".join(f"{sender} {n}" for sender, n in c.lost_by_sender.items())
+        return f"{name}: {c.published} published, {c.logged} logged, {c.lost} lost" + (f" ({who})" if who else "")
+
+    print(f"  {kind('reliable', m.reliable)}")
+    if m.best_effort_topics:
+        print(
+            f"  {kind('best-effort', m.best_effort)}: {', '.join(m.best_effort_topics)} are sent best-effort "
+            "on the realtime clock: one that a busy link cannot take at once is dropped, by design"
+        )
+    else:
+        print("  best-effort: none (on the lockstep clock every message is sent reliably)")
+    if m.unnumbered:
+        print(f"  {m.unnumbered} logged messages name no process that may send them (garbage): in neither count")
+    if m.reliable.lost:
+        who = ", ".join(f"{sender} {n}" for sender, n in m.reliable.lost_by_sender.items())
+        print(
+            f"WARNING: {m.reliable.lost} messages sent reliably were lost ({who}): the log lacks them "
+            "(a process killed, a link cut, or the logger's disk full)"
         )

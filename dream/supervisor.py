@@ -12,6 +12,7 @@ import signal
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 
 import psutil
 
@@ -30,20 +31,54 @@ class StartupError(RuntimeError):
 class Fleet:
     """The child processes of one run."""
 
-    def __init__(self, commands: dict[str, list[str]]) -> None:
+    def __init__(self, commands: dict[str, list[str]], relay: Callable[[str], None] | None = None) -> None:
+        """`relay`: where each line the children print goes (through a progress bar, which their own
+        writes to the terminal would break); without it they print to this process's stdout and stderr."""
         self.commands = commands
+        self.relay = relay
         self.procs: dict[str, subprocess.Popen] = {}
         self.started_at: dict[str, float] = {}
+        self.relays: list[threading.Thread] = []
 
     def start(self, role: str) -> None:
         env = {**os.environ, "DREAM_PARENT_PID": str(os.getpid())}
+        relayed = self.relay is not None
+        if relayed:
+            env["PYTHONUNBUFFERED"] = "1"  # a line as soon as it is written
         self.started_at[role] = time.monotonic()
         try:
-            self.procs[role] = subprocess.Popen(
-                self.commands[role], env=env, start_new_session=True, stdin=subprocess.DEVNULL
+            proc = self.procs[role] = subprocess.Popen(
+                self.commands[role],
+                env=env,
+                start_new_session=True,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE if relayed else None,  # both streams, into one
+                stderr=subprocess.STDOUT if relayed else None,
+                text=True,
+                errors="replace",
             )
         except OSError as err:  # out of processes or memory
             raise StartupError(f"cannot start {role}: {err}") from None
+        if relayed:
+            thread = threading.Thread(target=self._relay, args=(proc,), name=f"relay {role}", daemon=True)
+            thread.start()
+            self.relays.append(thread)
+
+    def _relay(self, proc: subprocess.Popen) -> None:
+        """Every line of `proc` to `relay`, to its end. It reads on whatever becomes of the lines (our
+        stderr closed): a child whose pipe fills would block in its next log line, and the fleet with it."""
+        assert proc.stdout is not None and self.relay is not None
+        with proc.stdout:
+            for line in proc.stdout:
+                try:
+                    self.relay(line.rstrip("\n"))
+                except Exception:  # nowhere to say it: the line is lost, not the child
+                    pass
+
+    def join_relays(self, timeout: float = 1.0) -> None:
+        """Wait (a little) for the children's last lines, once they have exited."""
+        for thread in self.relays:
+            thread.join(timeout)
 
     def start_all(self, logger_up: threading.Event, stop: threading.Event) -> None:
         """The logger, then (once it is up) the world and the agents. Ends at once, stopping what it
