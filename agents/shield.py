@@ -190,11 +190,16 @@ class SafetyShield:
                 return v / omega * np.sin(theta), v / omega * (1.0 - np.cos(theta)), theta, self.times
             return v * self.times, np.zeros_like(theta), theta, self.times
         (cv, cw), n = self._now, self.times.size
-        steps = [self.times[0]] * n + [BRAKE_STEP] * (
-            math.ceil(max(abs(cv), abs(v)) / self.ramp.decel / BRAKE_STEP) + 1
-        )
+        steps = self.steps(v)
         x, y, th = roll(self.ramp, cv, cw, steps, lambda i: (v, omega) if i < n else (0.0, 0.0), stop_after=n)
         return x, y, th, np.cumsum(steps[: x.size])
+
+    def steps(self, v: float) -> list[float]:
+        """The time steps of a ramped prediction commanded speed `v`: the horizon's, then braking ones,
+        enough to stop from the faster of `v` and the speed now (a prediction ends at its standstill)."""
+        assert self.ramp is not None
+        braking = math.ceil(max(abs(self._now[0]), abs(v)) / self.ramp.decel / BRAKE_STEP) + 1
+        return [float(self.times[0])] * self.times.size + [BRAKE_STEP] * braking
 
     def peer_poses(self, peer: Peer, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Where `peer` will be at `times` (this robot's frame): braking from its speeds now, or standing."""
@@ -232,7 +237,8 @@ class SafetyShield:
 
     def filter(self, obs: Observation, v: float, omega: float) -> tuple[float, float]:
         self._now = (obs.v, obs.omega)
-        longest = self.poses(max(V_MAX, abs(v)), 0.0)[3]  # every command's times are a prefix of these
+        # every command's times are a prefix of these
+        longest = self.times if self.ramp is None else np.cumsum(self.steps(max(V_MAX, abs(v))))
         self._peers = [(p, self.peer_poses(p, longest)) for p in obs.peers if math.hypot(p.x, p.y) < PEER_RANGE]
         px, py = self.remember(obs, *self.returns(obs))
         if px.size == 0 and not self._peers:

@@ -138,6 +138,18 @@ def meet_at_the_lidars_edge(peers: bool) -> tuple[list[int], bool]:
         return [r.collisions for r in world.robots], not commands
 
 
+def test_a_peer_is_predicted_over_every_commands_horizon() -> None:
+    """A ramped robot turning brakes for longer than one driving straight: the peer's predicted poses
+    must cover the longest prediction any command makes (a shorter one crashed agents exploring)."""
+    peer = Peer(0.8, 0.3, math.pi, 0.3, 0.5)
+    for v, w in ((0.0, 0.0), (0.5, 0.0), (0.5, OMEGA_MAX), (0.0, -OMEGA_MAX), (0.2, 0.7)):
+        guard = SafetyShield(ramp=Ramp(), error=LIDAR_ERROR, peer_error=0.1)
+        obs = Observation.from_raw(np.full(LIDAR_RAYS, LIDAR_RANGE), 3.0, 0.0, v, w, peers=(peer,))
+        for cv in np.linspace(-0.2, V_MAX, 5):
+            for cw in np.linspace(-OMEGA_MAX, OMEGA_MAX, 5):
+                guard.filter(obs, float(cv), float(cw))
+
+
 def test_robots_that_cannot_see_each_other_keep_apart_by_their_estimates() -> None:
     assert meet_at_the_lidars_edge(peers=False)[0] == [1, 1]  # on the lidar alone they touch
     assert meet_at_the_lidars_edge(peers=True) == ([0, 0], True)
