@@ -340,6 +340,7 @@ class Agent:
                 scan.range_max,
                 logodds,
                 version,
+                [(p.x, p.y) for p in self.peers_near(scan.tick, (0.0, 0.0, 0.0))],  # in the map frame
             )
             self.located, self.matched = scan.tick, self.localizer.accepted > accepted
         return self.pose

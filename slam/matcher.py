@@ -25,10 +25,10 @@ Hits further than `CAP` from anything mapped (a new wall, a peer, a dropout) dro
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from base.platform import wrap_angle
 from mapping.grid import LOCAL_LIMIT, GridSpec, known_occupied
@@ -64,6 +64,8 @@ class NearestMap:
         occupied = known_occupied(logodds)
         self.occupied = int(occupied.sum())
         if self.occupied:
+            from scipy.ndimage import distance_transform_edt  # here: 0.3-0.6 s to import, and `--help` needs none
+
             rows, cols = distance_transform_edt(~occupied, return_distances=False, return_indices=True)
             self.x = spec.origin_x + (cols + 0.5) * spec.resolution
             self.y = spec.origin_y + (rows + 0.5) * spec.resolution
@@ -96,6 +98,18 @@ class Scan:
     def hits(self) -> int:
         return self.points.shape[1]
 
+    def without(self, pose: Pose, centres: Sequence[tuple[float, float]], radius: float) -> Scan:
+        """The hits that, taken at `pose`, lie further than `radius` from every one of `centres`."""
+        if not centres:
+            return self
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        px, py = self.points
+        hx, hy = pose[0] + c * px - s * py, pose[1] + s * px + c * py
+        keep = np.ones(px.size, dtype=bool)
+        for x, y in centres:
+            keep &= np.hypot(hx - x, hy - y) >= radius
+        return Scan(self.points[:, keep], self.normals[:, keep])
+
 
 def scan_hits(ranges: np.ndarray, angle_min: float, increment: float, range_max: float) -> Scan:
     """The hit endpoints, each with the normal of the line through its neighbours. Rays that read
@@ -126,8 +140,11 @@ class Match:
     accepted: bool  # enough agreement, and a correction small enough to be drift
 
 
-def match(near: NearestMap, scan: Scan, prediction: Pose) -> Match:
-    """Fit `scan` to the map of `near`, starting from `prediction`."""
+def match(
+    near: NearestMap, scan: Scan, prediction: Pose, max_shift: float = MAX_SHIFT, max_turn: float = MAX_TURN
+) -> Match:
+    """Fit `scan` to the map of `near`, starting from `prediction`; a fit further from it than
+    `max_shift` (m) or `max_turn` (rad) is not accepted."""
     start = np.array(prediction, dtype=np.float64)
     pose = start.copy()
     iterations, weak = 0, np.zeros((3, 0))
@@ -151,7 +168,7 @@ def match(near: NearestMap, scan: Scan, prediction: Pose) -> Match:
     rms = float(np.sqrt(np.mean(residual[~far] ** 2))) if inliers else math.inf
     shift = math.hypot(pose[0] - start[0], pose[1] - start[1])
     turn = abs(wrap_angle(pose[2] - start[2]))
-    accepted = scan.hits >= MIN_HITS and inliers >= MIN_FRACTION * scan.hits and shift <= MAX_SHIFT and turn <= MAX_TURN
+    accepted = scan.hits >= MIN_HITS and inliers >= MIN_FRACTION * scan.hits and shift <= max_shift and turn <= max_turn
     fitted = (float(pose[0]), float(pose[1]), float(pose[2]))
     return Match(fitted, scan.hits, inliers, rms, iterations, weak.shape[1], accepted)
 

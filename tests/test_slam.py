@@ -193,6 +193,35 @@ def test_no_map_a_wrong_map_or_a_blind_scan_leave_the_odometry() -> None:
     assert compose(loc.correction, odom) == pytest.approx(pose)
 
 
+def test_a_fit_may_move_the_estimate_only_as_far_as_the_odometry_can_have_drifted() -> None:
+    """A robot standing still, its estimate fitted, whose map suddenly says it is 0.15 m off (a wrong
+    fit: peers passing an explorer pulled it 0.17 m in one scan): the jump is refused, the estimate
+    moves at most the allowance a scan (`SHIFT_FLOOR`, growing by `SHIFT_PER_REJECT` for each scan
+    refused in a row), and consistent evidence wins in the end."""
+    scan, odom = exact_scan(HERE), HERE
+    loc = Localizer(GRID)
+    last = loc.locate(odom, scan, *ARGS, survey(HERE).logodds, 0)
+    assert last == pytest.approx(HERE, abs=0.04)
+    shifted = survey(HERE, at=(HERE[0] + 0.15, HERE[1], HERE[2])).logodds
+    for _ in range(30):
+        allowed = loc.allowance()[0]
+        pose = loc.locate(odom, scan, *ARGS, shifted, 1)
+        assert math.dist(pose[:2], last[:2]) <= allowed + 1e-9
+        last = pose
+    assert loc.rejected >= 1, "the jump itself is refused"
+    assert pose[0] == pytest.approx(HERE[0] + 0.15, abs=0.04), "consistent evidence wins in the end"
+
+
+def test_hits_on_a_peer_are_not_matched() -> None:
+    """The hits within `PEER_RADIUS` of a peer's estimate are left out of the fit."""
+    ranges = exact_scan(HERE)
+    loc = Localizer(GRID)
+    loc.locate(HERE, ranges, *ARGS, survey(HERE).logodds, 0)
+    all_hits = loc.last.hits
+    loc.locate(HERE, ranges, *ARGS, survey(HERE).logodds, 0, peers=[(4.8, -3.5)])  # by the east wall
+    assert 0 < loc.last.hits < all_hits
+
+
 def test_the_map_is_reindexed_only_when_it_changed_and_not_every_scan() -> None:
     logodds = survey(HERE).logodds
     scan = exact_scan(HERE)
