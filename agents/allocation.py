@@ -26,7 +26,7 @@ import numpy as np
 
 from agents.claims import GoalClaims
 from allocator.budget import usable_wh, wh_per_unit
-from allocator.consensus import Assignment, Consensus, Mission, View, make_method
+from allocator.consensus import Assignment, Consensus, Mission, Round, View, make_method
 from allocator.energy import EnergyModel
 from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, TaskState
 
@@ -102,6 +102,8 @@ class Allocation:
         self.rounds: list[dict] = []  # what each agreed round took, for the report
         self.lost_at: dict[str, float] = {}  # robot -> when (monotonic) its liveliness token vanished
         self.woke_at: float | None = None  # when it woke from a stop (monotonic), until it may plan again
+        self._warned_in: Round | None = None  # the round whose overdue members were warned of
+        self._warned: set[int] = set()
 
     # ------------------------------------------------------------ what the bus tells
     def on_alive(self, item: Liveness) -> None:
@@ -247,9 +249,9 @@ class Allocation:
             pending = self.consensus.pending(view)
             if pending is not None or self.needs_round(view):
                 self.consensus.start(view, state, now, pending or 0)
-        for r in self.consensus.missing(now):
-            log.warning("robot %d: robot %d did not answer in the allocation round: leaving it out", self.robot, r)
-            self.suspects[r] = now + self.suspect_for
+            elif self._stalled(rnd):
+                self.consensus.abandon()
+        self._report_missing(now)
         msg = self.consensus.poll(now)
         rnd = self.consensus.round
         fresh = None
@@ -270,6 +272,26 @@ class Allocation:
                 }
             )
         return msg, fresh
+
+    def _stalled(self, rnd: Round | None) -> bool:
+        """`rnd`, unagreed, waits on a member now left out: called while no new round is needed (the
+        view without the suspect is the agreed plan's: it had rejoined, and is slow again), it would
+        stay under way for good, the agent polling it every few ms."""
+        return rnd is not None and rnd.agreed is None and bool(self.consensus.waiting_for() & set(self.suspects))
+
+    def _report_missing(self, now: float) -> None:
+        """Leave out the members overdue in the round under way; warn once per robot and round."""
+        missing = self.consensus.missing(now)
+        if not missing:
+            return
+        rnd = self.consensus.round
+        if self._warned_in is not rnd:
+            self._warned_in, self._warned = rnd, set()
+        for r in sorted(missing - self._warned):
+            log.warning("robot %d: robot %d did not answer in the allocation round: leaving it out", self.robot, r)
+        self._warned |= missing
+        for r in missing:
+            self.suspects[r] = now + self.suspect_for
 
     @property
     def team_follows(self) -> bool:

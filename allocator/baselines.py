@@ -14,8 +14,6 @@ import math
 from typing import Protocol
 
 import numpy as np
-from scipy.optimize import Bounds, LinearConstraint, milp
-from scipy.sparse import coo_matrix
 
 from allocator.energy import EnergyModel
 from allocator.problem import Costs, Instance, Plan
@@ -122,6 +120,9 @@ def brute_force_cells(n: int, m: int, d: int) -> int:
 def solve_milp(costs: Costs, table: np.ndarray | None = None, allowed: np.ndarray | None = None) -> Plan | None:
     """Least-`table` conflict-free plan as a binary program over (robot, goal column, dock) triples,
     or None when no plan uses only `allowed` triples. `table` defaults to the journey energies."""
+    from scipy.optimize import Bounds, LinearConstraint, milp  # here: every agent imports this module, and
+    from scipy.sparse import coo_matrix  # `dream run --help` with it; SciPy costs a fifth of a second
+
     n, m, d = costs.n_robots, costs.n_goals, costs.n_docks
     table = options(costs) if table is None else table
     cols = table.shape[1]

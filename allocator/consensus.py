@@ -32,7 +32,6 @@ from functools import cached_property
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from allocator.auction import Claim, bid_step, values
 from allocator.baselines import options
@@ -115,6 +114,8 @@ class Problem:
         parked_rows = np.flatnonzero(~can_go)
         parked: dict[int, int] = {}
         if len(parked_rows):
+            from scipy.optimize import linear_sum_assignment  # here: `dream run --help` imports this module
+
             rows, docks = linear_sum_assignment(costs.direct[parked_rows])
             parked = {members[parked_rows[r]]: in_play[k] for r, k in zip(rows, docks)}
         robots = tuple(r for r in members if r not in parked)
@@ -312,6 +313,8 @@ class Consensus:
         so that the first real round finds the method warm. Cold, a process's first GNN round spends
         about 25 ms more in torch's first calls and lazy imports: ten agents doing that at once on 2
         cores made a 10-robot round about a fifth slower. The goals are the mission's first, one per member."""
+        import scipy.optimize  # noqa: F401  (now, at start-up, not in a mission's first parked round: `Problem.build`)
+
         members = tuple(sorted(states))
         view = View(members, tuple(range(min(len(members), len(self.mission.goals)))))
         parts = {r: [f32(states[r])] for r in members}
@@ -384,12 +387,28 @@ class Consensus:
             return rnd.message()
         return None
 
+    def waiting_for(self) -> set[int]:
+        """Members whose contribution to the current stage has not arrived yet: the round cannot go on
+        without them (none once it is agreed, or when there is no round)."""
+        rnd = self.round
+        if rnd is None or rnd.agreed is not None:
+            return set()
+        return {r for r in rnd.view.members if len(rnd.parts.get(r, ())) <= rnd.stage}
+
     def missing(self, now: float) -> set[int]:
         """Members whose contribution to the current stage is overdue."""
         rnd = self.round
-        if rnd is None or rnd.agreed is not None or now - rnd.stage_started < self.timeout:
+        if rnd is None or now - rnd.stage_started < self.timeout:
             return set()
-        return {r for r in rnd.view.members if len(rnd.parts.get(r, ())) <= rnd.stage}
+        return self.waiting_for()
+
+    def abandon(self) -> None:
+        """Drop the round under way: its agent no longer wants it, and it waits on a member it has left
+        out. Kept, it would be resent and reported missing on every poll for as long as nothing else
+        replaces it. Messages kept for rounds not begun here stay: a peer's round may still be joined."""
+        self.round = None
+        self._sent_parts = 0
+        self._lagging = False
 
     @property
     def agreed(self) -> Assignment | None:

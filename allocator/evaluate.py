@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import TypedDict
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from allocator.energy import MODELS, energy_model
@@ -95,18 +94,25 @@ def table(results: dict[str, MethodResult], instances: int) -> str:
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robots", type=int, default=3)
+    parser.add_argument("--robots", type=int, default=3, help="robots in every instance")
     parser.add_argument("--goals", type=int, default=None, help="goals (default: one per robot)")
-    parser.add_argument("--instances", type=int, default=100)
+    parser.add_argument("--instances", type=int, default=100, help="random instances every allocator plans")
     parser.add_argument("--seed", type=int, default=0, help="seeds the instances and the random allocator")
-    parser.add_argument("--energy-model", choices=MODELS, default="fitted")
+    parser.add_argument(
+        "--energy-model",
+        choices=MODELS,
+        default="fitted",
+        help="what a plan's energy is priced with: the model fitted to the batteries, or the paper's",
+    )
     parser.add_argument("--docks", choices=DOCK_MODES, default="apart", help="docks placed apart or at the starts")
     parser.add_argument("--weights", type=Path, default=None, help="GNN weights (default: the shipped ones)")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
-    parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
+    import torch  # here: the GNN's; `--help` and a bad option answer before it loads
+
     torch.set_num_threads(1)
     goals = args.robots if args.goals is None else args.goals
     results = evaluate(

@@ -22,16 +22,19 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 from tqdm import tqdm
 
 from allocator.baselines import OptimalAllocator
 from allocator.energy import MODELS, EnergyModel, energy_model
-from allocator.gnn import WEIGHTS, AllocatorGNN, Encoded, GNNAllocator, batch, encode
 from allocator.problem import DOCK_MODES, Costs, random_instance
+
+if TYPE_CHECKING:  # at run time torch and the GNN load where they are used: `--help` answers before
+    import torch
+
+    from allocator.gnn import AllocatorGNN, Encoded
 
 SINKHORN_ITERS = 20
 
@@ -60,6 +63,8 @@ def pick_model(rng: np.random.Generator, kinds: list[str], base: dict[str, Energ
 def make_samples(
     rng: np.random.Generator, robots: int, goals: int, count: int, kinds: list[str], base: dict[str, EnergyModel]
 ) -> list[Sample]:
+    from allocator.gnn import encode
+
     out = []
     optimal = OptimalAllocator()
     for _ in range(count):
@@ -78,6 +83,8 @@ def make_samples(
 def sinkhorn(scores: torch.Tensor, iters: int = SINKHORN_ITERS) -> torch.Tensor:
     """Soft assignment of rows (B, R, C) with R <= C: rows sum to 1, columns to about at most 1 (dummy
     rows pad). It ends on the rows, so that no robot can shed part of its journey onto a dummy."""
+    import torch
+
     b, r, c = scores.shape
     log = torch.cat([scores, scores.new_zeros(b, c - r, c)], dim=1)
     for _ in range(iters):
@@ -88,6 +95,11 @@ def sinkhorn(scores: torch.Tensor, iters: int = SINKHORN_ITERS) -> torch.Tensor:
 
 def loss_terms(net: AllocatorGNN, samples: list[Sample]) -> dict[str, torch.Tensor]:
     """Expected energy over the optimum's, expected stranding, and cross-entropy to the optimum."""
+    import torch
+    import torch.nn.functional as F
+
+    from allocator.gnn import batch
+
     graph = batch([s.encoded for s in samples])
     s_rg, s_gd = net(graph)
     b, n, m, d = graph.sizes
@@ -111,6 +123,8 @@ def loss_terms(net: AllocatorGNN, samples: list[Sample]) -> dict[str, torch.Tens
 
 def validation_gap(net: AllocatorGNN, sets: list[tuple[list, EnergyModel]]) -> float:
     """Gap of the decoded (and repaired) GNN plans to the optimum, from the summed energies."""
+    from allocator.gnn import GNNAllocator
+
     allocator = GNNAllocator(net=net)
     e_gnn = e_opt = 0.0
     for instances, model in sets:
@@ -122,9 +136,9 @@ def validation_gap(net: AllocatorGNN, sets: list[tuple[list, EnergyModel]]) -> f
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seeds the instances, the batches and the weights")
     parser.add_argument("--steps", type=int, default=3000, help="optimiser steps")
-    parser.add_argument("--batch-size", type=int, default=32)
+    parser.add_argument("--batch-size", type=int, default=32, help="instances per optimiser step")
     parser.add_argument("--lr", type=float, default=0.005, help="Adam learning rate (the paper's)")
     parser.add_argument("--robots", default="2,3,4,5", help="team sizes to train on")
     parser.add_argument("--extra-goals", default="0,1,2", help="goals beyond one per robot")
@@ -143,13 +157,26 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         default=40,
         help="validation instances per team size (3 and 5 robots) and model (fitted, paper)",
     )
-    parser.add_argument("--out", type=Path, default=WEIGHTS)
-    parser.add_argument("--plot", type=Path, default=WEIGHTS.with_name("gnn_loss.png"))
-    parser.add_argument("--quiet", action="store_true")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="weights to write, and their .json beside (default: the shipped ones, allocator/weights/gnn.pt)",
+    )
+    parser.add_argument(
+        "--plot", type=Path, default=None, help="loss curve PNG (default: allocator/weights/gnn_loss.png)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def main(args: argparse.Namespace) -> int:
+    import torch  # here: `--help` and a bad option answer before it loads
+
+    from allocator.gnn import WEIGHTS, AllocatorGNN
+
     command = "dream train allocator " + shlex.join(sys.argv[3:])
+    args.out = args.out or WEIGHTS
+    args.plot = args.plot or WEIGHTS.with_name("gnn_loss.png")
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from base.runtime import machine
-from benchmarks.report import DEFAULT, write_section
+from benchmarks.report import DEFAULT, add_docs_argument, figure_path, write_section
 
 RECIPE = [
     "--batch-size",
@@ -118,14 +118,20 @@ def plot(curves: dict[tuple[str, int], list[dict]], path: Path) -> None:
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=50_000, help="environment steps of every run")
     parser.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated")
-    parser.add_argument("--eval-every", type=int, default=5_000)
+    parser.add_argument("--eval-every", type=int, default=5_000, help="steps between validations of every run")
     parser.add_argument("--jobs", type=int, default=2, help="runs side by side (one core each)")
     parser.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated, of " + ", ".join(VARIANTS))
-    parser.add_argument("--runs-dir", type=Path, default=Path("runs/ablation"))
-    parser.add_argument("--plot", type=Path, default=Path("docs/ablation.png"))
     parser.add_argument(
-        "--out", type=Path, default=DEFAULT, help="markdown file whose 'ablation' section gets the table"
+        "--runs-dir", type=Path, default=Path("runs/ablation"), help="where every run writes its checkpoints and log"
     )
+    parser.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        help=f"learning curves (PNG); default: ablation.png beside the --write-docs file "
+        f"({DEFAULT.parent / 'ablation.png'}), none without it",
+    )
+    add_docs_argument(parser, "ablation")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -145,7 +151,9 @@ def main(args: argparse.Namespace) -> int:
                 f"{variant} seed {seed}: final validation {rows[-1]['val_success_rate']} in {seconds:.0f} s",
                 file=sys.stderr,
             )
-    plot(curves, args.plot)
+    figure = figure_path(args.plot, args.out, "ablation.png")
+    if figure:
+        plot(curves, figure)
 
     def cell(variant: str, level: float) -> str:
         reached = [first_reaching(curves[variant, s], level) for s in seeds]
@@ -176,9 +184,10 @@ def main(args: argparse.Namespace) -> int:
             "",
             *table,
             "",
-            f"Learning curves: `{args.plot}`. '-': not reached within the budget.",
+            (f"Learning curves: `{figure}`. " if figure else "") + "'-': not reached within the budget.",
         ]
     )
     print(report)
-    write_section("ablation", report, args.out)
+    if args.out:
+        write_section("ablation", report, args.out)
     return 0

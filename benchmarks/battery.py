@@ -22,7 +22,7 @@ from agents.battery import Battery
 from agents.power import nominal_power
 from base.platform import DT
 from base.runtime import machine
-from benchmarks.report import DEFAULT, spread, write_section
+from benchmarks.report import add_docs_argument, spread, write_section
 from benchmarks.system import fleet
 
 
@@ -55,9 +55,10 @@ def _cell(stats: dict[str, float], key: str) -> str:
 
 
 def run(
-    out_md: str | None, steps: int = 400, repeats: int = 3, command: str | None = None, fleet_runs: int = 3
+    out_md: Path | None, steps: int = 400, repeats: int = 3, command: str | None = None, fleet_runs: int = 3
 ) -> dict:
-    """Measure every case and the fleet's lockstep speed; print the markdown and write its section."""
+    """Measure every case and the fleet's lockstep speed; print the markdown, and write it as the
+    'battery' section of `out_md` if given."""
     if command is None:
         command = " ".join(["dream", *sys.argv[1:]])
     load_start = _loadavg()
@@ -102,7 +103,8 @@ def run(
         lines += [f"| {m} | {spread(v[3])} | {spread(v[8])} |" for m, v in speeds.items()]
     table = "## Battery models\n\n" + "\n".join(lines) + "\n"
     print(table)
-    write_section("battery", table, Path(out_md) if out_md else DEFAULT)
+    if out_md:
+        write_section("battery", table, out_md)
     return {"command": command, "steps": steps, "repeats": repeats, "cases": results, "lockstep": speeds}
 
 
@@ -122,12 +124,7 @@ def fleet_speeds(runs: int) -> dict[str, dict[int, list[float]]]:
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--out",
-        metavar="PATH.md",
-        default=None,
-        help="markdown file whose 'battery' section gets the report (default docs/benchmarks.md)",
-    )
+    add_docs_argument(parser, "battery")
     parser.add_argument("--fleet-runs", type=int, default=3, help="missions per model and fleet size (0: none)")
     parser.add_argument("--steps", type=int, default=400, help="steps per model and repeat (>= 300)")
     parser.add_argument("--repeats", type=int, default=3, help="fresh packs per model")

@@ -26,15 +26,11 @@ from functools import cache
 from pathlib import Path
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
-from scipy.optimize import least_squares, nnls
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from allocator.energy import fitted_model
 from base.runtime import machine
 from benchmarks.energy_fit import Journey, score, stops
-from benchmarks.report import DEFAULT, write_section
+from benchmarks.report import add_docs_argument, write_section
 from mapping.grid import GridSpec
 from mapping.truth import truth
 from protocol.messages import MissionSpec
@@ -51,12 +47,16 @@ Fitter = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 def fit_l2(a: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Non-negative least squares, as `dream bench energy` fits."""
+    from scipy.optimize import nnls  # SciPy here and below: `--help` answers before it loads
+
     return nnls(a, w)[0]
 
 
 def fit_huber(a: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Non-negative Huber fit, its scale 1.345 robust standard deviations of the least-squares
     residuals (the textbook constant, not tuned here)."""
+    from scipy.optimize import least_squares
+
     c = fit_l2(a, w)
     r = a @ c - w
     sigma = 1.4826 * float(np.median(np.abs(r - np.median(r)))) or 1e-6
@@ -87,6 +87,9 @@ class RoundObstacles:
     an 8-connected grid, then the path pulled straight wherever a segment stays clear."""
 
     def __init__(self, spec: MissionSpec, grow: float) -> None:
+        from scipy.ndimage import distance_transform_edt
+        from scipy.sparse import coo_matrix
+
         self.grid = GridSpec.for_arena(spec.arena, PLAN_CELL)
         free, _ = truth(spec, self.grid)
         self.clear = free & (distance_transform_edt(free) * PLAN_CELL > grow)
@@ -120,6 +123,8 @@ class RoundObstacles:
 
     def length(self, a: Point, b: Point) -> float:
         """Length of the shortest clear path a -> b (straight when the segment is clear)."""
+        from scipy.sparse.csgraph import dijkstra
+
         if self.visible(a, b):
             return math.hypot(b[0] - a[0], b[1] - a[1])
         _, before = dijkstra(self.graph, indices=self._cell(a), return_predecessors=True)
@@ -194,9 +199,7 @@ def _cross(a: Point, b: Point, c: Point, d: Point) -> bool:
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", type=Path, default=DATA, help="journeys written by `dream bench energy --data`")
     parser.add_argument("--robots", type=int, default=3, help="robots per mission when the journeys were flown")
-    parser.add_argument(
-        "--out", type=Path, default=DEFAULT, help="markdown file whose 'energy-ceiling' section gets the report"
-    )
+    add_docs_argument(parser, "energy-ceiling")
     parser.add_argument("--json", type=Path, default=None, help="also write the scores as JSON here")
 
 
@@ -289,7 +292,8 @@ def main(args: argparse.Namespace) -> int:
         ]
     )
     print(report)
-    write_section("energy-ceiling", report, args.out)
+    if args.out:
+        write_section("energy-ceiling", report, args.out)
     if args.json:
         args.json.write_text(
             json.dumps(

@@ -38,13 +38,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.optimize import nnls
 from tqdm import tqdm
 
-from agents.agent import DEFAULT_POLICY, POLICIES
 from allocator.energy import FITTED_PATH, PAPER_STRAIGHT, PAPER_TURN, EnergyModel, Leg, legs, paper_model
 from base.runtime import machine
-from benchmarks.report import DEFAULT, write_section
+from benchmarks.report import add_docs_argument, write_section
 from benchmarks.system import fleet
 from protocol.messages import MissionSpec
 from world.scenario import generate
@@ -111,6 +109,8 @@ def journey(spec: MissionSpec, k: int, r: dict) -> Journey:
 
 
 def fit(journeys: list[Journey]) -> EnergyModel:
+    from scipy.optimize import nnls  # here, as below: `dream bench energy --help` answers before SciPy loads
+
     idle_s = sum(j.idle_s for j in journeys)
     per_s = sum(j.idle_wh for j in journeys) / idle_s if idle_s > 0 else 0.0
     a = np.array([[j.distance_m, j.turn_rad] for j in journeys])
@@ -120,6 +120,8 @@ def fit(journeys: list[Journey]) -> EnergyModel:
 
 def flown_fit(fit_set: list[Journey], test_set: list[Journey]) -> dict[str, float]:
     """The same form (Wh per metre and per radian) on the distance and turning the robots really drove."""
+    from scipy.optimize import nnls
+
     (per_m, per_rad), _ = nnls(
         np.array([[j.flown_distance_m, j.flown_turn_rad] for j in fit_set]), np.array([j.drawn_wh for j in fit_set])
     )
@@ -138,16 +140,22 @@ def score(pred: np.ndarray, drawn: np.ndarray) -> dict[str, float]:
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
+    from agents.agent import DEFAULT_POLICY, POLICIES  # here: `dream bench energy-ceiling` imports this module
+
     parser.add_argument("--fit-missions", type=int, default=10, help="missions to fit on (seeds 1000...)")
     parser.add_argument("--test-missions", type=int, default=30, help="missions to test on (seeds 2000...)")
-    parser.add_argument("--robots", type=int, default=3)
+    parser.add_argument("--robots", type=int, default=3, help="robots per mission")
     parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy the robots fly")
-    parser.add_argument("--save", type=Path, default=FITTED_PATH, help="where to write the fitted model")
     parser.add_argument(
-        "--out", type=Path, default=DEFAULT, help="markdown file whose 'energy' section gets the report"
+        "--save",
+        type=Path,
+        default=FITTED_PATH,
+        help="where to write the fitted model; by default the planning model every agent loads "
+        "(allocator/fitted_energy.json), which a run replaces",
     )
+    add_docs_argument(parser, "energy")
     parser.add_argument("--data", type=Path, default=None, help="also write every journey as JSON here")
-    parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def main(args: argparse.Namespace) -> int:
@@ -161,7 +169,7 @@ def main(args: argparse.Namespace) -> int:
 
 def analyse(fit_set: list[Journey], test_set: list[Journey], args: argparse.Namespace, command: str) -> None:
     """Fit on `fit_set`, score on `test_set`, write the model (`--save`), the journeys (`--data`) and
-    the report (`--out`)."""
+    the report (`--write-docs`)."""
     fitted = fit(fit_set)
     paper = paper_model()
     unit = np.array([paper.leg(j.plan) for j in fit_set])
@@ -259,4 +267,5 @@ def analyse(fit_set: list[Journey], test_set: list[Journey], args: argparse.Name
         ]
     )
     print(report)
-    write_section("energy", report, args.out)
+    if args.out:
+        write_section("energy", report, args.out)

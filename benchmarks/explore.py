@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from agents.agent import DEFAULT_POLICY, POLICIES
 from base.runtime import machine
-from benchmarks.report import DEFAULT, spread, write_section
+from benchmarks.report import DEFAULT, add_docs_argument, figure_path, spread, write_section
 from benchmarks.system import fleet
 from logs.plot_map import Replayed, plot
 from logs.stream import read_stream
@@ -39,13 +39,17 @@ def passed(s: dict) -> bool:
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", default="0,1,2,3,4", help="layout seeds, comma-separated")
-    parser.add_argument("--robots", type=int, default=3)
+    parser.add_argument("--robots", type=int, default=3, help="robots per mission")
     parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy of every agent")
-    parser.add_argument("--allocator", default="gnn")
-    parser.add_argument("--plot", type=Path, default=Path("docs/explore-map.png"), help="map of the first seed")
+    parser.add_argument("--allocator", default="gnn", help="goal allocator of every agent (`dream run --allocator`)")
     parser.add_argument(
-        "--out", type=Path, default=DEFAULT, help="markdown file whose 'explore' section gets the table"
+        "--plot",
+        type=Path,
+        default=None,
+        help=f"map of the first seed (PNG); default: explore-map.png beside the --write-docs file "
+        f"({DEFAULT.parent / 'explore-map.png'}), none without it",
     )
+    add_docs_argument(parser, "explore")
     parser.add_argument("--json", type=Path, default=None, help="also write every summary's key figures here")
 
 
@@ -53,6 +57,7 @@ def main(args: argparse.Namespace) -> int:
     command = "dream bench explore " + shlex.join(sys.argv[3:])
     seeds = [int(s) for s in args.seeds.split(",")]
     tmp = Path(tempfile.mkdtemp(prefix="dream-explore-"))
+    figure = figure_path(args.plot, args.out, "explore-map.png")
     rows = []
     for i, seed in enumerate(tqdm(seeds, desc="missions", file=sys.stderr)):
         s = fleet(
@@ -68,10 +73,10 @@ def main(args: argparse.Namespace) -> int:
             "--allocator",
             args.allocator,
         )
-        if i == 0:
+        if i == 0 and figure:
             run = Replayed()
             read_stream(Path(s["mcap"]), run.on_message)
-            plot(run, args.plot, f"dream run --mission explore --robots {args.robots} --seed {seed}")
+            plot(run, figure, f"dream run --mission explore --robots {args.robots} --seed {seed}")
         rows.append(
             {
                 "seed": seed,
@@ -123,10 +128,11 @@ def main(args: argparse.Namespace) -> int:
             "",
             f"Median [min-max] over {len(rows)} seeds: coverage {spread([r['coverage'] for r in rows])}, map IoU "
             f"{spread([r['map_iou'] for r in rows])}, sim time {spread([r['sim_time_s'] for r in rows])} s, wall time "
-            f"{spread([r['wall_time_s'] for r in rows])} s. Passed: {sum(r['passed'] for r in rows)}/{len(rows)}. "
-            f"Map of seed {seeds[0]}: `{args.plot}`.",
+            f"{spread([r['wall_time_s'] for r in rows])} s. Passed: {sum(r['passed'] for r in rows)}/{len(rows)}."
+            + (f" Map of seed {seeds[0]}: `{figure}`." if figure else ""),
         ]
     )
     print(report)
-    write_section("explore", report, args.out)
+    if args.out:
+        write_section("explore", report, args.out)
     return 0 if all(r["passed"] for r in rows) else 1

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from allocator.energy import EnergyModel, fitted_model, paper_model
 from base.runtime import machine
-from benchmarks.report import DEFAULT, write_section
+from benchmarks.report import DEFAULT, add_docs_argument, figure_path, write_section
 from benchmarks.system import fleet
 from world.scenario import generate
 
@@ -209,8 +209,14 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         help="allocators to fly (random and gnn are needed for the table)",
     )
     parser.add_argument("--battery-model", choices=("dfn", "spme", "spm"), default="dfn", help="the agents' batteries")
-    parser.add_argument("--out", type=Path, default=DEFAULT, help="markdown file whose 'gaem' section gets the table")
-    parser.add_argument("--plot", type=Path, default=DEFAULT.parent / "gaem.png", help="bar plot (PNG)")
+    add_docs_argument(parser, "gaem")
+    parser.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        help=f"bar plot (PNG); default: gaem.png beside the --write-docs file ({DEFAULT.parent / 'gaem.png'}), "
+        "none without it",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write every run as JSON here")
     parser.add_argument(
         "--from-json",
@@ -224,10 +230,13 @@ def main(args: argparse.Namespace) -> int:
     if not {"random", "gnn"} <= set(args.methods):
         raise SystemExit("--methods must include random and gnn: the table compares them")
     result = json.loads(args.from_json.read_text()) if args.from_json else run(args)
-    bar_plot(result, args.plot)
-    report = markdown(result, args.plot)
+    plot = figure_path(args.plot, args.out, "gaem.png")
+    if plot:
+        bar_plot(result, plot)
+    report = markdown(result, plot)
     print(report)
-    write_section("gaem", report, args.out)
+    if args.out:
+        write_section("gaem", report, args.out)
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
     return 0

@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from base.runtime import machine
 from base.stats import percentiles
-from benchmarks.report import DEFAULT, spread, write_section
+from benchmarks.report import DEFAULT, add_docs_argument, figure_path, spread, write_section
 from benchmarks.system import fleet
 from logs.stream import WIRE_ENCODING, read_stream
 from protocol.identity import decode_from
@@ -126,8 +126,13 @@ def plot_paths(mcap: Path, out: Path, title: str) -> None:
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", default="0,1,2,3,4", help="layout seeds, comma-separated")
     parser.add_argument("--repeats", type=int, default=1, help="missions per seed and mode")
-    parser.add_argument("--robots", type=int, default=3)
-    parser.add_argument("--mission", choices=("explore", "goals"), default="explore")
+    parser.add_argument("--robots", type=int, default=3, help="robots per mission")
+    parser.add_argument(
+        "--mission",
+        choices=("explore", "goals"),
+        default="explore",
+        help="what the fleet flies (`dream run --mission`)",
+    )
     parser.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}")
     parser.add_argument(
         "--max-sim-time",
@@ -136,11 +141,13 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         help="sim seconds a mission may take (a robot lost may never end it)",
     )
     parser.add_argument(
-        "--plot", type=Path, default=Path("docs/slam-paths.png"), help="paths of the first SLAM mission"
+        "--plot",
+        type=Path,
+        default=None,
+        help=f"paths of the first SLAM mission (PNG); default: slam-paths.png beside the --write-docs file "
+        f"({DEFAULT.parent / 'slam-paths.png'}), none without it",
     )
-    parser.add_argument(
-        "--out", type=Path, default=None, help=f"markdown file whose 'slam' section gets the table (e.g. {DEFAULT})"
-    )
+    add_docs_argument(parser, "slam")
     parser.add_argument("--json", type=Path, default=None, help="also write every mission's figures here")
 
 
@@ -152,6 +159,7 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit(f"--modes: unknown {sorted(unknown)}; choose from {', '.join(MODES)}")
     tmp = Path(tempfile.mkdtemp(prefix="dream-slam-"))
     runs = [(seed, mode, i) for seed in seeds for i in range(args.repeats) for mode in modes]
+    args.plot = figure_path(args.plot, args.out, "slam-paths.png")
     rows, plotted = [], False
     for seed, mode, i in tqdm(runs, desc="missions", file=sys.stderr):
         (where := tmp / f"{mode}-{seed}-{i}").mkdir()
@@ -162,7 +170,7 @@ def main(args: argparse.Namespace) -> int:
             *MODES[mode],
         )
         rows.append(row(mode, seed, s))
-        if mode == "slam" and not plotted:
+        if mode == "slam" and args.plot and not plotted:
             plot_paths(Path(s["mcap"]), args.plot, f"dream run --mission {args.mission} --seed {seed} (slam)")
             plotted = True
     if args.json:
@@ -214,6 +222,6 @@ def markdown(command: str, args: argparse.Namespace, rows: list[dict]) -> str:
             "",
             *table,
             "",
-            f"Paths of the first SLAM mission: `{args.plot}`.",
+            f"Paths of the first SLAM mission: `{args.plot}`." if args.plot else "",
         ]
     )

@@ -24,10 +24,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 from base.runtime import free_port, machine
-from benchmarks.report import DEFAULT, spread, write_section
+from benchmarks.report import add_docs_argument, spread, write_section
 from benchmarks.rounds_alone import one_round
 from protocol.session import ZenohOptions, open_session
 
@@ -36,6 +35,8 @@ PING, PONG = "bench/ping", "bench/pong"
 
 def zenoh_round_trip(pings: int = 2000, size: int = 200) -> dict[str, float]:
     """Ping-pong with an echo process: two sessions, two processes, loopback TCP."""
+    import zenoh  # here: `dream bench system --help` answers before it loads
+
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     echo = subprocess.Popen([sys.executable, "-m", "benchmarks.echo", endpoint], stdin=subprocess.DEVNULL)
     try:
@@ -292,9 +293,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         help="what to measure: the fleet (latency, speed, real time, memory) and/or the allocation rounds",
     )
     parser.add_argument("--realtime-s", type=float, default=30.0, help="sim seconds of each real-time run")
-    parser.add_argument(
-        "--out", type=Path, default=DEFAULT, help="markdown file whose 'system' section gets the report"
-    )
+    add_docs_argument(parser, "system", "allocation-rounds")
     parser.add_argument("--json", type=Path, default=None, help="write the raw figures as JSON here")
 
 
@@ -303,11 +302,13 @@ def main(args: argparse.Namespace) -> int:
     if "fleet" in args.parts:
         report = markdown(results)
         print(report)
-        write_section("system", report, args.out)
+        if args.out:
+            write_section("system", report, args.out)
     if "allocation" in args.parts:
         report = allocation_markdown(results)
         print(report)
-        write_section("allocation-rounds", report, args.out)
+        if args.out:
+            write_section("allocation-rounds", report, args.out)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

@@ -3,7 +3,8 @@
 Each sub-command lives in its own module with `build_parser(parser)` and `main(args) -> int`; a
 verb with several objects (`dream train policy`, `dream train allocator`) has one module per
 object. A module is imported only when its command runs, so `dream agent` does not pay for PyBullet
-and `dream --help` starts fast.
+and `dream --help` starts fast; and a module's top level imports nothing heavy (torch, PyBullet,
+PyBaMM, Zenoh, SciPy load in its `main`), so that `--help` and a bad value answer within a second.
 """
 
 from __future__ import annotations
@@ -13,6 +14,10 @@ import importlib
 import logging
 import os
 import sys
+from collections.abc import Iterator
+from types import ModuleType
+
+from base.logrepeats import collapse_repeats
 
 Entry = tuple[str, str]  # (module, one-line help)
 
@@ -27,7 +32,7 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
         "dream.secure",
         "passwords and access rules of a secure run, for a router and processes started by hand",
     ),
-    "faults": ("dream.faults.runner", "fault-injection scenarios: `list`, or `run SCENARIO` for a verdict"),
+    "faults": ("dream.faults.command", "fault-injection scenarios: `list`, or `run SCENARIO` for a verdict"),
     "schema": ("dream.schema", "write the JSON schema of `dream run --summary`'s file (docs/summary.schema.json)"),
     "log": (
         "log tools",
@@ -36,6 +41,8 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
             "recover": ("logs.recover", "rewrite a truncated MCAP file (killed logger) as a complete one"),
             "replay": ("logs.replay", "republish a recorded run's wire messages on Zenoh, at sim-time pace or faster"),
             "plot-map": ("logs.plot_map", "PNG of a run's final shared map with every robot's path, scored"),
+            "layout": ("logs.layout", "a Foxglove layout for N robots (scans, state of charge, tasks, log)"),
+            "render": ("logs.render", "PNG of the arena as a run left it: the world's truth, seen from above"),
         },
     ),
     "bench": (
@@ -112,6 +119,26 @@ def _listing(table: dict, prefix: str) -> str:
     return "\n".join(f"  {prefix}{name:<{width}}  {text}" for name, text in rows)
 
 
+def entries() -> Iterator[tuple[str, str, str]]:
+    """Every command as (name, module, one-line help), a verb's object as `log info`: what the tests
+    walk to find an option without help."""
+    for name, (module_name, text) in COMMANDS.items():
+        if isinstance(text, dict):
+            yield from ((f"{name} {obj}", m, t) for obj, (m, t) in text.items())
+        else:
+            yield name, module_name, text
+
+
+def parser_for(name: str, module_name: str, text: str) -> tuple[argparse.ArgumentParser, ModuleType]:
+    """The command's parser and its module. The module is imported here, before anything is parsed:
+    its top level must stay light (torch, PyBullet, Zenoh load in its `main`) for `--help` and a bad
+    value to answer at once."""
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog=f"dream {name}", description=text, formatter_class=_Formatter)
+    module.build_parser(parser)
+    return parser, module
+
+
 def _help(prog: str, table: dict, argv: list[str]) -> None:
     parser = argparse.ArgumentParser(
         prog=prog,
@@ -138,14 +165,15 @@ def main(argv: list[str] | None = None) -> int:
         format=f"%(asctime)s dream {name} %(levelname)s %(message)s",
         stream=sys.stderr,
     )
+    collapse_repeats()  # a flood of one warning (#21) reads as its first line and a count
     if name in SINGLE_THREADED:  # before the module imports numpy or torch, which read them
         for var in THREAD_VARS:
             os.environ.setdefault(var, "1")
     try:
-        module = importlib.import_module(module_name)
-        parser = argparse.ArgumentParser(prog=f"dream {name}", description=text, formatter_class=_Formatter)
-        module.build_parser(parser)
-        return int(module.main(parser.parse_args(rest)) or 0)
+        parser, module = parser_for(name, module_name, text)
+        code = int(module.main(parser.parse_args(rest)) or 0)
+        sys.stdout.flush()  # here, so that a reader gone (`| head`) is the BrokenPipeError below
+        return code
     except KeyboardInterrupt:  # before the command set up its own stop (its imports, `dream run`'s start-up)
         print(f"dream {name}: interrupted", file=sys.stderr)
         return 130
@@ -155,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:
         if err.filename is None:  # not a file's fault: a bug, with its traceback
             raise
-        print(f"dream {name}: {err}", file=sys.stderr)
+        print(f"dream {name}: {err.filename}: {err.strerror or err}", file=sys.stderr)
         return 1
 
 

@@ -29,7 +29,7 @@ AGENT_BYTES = 350 * 2**20
 FLEET_OPTIONS = {
     "world": ("robots", "seed", "obstacles", "arena", "docks", "mission", "clock", "world_model"),
     "agent": ("policy", "battery_model", "allocator", "energy_model", "alloc_seed", "localization"),
-    "logger": ("out",),
+    "logger": ("out", "foxglove"),
 }
 
 

@@ -8,13 +8,14 @@ import json
 from pathlib import Path
 
 from base.schema import json_schema
-from dream.summary import RunSummary
 
 DEFAULT_OUT = Path("docs/summary.schema.json")
 
 
 def summary_schema() -> str:
     """The schema as the file holds it."""
+    from dream.summary import RunSummary  # here: the summary's types import the agents (`--help` stays fast)
+
     return json.dumps(json_schema(RunSummary), indent=2, sort_keys=True) + "\n"
 
 

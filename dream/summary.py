@@ -450,6 +450,9 @@ def print_summary(summary: RunSummary) -> None:
             f"{'YES' if r.stranded else 'no':>8}"
         )
     print(f"energy drawn: {summary.energy_wh:.3f} Wh in all, {summary.stranded} robots stranded")
+    failed = [f"{role} exited with code {code}" for role, code in summary.exit_codes.items() if code not in (0, None)]
+    if failed:  # a process's crash ends only its own part: the rest fly on, and would hide it
+        print(f"WARNING: {', '.join(failed)} (its own lines on stderr say why)")
     print_messages(summary.messages, summary.messages_logged, summary.channels, summary.mcap)
     if summary.logger.get("disk_full"):
         print(

@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from logs.stream import LogInfo, read_stream
+from logs.stream import LogInfo, read_log, recover_hint
 
 
 def print_info(info: LogInfo) -> None:
@@ -48,10 +48,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    info = read_stream(args.path)
+    info = read_log(args.path)
     if args.json:
         json.dump(as_json(info), sys.stdout, indent=2)
         print()
     else:
         print_info(info)
+    if not info.complete:  # on stderr too: a table piped elsewhere must not hide it
+        print(f"dream log info: {recover_hint(info)}", file=sys.stderr)
     return 0 if info.complete else 1

@@ -6,10 +6,13 @@ which it arrived (the world's clock as the logger last heard it). Beside these r
 the logger writes channels that Foxglove draws (`logs.foxglove`): protobuf and JSON, on topics that
 start with `/`, stamped with their messages' sim time. Every channel of a file is on one sim-time
 timeline (`logs.foxglove.FoxgloveView.time_ns`: one epoch per file); wall time is in publish times.
-Chunks are small, so a logger killed mid-mission loses little. The Zenoh callback only queues; a
-writer thread does the file work, decoding and converting included. A `ctl/logger` query answers
-how much has been received and written (raw messages only: they are what the processes published),
-so that `dream run` can stop the logger only once everything has arrived.
+With `--foxglove [PORT]` the logger also serves the Foxglove WebSocket protocol (`FoxgloveLive`):
+the same channels, schemas, bytes and log times as the file, so that a Foxglove app connected to
+ws://127.0.0.1:PORT watches the run as it flies. Chunks are small, so a logger killed mid-mission
+loses little. The Zenoh callback only queues; a writer thread does the file work, decoding and
+converting included. A `ctl/logger` query answers how much has been received and written (raw
+messages only: they are what the processes published), so that `dream run` can stop the logger only
+once everything has arrived.
 
 A full disk ends the file, not the logger (`--on-disk-full close`): a write that finds no room is
 cut off the file again, so the file ends on a whole record; the messages that write held and every
@@ -21,6 +24,8 @@ receiving and answering its query, which says how much was written and how much 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import errno
 import functools
 import json
@@ -30,26 +35,29 @@ import os
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import zenoh
+from google.protobuf.message import Message as ProtoMessage
 from mcap.data_stream import RecordBuilder
 from mcap.records import DataEnd, Footer
 from mcap.writer import MCAP0_MAGIC, CompressionType, Writer
-from mcap_protobuf.schema import register_schema
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from base.options import ProcessOptions, bounded, option
 from base.runtime import stop_on_signals
-from logs.foxglove import SIM_TIME_METADATA, FoxgloveView, JsonRecord, Out, derives_from
+from logs.foxglove import SIM_TIME_METADATA, FoxgloveView, JsonRecord, JsonSchema, Out, derives_from
 from logs.stream import WIRE_ENCODING, read_stream
-from protocol.bus import Bus
 from protocol.identity import decode_from
 from protocol.keys import Keys
 from protocol.messages import DecodeError, MissionSpec, Odometry
 from protocol.session import ZenohOptions, add_arguments, open_session, options_from_args
+
+if TYPE_CHECKING:  # at run time Zenoh loads in `main`: `dream logger --help` does without it
+    import foxglove  # ... and the foxglove SDK where a server starts
+    import zenoh
 
 log = logging.getLogger(__name__)
 CHUNK_BYTES = 32 * 1024
@@ -63,6 +71,8 @@ WATCHED_ROLES = ("world", "agent")
 BALLAST_BYTES = 64 * 1024
 NO_ROOM = (errno.ENOSPC, errno.EDQUOT)
 ON_DISK_FULL = ("close", "crash")
+FOXGLOVE_PORT = 8765  # Foxglove's own default for a WebSocket connection
+FOXGLOVE_HOST = "127.0.0.1"  # the fleet's data is nobody else's unless asked (`--foxglove-host`)
 
 
 class Record(NamedTuple):
@@ -158,6 +168,104 @@ def unless_full(method: Callable[..., None]) -> Callable[..., None]:
     return guarded
 
 
+class ChannelSchema(NamedTuple):
+    """How a channel's messages are encoded and described: the same in the MCAP file and live."""
+
+    message_encoding: str
+    name: str
+    encoding: str
+    data: bytes
+
+
+#: A raw wire channel: msgpack, no schema (the MCAP's schema id 0; an empty schema over the WebSocket).
+WIRE_SCHEMA = ChannelSchema(WIRE_ENCODING, "", "", b"")
+
+
+_PROTO_SCHEMAS: dict[str, ChannelSchema] = {}
+
+
+def _proto_schema(cls: type[ProtoMessage]) -> ChannelSchema:
+    name = cls.DESCRIPTOR.full_name
+    if name not in _PROTO_SCHEMAS:
+        data = build_file_descriptor_set(cls).SerializeToString()  # what mcap_protobuf registers too
+        _PROTO_SCHEMAS[name] = ChannelSchema("protobuf", name, "protobuf", data)
+    return _PROTO_SCHEMAS[name]
+
+
+@functools.cache
+def _json_schema(schema: JsonSchema) -> ChannelSchema:
+    return ChannelSchema("json", schema.name, "jsonschema", schema.text.encode())
+
+
+def schema_of(out: Out) -> ChannelSchema:
+    """The schema of a derived message's channel, built once per message type."""
+    if isinstance(out.message, JsonRecord):
+        return _json_schema(out.message.schema)
+    return _proto_schema(type(out.message))
+
+
+def encoded(out: Out) -> bytes:
+    """A derived message's bytes, once for the file and the live server alike."""
+    if isinstance(out.message, JsonRecord):
+        return json.dumps(out.message.body).encode()
+    return out.message.SerializeToString()
+
+
+def tcp_port(text: str) -> int:
+    port = int(text)
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a TCP port 0..65535 (0: any free one), got {text}")
+    return port
+
+
+tcp_port.__name__ = "port"  # argparse names it in "invalid port value"
+
+
+class FoxgloveLive:
+    """A Foxglove WebSocket server (the foxglove-sdk's) beside the file: each channel is advertised
+    as its first message comes, with the file's encoding and schema, and every message goes out with
+    the file's bytes and log time. Its own SDK context: nothing else logged with the SDK reaches it.
+    The SDK sends a channel's messages only to the clients subscribed to it, so an unwatched channel
+    costs one call."""
+
+    def __init__(self, port: int, host: str = FOXGLOVE_HOST) -> None:
+        import foxglove
+
+        self._sdk = foxglove
+        self._context = foxglove.Context()
+        try:
+            self._server = foxglove.start_server(name="dream", host=host, port=port, context=self._context)
+        except RuntimeError as err:  # the SDK's FoxgloveError: a port in use, an unknown host
+            raise SystemExit(f"--foxglove: cannot serve on {host}:{port}: {err}") from None
+        self.url = f"ws://{host}:{self._server.port}"
+        self._channels: dict[str, foxglove.Channel] = {}
+        log.info("serving Foxglove on %s", self.url)
+
+    def log(self, topic: str, schema: ChannelSchema, data: bytes, log_ns: int) -> None:
+        channel = self._channels.get(topic)
+        if channel is None:
+            sdk_schema = self._sdk.Schema(name=schema.name, encoding=schema.encoding, data=schema.data)
+            channel = self._sdk.Channel(
+                topic, message_encoding=schema.message_encoding, schema=sdk_schema, context=self._context
+            )
+            self._channels[topic] = channel
+        channel.log(data, log_time=log_ns)
+
+    def close(self) -> None:
+        self._server.stop()
+
+
+@contextlib.contextmanager
+def serving(port: int | None, host: str = FOXGLOVE_HOST) -> Iterator[FoxgloveLive | None]:
+    """A Foxglove server for the block on `port`; None (serving nothing) without one."""
+    live = None if port is None else FoxgloveLive(port, host)
+    try:
+        yield live
+    finally:
+        if live is not None:
+            live.close()
+
+
 class McapLog:
     """An MCAP file: one schemaless msgpack channel per key, and the derived Foxglove channels.
 
@@ -201,12 +309,9 @@ class McapLog:
         self.written += 1
 
     @unless_full
-    def write_derived(self, out: Out) -> None:
-        """A Foxglove message; its publish time is its log time (sim time: it has no other)."""
-        if isinstance(out.message, JsonRecord):
-            data = json.dumps(out.message.body).encode()
-        else:
-            data = out.message.SerializeToString()
+    def write_derived(self, out: Out, data: bytes) -> None:
+        """A Foxglove message (`data`: `encoded(out)`); its publish time is its log time (sim time:
+        it has no other)."""
         channel = self._channels.get(out.topic)
         if channel is None:
             channel = self._register(out)
@@ -216,16 +321,11 @@ class McapLog:
         self.derived += 1
 
     def _register(self, out: Out) -> int:
-        if isinstance(out.message, JsonRecord):
-            name, encoding = out.message.schema.name, "json"
-            if name not in self._schemas:
-                self._schemas[name] = self._writer.register_schema(name, "jsonschema", out.message.schema.text.encode())
-        else:
-            name, encoding = out.message.DESCRIPTOR.full_name, "protobuf"
-            if name not in self._schemas:
-                self._schemas[name] = register_schema(self._writer, type(out.message))
+        schema = schema_of(out)
+        if schema.name not in self._schemas:
+            self._schemas[schema.name] = self._writer.register_schema(schema.name, schema.encoding, schema.data)
         channel = self._writer.register_channel(
-            topic=out.topic, message_encoding=encoding, schema_id=self._schemas[name]
+            topic=out.topic, message_encoding=schema.message_encoding, schema_id=self._schemas[schema.name]
         )
         self._channels[out.topic] = channel
         return channel
@@ -290,10 +390,17 @@ class Logger:
 
     `fetch_mission`, when given, asks the world for the mission: the writer calls it once, at the
     first odometry, if the mission message itself was missed (a logger started after the world).
+    `live`, when given, gets every message the file gets, even once the disk is full.
     """
 
-    def __init__(self, out: McapLog, fetch_mission: Callable[[], MissionSpec | None] | None = None) -> None:
+    def __init__(
+        self,
+        out: McapLog,
+        fetch_mission: Callable[[], MissionSpec | None] | None = None,
+        live: FoxgloveLive | None = None,
+    ) -> None:
         self.out = out
+        self.live = live
         self.view = FoxgloveView()
         self.fetch_mission = fetch_mission
         # not a SimpleQueue: in CPython 3.11 its get(timeout) blocks until the next put if a signal
@@ -342,7 +449,10 @@ class Logger:
                 return
             if isinstance(item, Record):
                 derived = self.derive(item)  # first: a clock tick moves the sim time it is logged at
-                self.out.write(item._replace(log_ns=self.view.time_ns(self.view.stamp, item.log_ns)))
+                rec = item._replace(log_ns=self.view.time_ns(self.view.stamp, item.log_ns))
+                self.out.write(rec)
+                if self.live is not None:
+                    self.live.log(rec.key, WIRE_SCHEMA, rec.data, rec.log_ns)
                 self.write_all(derived)
             else:
                 self.write_all(self.view.on_alive(item.role, item.index, item.alive, item.log_ns))
@@ -375,7 +485,10 @@ class Logger:
             self.out.add_metadata(SIM_TIME_METADATA, {"epoch_ns": str(self.view.epoch_ns)})
             self._epoch_written = True
         for out in outs:
-            self.out.write_derived(out)
+            data = encoded(out)
+            self.out.write_derived(out, data)
+            if self.live is not None:
+                self.live.log(out.topic, schema_of(out), data, out.log_ns)
 
 
 def mission_fetcher(session: zenoh.Session, keys: Keys) -> Callable[[], MissionSpec | None]:
@@ -426,6 +539,37 @@ class LoggerConfig(ProcessOptions):
         "the logger",
         choices=ON_DISK_FULL,
     )
+    foxglove: int | None = option(
+        None,
+        "also serve the Foxglove WebSocket protocol on this port, with the file's channels (Foxglove: "
+        f"Open connection, ws://localhost:PORT); the flag alone: port {FOXGLOVE_PORT}; 0: any free port",
+        type=tcp_port,
+        metavar="PORT",
+    )
+    foxglove_host: str = option(
+        FOXGLOVE_HOST, "the address the Foxglove server binds to (0.0.0.0: every one)", metavar="HOST"
+    )
+
+    @classmethod
+    def add_arguments(
+        cls, parser: argparse.ArgumentParser | argparse._ArgumentGroup, only: Sequence[str] | None = None
+    ) -> None:
+        """Every option's argument; `--foxglove` may come without a value (argparse's `nargs="?"`,
+        which `option` does not spell)."""
+        names = [f.name for f in dataclasses.fields(cls) if only is None or f.name in only]
+        super().add_arguments(parser, [n for n in names if n != "foxglove"])
+        if "foxglove" in names:
+            meta = {f.name: f.metadata for f in dataclasses.fields(cls)}["foxglove"]
+            parser.add_argument(
+                "--foxglove",
+                dest="foxglove",
+                nargs="?",
+                const=FOXGLOVE_PORT,
+                default=None,
+                type=meta["type"],
+                metavar=meta["metavar"],
+                help=meta["help"],
+            )
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
@@ -434,16 +578,20 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from protocol.bus import Bus
+
     cfg = LoggerConfig.from_args(args)
     stop = stop_on_signals()
     keys = Keys(cfg.run)
+    # before the file is made: a port in use ends the logger with nothing written
+    live = None if cfg.foxglove is None else FoxgloveLive(cfg.foxglove, cfg.foxglove_host)
     out = McapLog(cfg.out or default_path(), cfg.chunk_bytes, cfg.on_disk_full)
     try:  # whatever happens, the file gets its footer
         with (
             open_session(receiving(options_from_args(args), cfg.receive_buffer)) as session,
             Bus(session, keys, "logger") as bus,
         ):
-            logger = Logger(out, mission_fetcher(session, keys))
+            logger = Logger(out, mission_fetcher(session, keys), live)
             bus.listen(keys.all, logger.on_sample)
             bus.serve(keys.ctl("logger"), logger.on_query)
             for role in WATCHED_ROLES:
@@ -455,6 +603,8 @@ def main(args: argparse.Namespace) -> int:
             logger.finish()
     finally:
         out.close()
+        if live is not None:
+            live.close()
     log.info("wrote %d messages and %d for Foxglove to %s", out.written, out.derived, out.path)
     if out.full:
         log.warning(

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from logs.stream import WIRE_ENCODING, read_stream
+from logs.stream import WIRE_ENCODING, read_log
 from mapping.grid import FleetMap, MapError, known_free, known_occupied
 from mapping.truth import score
 from protocol.identity import decode_from
@@ -89,10 +89,8 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    if not args.path.exists():
-        raise SystemExit(f"no such file: {args.path}")
     run = Replayed()
-    info = read_stream(args.path, run.on_message)
+    info = read_log(args.path, run.on_message)
     if run.map is None:
         raise SystemExit(f"{args.path} holds no map messages (robot/<k>/map): a run from before mapping?")
     result = plot(run, args.out, args.path.name)

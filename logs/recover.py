@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from logs.stream import recover
+from logs.stream import no_record, recover
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
@@ -14,7 +14,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.fixed.resolve() == args.broken.resolve():  # opening FIXED to write would empty BROKEN first
+        raise SystemExit(f"{args.fixed} is the broken file itself: name another file to write the copy to")
     info = recover(args.broken, args.fixed)
+    if not info.records:
+        args.fixed.unlink()
+        raise SystemExit(no_record(args.broken))
     print(
         f"saved {info.messages} messages ({info.wire_messages} raw) in {len(info.channels)} channels to {args.fixed}"
         + (f" (stopped at: {info.error})" if info.error else "")

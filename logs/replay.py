@@ -6,6 +6,10 @@ Foxglove channels are the logger's own work and a logger listening to the replay
 Pace is sim time: each message waits until its sim `stamp`, scaled by `--speed`, is due (a lockstep
 run's publish times follow how fast its agents answered, not the sim clock). `--run` re-keys every
 message under another run id, so that a replay never mixes with the run it came from.
+`--foxglove [PORT]` serves the Foxglove WebSocket protocol as well (`logs.logger.FoxgloveLive`): the
+file's own channels, the raw ones (re-keyed) as they are published and the Foxglove ones the logger
+derived as they come in the file (each right after what it was derived from), at their recorded log
+times; a Foxglove app watches the recording without a logger.
 """
 
 from __future__ import annotations
@@ -17,17 +21,20 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import zenoh
 from mcap.records import Channel, Message, Schema
 from tqdm import tqdm
 
 from base.runtime import stop_on_signals
-from logs.stream import WIRE_ENCODING, LogInfo, read_stream
-from protocol.bus import Bus
+from logs.logger import WIRE_SCHEMA, ChannelSchema, FoxgloveLive, LoggerConfig, serving
+from logs.stream import WIRE_ENCODING, LogInfo, read_log, read_stream
 from protocol.keys import Keys
 from protocol.messages import DecodeError, decode
 from protocol.session import add_arguments, open_session, options_from_args
+
+if TYPE_CHECKING:  # at run time Zenoh loads where a session is used: `dream log replay --help` does without
+    import zenoh
 
 log = logging.getLogger(__name__)
 LOGGER_WAIT_S = 60.0
@@ -90,9 +97,12 @@ def replay(
     speed: float | None = 1.0,
     stop: threading.Event | None = None,
     progress: bool = True,
+    live: FoxgloveLive | None = None,
 ) -> Replayed:
     """Publish the wire messages of the file that `info` describes (a first pass over it) on
-    `session`, under `run`; `speed=None` sends them as fast as possible."""
+    `session`, under `run`; `speed=None` sends them as fast as possible. `live` serves every channel."""
+    import zenoh
+
     stop = stop or threading.Event()
     recorded = recorded_run(info)
     target = run or recorded
@@ -105,6 +115,9 @@ def replay(
     def send(schema: Schema | None, channel: Channel, msg: Message) -> None:
         nonlocal sent
         if channel.message_encoding != WIRE_ENCODING:
+            if live is not None:
+                described = (schema.name, schema.encoding, schema.data) if schema else ("", "", b"")
+                live.log(channel.topic, ChannelSchema(channel.message_encoding, *described), msg.data, msg.log_time)
             return
         if stop.is_set():
             raise Stopped
@@ -116,6 +129,8 @@ def replay(
             publishers[channel.id] = pub
         pacer.wait(msg.data)
         pub.put(msg.data)
+        if live is not None:
+            live.log(new + channel.topic[len(old) :], WIRE_SCHEMA, msg.data, msg.log_time)
         sent += 1
         bar.update()
 
@@ -130,6 +145,8 @@ def replay(
 
 
 def wait_for_logger(session: zenoh.Session, keys: Keys, stop: threading.Event) -> bool:
+    from protocol.bus import Bus
+
     bus = Bus(session, keys, "replay")
     up = threading.Event()
     bus.watch_alive("logger", lambda k, alive: up.set() if alive else None)
@@ -152,6 +169,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         help=f"wait (up to {LOGGER_WAIT_S:.0f} s) for a logger of the target run before replaying",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    LoggerConfig.add_arguments(parser, only=("foxglove", "foxglove_host"))
     add_arguments(parser)
 
 
@@ -159,18 +177,24 @@ def main(args: argparse.Namespace) -> int:
     if not args.as_fast_as_possible and args.speed <= 0:
         raise SystemExit("--speed must be positive")
     stop = stop_on_signals()
-    info = read_stream(args.path)
+    info = read_log(args.path)
     try:
         run = Keys(args.run or recorded_run(info)).run
     except ValueError as err:
         raise SystemExit(str(err)) from None
-    with open_session(options_from_args(args)) as session:
+    with open_session(options_from_args(args)) as session, serving(args.foxglove, args.foxglove_host) as live:
         if args.expect_logger and not wait_for_logger(session, Keys(run), stop):
             log.error("no logger of run %s showed up", run)
             return 1
         try:
             done = replay(
-                session, info, run, None if args.as_fast_as_possible else args.speed, stop, progress=not args.quiet
+                session,
+                info,
+                run,
+                None if args.as_fast_as_possible else args.speed,
+                stop,
+                progress=not args.quiet,
+                live=live,
             )
         except Stopped:
             log.warning("stopped before the end")

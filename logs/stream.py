@@ -9,6 +9,8 @@ published: the counts that `dream run` checks) and the channels derived for Foxg
 
 from __future__ import annotations
 
+import shlex
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,6 +40,7 @@ class LogInfo:
     path: str
     complete: bool = False
     error: str = ""
+    records: int = 0  # none: not an MCAP file at all (or cut before its header)
     messages: int = 0
     start_ns: int | None = None
     end_ns: int | None = None
@@ -65,6 +68,7 @@ def read_stream(path: Path, on_message=None) -> LogInfo:
     with path.open("rb") as f:
         try:
             for record in StreamReader(f, skip_magic=False).records:
+                info.records += 1
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel) and record.id not in channels:  # the summary repeats them
@@ -86,13 +90,39 @@ def read_stream(path: Path, on_message=None) -> LogInfo:
                     info.metadata[record.name] = dict(record.metadata)
                 elif isinstance(record, Footer):
                     info.complete = True
-        except (McapError, EOFError, ValueError, KeyError) as err:  # a torn tail: stop at the damage
-            info.error = f"{type(err).__name__}: {err}"
+        # a torn tail: stop at the damage (struct.error: a file shorter than the magic)
+        except (McapError, EOFError, ValueError, KeyError, struct.error) as err:
+            info.error = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
     return info
+
+
+def read_log(path: Path, on_message=None) -> LogInfo:
+    """`read_stream` for a path a user gave a `dream log` command: a file with no MCAP record in it
+    is a one-line error, not an empty log (a torn one still reads up to the damage)."""
+    info = read_stream(path, on_message)
+    if not info.records:
+        raise SystemExit(no_record(path))
+    return info
+
+
+def no_record(path: Path) -> str:
+    """What `read_log` and `dream log recover` say of a file that holds nothing to read."""
+    return f"{path}: no MCAP record in it (not an MCAP file, or cut off before its header)"
+
+
+def recover_hint(info: LogInfo) -> str:
+    """The line that says a file is incomplete and how to save what it holds."""
+    path = Path(info.path)
+    fixed = path.with_name(f"{path.stem}-recovered{path.suffix or '.mcap'}")
+    return (
+        f"{path} is incomplete (no footer{': ' + info.error if info.error else ''}): "
+        f"`dream log recover {shlex.quote(str(path))} {shlex.quote(str(fixed))}` writes a complete copy of what it holds"
+    )
 
 
 def recover(broken: Path, fixed: Path) -> LogInfo:
     """Rewrite every message that can be read from `broken` into a complete file `fixed`."""
+    broken.open("rb").close()  # first: a missing or unreadable `broken` leaves no `fixed` behind
     fixed.parent.mkdir(parents=True, exist_ok=True)
     with fixed.open("wb") as out:
         writer = Writer(out, compression=CompressionType.ZSTD)

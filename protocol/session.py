@@ -10,9 +10,10 @@ import argparse
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
-import zenoh
+if TYPE_CHECKING:  # at run time it loads where a session is opened: parsers import this module
+    import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("peer", "client", "router")
@@ -68,6 +69,8 @@ class ZenohOptions:
         return args
 
     def config(self) -> zenoh.Config:
+        import zenoh
+
         conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
         conf.insert_json5("mode", json.dumps(self.mode))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
@@ -139,4 +142,6 @@ def options_from_args(args: argparse.Namespace) -> ZenohOptions:
 
 def open_session(options: ZenohOptions) -> zenoh.Session:
     """Open a session; use it in a `with` block so that it is closed."""
+    import zenoh
+
     return zenoh.open(options.config())

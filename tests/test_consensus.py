@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import signal
 import threading
 import time
@@ -144,8 +145,10 @@ def test_a_silent_member_is_reported_missing_after_the_timeout() -> None:
         for k, c in peers.items():
             if (msg := c.poll(now)) is not None:
                 peers[1 - k].receive(msg, now)
-        assert not c.missing(now)
+        assert not c.missing(now) and c.waiting_for() == {2}  # waited on from the start, overdue only later
     assert peers[0].missing(0.6) == {2} and peers[0].agreed is None
+    peers[0].abandon()  # its agent left robot 2 out and wants no round: nothing is sent or overdue any more
+    assert peers[0].round is None and peers[0].poll(0.7) is None and not peers[0].missing(0.7)
 
 
 def team(spec: MissionSpec) -> dict[int, Allocation]:
@@ -178,6 +181,52 @@ def tell(allocations: dict[int, Allocation], **task) -> None:
         a.on_task(TaskState(**task))
         for g in task.get("goals_reached", ()):
             a.on_beacon(GoalBeacon(robot=task["robot"], goal=g))
+
+
+def test_a_round_waiting_on_a_robot_left_out_is_dropped_and_warned_of_once(caplog) -> None:
+    """Issue #21: robot 1 rejoins, a round with it begins, and it does not answer. Left out, the view is
+    the agreed plan's again, so no new round replaces the one waiting on it: kept, that round stayed
+    under way, polled every few ms, each poll warning again (6,160 warnings in one exploration). It is
+    dropped instead, warned of once; robot 1, back later, is taken in again."""
+    spec = generate(3, 2)
+    allocations = {k: Allocation(k, spec, "greedy", fitted_model(), timeout=0.05) for k in (0, 2)}
+    for a in allocations.values():
+        a.live = {0, 2}
+        a.suspect_for = 60.0  # no suspicion lapses in the test, however loaded the machine
+    states = {k: (s.x, s.y, s.yaw, 1.0) for k, s in enumerate(spec.starts)}
+    without = agree(allocations, states)
+
+    def exchange() -> None:
+        for k, a in allocations.items():
+            msg, _ = a.poll(states[k])
+            for other in (allocations[j] for j in allocations if j != k and msg is not None):
+                other.on_message(msg)
+
+    def warnings() -> dict[int, int]:
+        """How many "did not answer" warnings each agent gave (all are of robot 1)."""
+        told = [r.args for r in caplog.records if "did not answer" in r.msg]
+        assert all(missing == 1 for _, missing in told)
+        return {k: sum(by == k for by, _ in told) for k in allocations}
+
+    caplog.set_level(logging.WARNING, logger="agents.allocation")
+    for a in allocations.values():
+        a.on_alive(Liveness(1, True))  # robot 1's agent is back, but it stays silent
+    deadline = time.monotonic() + 10.0
+    while min(warnings().values()) == 0 and time.monotonic() < deadline:
+        exchange()
+        time.sleep(0.005)
+    assert warnings() == {0: 1, 2: 1}
+    for _ in range(50):  # the agents poll on, as a busy agent does every 5 ms
+        exchange()
+        time.sleep(0.002)
+    assert warnings() == {0: 1, 2: 1}
+    for a in allocations.values():
+        assert not a.busy and a.consensus.round is None and a.consensus.missing(time.monotonic()) == set()
+        assert a.plan == without and a.plan_view == a.view(time.monotonic()) and 1 not in a.plan_view.members
+    allocations[1] = Allocation(1, spec, "greedy", fitted_model(), timeout=0.05)
+    for a in allocations.values():
+        a.live, a.suspects = {0, 1, 2}, {}  # robot 1 answers now, its suspicion lapsed
+    assert set(agree(allocations, states)) == {0, 1, 2}
 
 
 def test_a_claim_of_a_goal_counts_only_once_its_beacon_saw_the_claimer_there() -> None:

@@ -23,6 +23,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from base.platform import V_MAX
 from logs.foxglove import PATH_STEP_M, SIM_TIME_METADATA, sim_ns
+from logs.layout import layout
 from logs.replay import replay
 from logs.stream import LogInfo, read_stream
 from mapping.grid import FleetMap, GridSpec, decode_band, occupancy_percent
@@ -181,7 +182,7 @@ def test_plot_map_draws_and_scores_the_logged_map(mission, tmp_path: Path) -> No
     missing = subprocess.run(
         DREAM + ["log", "plot-map", str(tmp_path / "none.mcap"), str(png)], cwd=ROOT, capture_output=True, text=True
     )
-    assert missing.returncode != 0 and "no such file" in missing.stderr
+    assert missing.returncode != 0 and "no such file" in missing.stderr.lower()
 
 
 def test_transforms_form_one_tree_rooted_at_map(mission) -> None:
@@ -459,6 +460,32 @@ def test_logger_reports_trouble_and_asks_for_a_missed_mission(tmp_path: Path, hu
     [scene] = [d.value for d in log.messages["/scene"]]
     obstacles = {e.id: e for e in scene.entities}["obstacles"]
     assert len(obstacles.cubes) == len(obstacles.cylinders) == 1, "the mission the logger asked for"
+
+
+def test_the_shipped_layout_is_the_generated_one_and_any_fleet_gets_its_own() -> None:
+    """`docs/foxglove-layout.json` is `dream log layout --robots 5`, and a layout for N robots has a
+    scan layer and a plot line for each."""
+    shipped = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    assert shipped == layout(5)
+    panels = layout(12)["configById"]
+    assert [p["value"] for p in panels["Plot!soc"]["paths"]] == [f"/robot_{k}/battery.soc" for k in range(12)]
+    assert {f"/robot_{k}/scan" for k in range(12)} <= set(panels["3D!dream"]["topics"])
+
+
+def test_a_run_renders_as_its_truth_left_it(mission, tmp_path: Path) -> None:
+    """`dream log render` draws the arena from the log's truth: every robot's box, in its colour."""
+    import matplotlib.image
+
+    from world.render import ROBOT_RGB
+
+    summary, _ = mission
+    out = tmp_path / "scene.png"
+    subprocess.run([*DREAM, "log", "render", summary["mcap"], str(out), "--size", "480", "360"], check=True)
+    image = (matplotlib.image.imread(out)[:, :, :3] * 255).round()
+    assert image.shape == (360, 480, 3)
+    for k in range(ROBOTS):  # lit, a box's faces stay within some 30 levels of its colour (robots 0, 1:
+        # blue and orange, far from every colour of the scene's own)
+        assert (np.abs(image - ROBOT_RGB[k]).max(axis=2) < 40).sum() > 20, f"robot {k} is not drawn"
 
 
 def test_layout_shows_channels_the_logger_writes(mission) -> None:

@@ -30,13 +30,11 @@ import json
 import logging
 import threading
 import time
-
-import zenoh
+from typing import TYPE_CHECKING
 
 from base.platform import ACCEL_MAX, ALPHA_MAX, DECEL_MAX, LIDAR_ERROR
 from base.runtime import stop_on_signals
 from base.stats import percentiles
-from protocol.bus import Bus
 from protocol.keys import Keys
 from protocol.messages import (
     ClockTick,
@@ -50,9 +48,14 @@ from protocol.messages import (
 )
 from protocol.session import add_arguments, open_session, options_from_args
 from world.config import WorldConfig
-from world.core import World
 from world.scenario import FLEET, generate
 from world.sensors import realism_for
+
+if TYPE_CHECKING:  # at run time they load in `main`: `dream world --help` needs neither PyBullet nor Zenoh
+    import zenoh
+
+    from protocol.bus import Bus
+    from world.core import World
 
 log = logging.getLogger(__name__)
 STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
@@ -295,6 +298,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from protocol.bus import Bus
+    from world.core import World
+
     cfg = WorldConfig.from_args(args)
     stop = stop_on_signals()
     level = dataclasses.replace(FLEET, obstacles=cfg.obstacles)

@@ -105,14 +105,6 @@ def run(seeds: list[int], faults: int, progress: bool = True) -> dict:
     return {"missions": missions, "passed": sum(m["passed"] for m in missions), "total": len(missions)}
 
 
-def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seeds", type=int, default=20, help="how many missions (layout seeds 0 .. K-1)")
-    parser.add_argument("--first-seed", type=int, default=0, help="the first layout seed")
-    parser.add_argument("--faults", type=int, default=3, help="faults per mission")
-    parser.add_argument("--json", type=Path, default=None, help="write {missions, passed, total} here")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
-
-
 def main(args: argparse.Namespace) -> int:
     if args.seeds < 1 or not 1 <= args.faults <= ROBOTS + len(ON_THE_FLEET):
         raise SystemExit(f"dream faults nemesis: --seeds at least 1, --faults 1 to {ROBOTS + len(ON_THE_FLEET)}")

@@ -57,6 +57,7 @@ from base.platform import DT as SIM_DT  # the world's tick: faults also record t
 from base.runtime import free_port, machine
 from dream.config import FleetConfig, parse_soc
 from dream.faults.checks import CHECKS
+from dream.faults.command import SCENARIOS
 from dream.faults.disk import SmallDisk
 from dream.faults.network import LEASE_MS, Network, NetworkUnavailable
 from dream.faults.record import read_log
@@ -66,7 +67,6 @@ from logs.logger import CHUNK_BYTES
 from logs.stream import recover
 from protocol.access import agent_user
 
-SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 STALL_AFTER_S = 1.0  # how long after a pause ends the clock is still timed
 RESUME_S = 30.0  # how long after a router's restart the clock may take to be heard again
 
@@ -561,41 +561,6 @@ def commit() -> str:
 
     head = git("rev-parse", "--short", "HEAD") or "unknown"
     return head + ("+" if git("status", "--porcelain", "--untracked-files=no") else "")
-
-
-def build_parser(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
-    sub.add_parser("list", help="the built-in scenarios")
-    every = sub.add_parser("all", help="run every built-in scenario and write the reliability report")
-    every.add_argument("--out", type=Path, default=Path("docs/reliability.md"), help="markdown report")
-    every.add_argument("--json", type=Path, default=None, help="write every record here")
-    every.add_argument(
-        "--seeds",
-        type=int,
-        default=1,
-        help="fly each scenario on layout seeds 0 .. N-1 (1: once, on the scenario's own seed)",
-    )
-    every.add_argument(
-        "--nemesis", type=int, default=0, metavar="K", help="also fly K nemesis missions (3 faults each)"
-    )
-    every.add_argument("--scenarios", default=None, help="only these, comma-separated")
-    every.add_argument("--quiet", action="store_true", help="no progress bar")
-    run = sub.add_parser("run", help="run one scenario and print its verdict")
-    run.add_argument("scenario", help="a built-in scenario's name or a TOML file")
-    run.add_argument("--seed", type=int, default=None, help="layout seed (default: the scenario's)")
-    run.add_argument("--json", type=Path, default=None, help="write the whole record and verdict here")
-    run.add_argument("--out", type=Path, default=None, help="MCAP file of the run (default: a temporary one)")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
-    from dream.faults import nemesis  # here: it flies its missions with this module's fly_scenario
-
-    nemesis.build_parser(
-        sub.add_parser("nemesis", help="missions with random faults from the library, judged by the truth")
-    )
-    run.add_argument(
-        "--control",
-        action="store_true",
-        help="fly the scenario's negative control: its handling switched off, the verdict must fail",
-    )
 
 
 def main(args: argparse.Namespace) -> int:
