@@ -64,6 +64,7 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
                 "benchmarks.slam",
                 "the same missions in the ideal world, by dead reckoning and with SLAM: ATE, IoU",
             ),
+            "help": ("benchmarks.help", "how long `--help` and a rejected bad value take, as fresh processes"),
             "ablation": (
                 "benchmarks.ablation",
                 "RTD3 categorized vs uniform buffer vs TD3 800/600: learning curves, same budget",
@@ -73,14 +74,14 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
     "train": (
         "train a model",
         {
-            "policy": ("agents.rtd3.train", "train the RTD3 navigation policy"),
+            "policy": ("agents.rtd3.train_cli", "train the RTD3 navigation policy"),
             "allocator": ("allocator.train", "train the GNN goal allocator"),
         },
     ),
     "eval": (
         "evaluate a model",
         {
-            "policy": ("agents.rtd3.evaluate", "evaluate a navigation policy on arenas it never saw"),
+            "policy": ("agents.rtd3.evaluate_cli", "evaluate a navigation policy on arenas it never saw"),
             "allocator": ("allocator.evaluate", "compare the allocators on random instances"),
         },
     ),

@@ -314,8 +314,9 @@ def undocumented(parser: argparse.ArgumentParser) -> list[str]:
     return out
 
 
-#: Commands whose modules are being edited elsewhere (agents/): their options lack help today.
-HELP_PENDING = {"train policy": "agents/rtd3/train.py", "eval policy": "agents/rtd3/evaluate.py"}
+#: Commands whose modules are being edited elsewhere, as name -> module file: their options lack help
+#: today (strict xfail). None at present.
+HELP_PENDING: dict[str, str] = {}
 
 
 @pytest.mark.parametrize(

@@ -15,7 +15,6 @@ import functools
 import json
 from collections.abc import Callable
 from dataclasses import replace
-from pathlib import Path
 from typing import cast
 
 import numpy as np
@@ -25,10 +24,10 @@ from agents.controller import load_actor
 from agents.observation import Observation
 from agents.policy_api import observation_policy
 from agents.rtd3.env import EVAL_SEED_BASE, VALIDATION_SEED_BASE, NavEnv, resolve_level
+from agents.rtd3.evaluate_cli import build_parser as build_parser  # re-exported: the options live in a light module
 from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
 from base.platform import LIDAR_ERROR, OMEGA_MAX, V_MAX, Ramp
-from world.sensors import WORLD_MODELS
 
 #: obs vector -> action in [-1, 1]^2; a fresh one per robot and episode (controllers may keep state).
 Controller = Callable[[np.ndarray], np.ndarray]
@@ -134,63 +133,6 @@ def eval_seeds(seed: int, episodes: int, split: str = "eval") -> list[int]:
     choosing between checkpoints without looking at the evaluation arenas."""
     base = EVAL_SEED_BASE if split == "eval" else VALIDATION_SEED_BASE
     return [base + seed * 1_000_000 + i for i in range(episodes)]
-
-
-def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--weights", type=Path, default=None, help="actor file (default: the shipped RTD3 weights)")
-    parser.add_argument("--episodes", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=0, help="picks the set of unseen arenas")
-    parser.add_argument(
-        "--split",
-        choices=("eval", "validation"),
-        default="eval",
-        help="eval: arenas training never saw; validation: training's progress-check arenas "
-        "(to choose a checkpoint without touching the eval arenas)",
-    )
-    parser.add_argument("--level", default=None, help="curriculum level index (default: the top level)")
-    parser.add_argument(
-        "--setting",
-        choices=("top", "clutter"),
-        default="top",
-        help="top: the curriculum's last level; clutter: 30 obstacles",
-    )
-    parser.add_argument("--obstacles", type=int, default=None, help="override the number of obstacles")
-    parser.add_argument("--policy", choices=("rtd3", "reactive"), default="rtd3")
-    parser.add_argument(
-        "--shield",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="rtd3: pass the actor's commands through the safety shield (agents.shield), as "
-        "the agents do; --no-shield evaluates the bare actor",
-    )
-    parser.add_argument(
-        "--turn-first",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="rtd3: turn on the spot to a goal more than 1 rad off the heading before the "
-        "actor drives (agents.turn_first), as the agents do",
-    )
-    parser.add_argument(
-        "--robots",
-        type=int,
-        default=1,
-        help="robots per arena; more than 1 runs the policy on each in the ParallelEnv, "
-        "where the others are moving obstacles (rates are per robot-episode)",
-    )
-    parser.add_argument(
-        "--collision",
-        choices=("contact", "lidar"),
-        default="contact",
-        help="what ends an episode as a collision (see agents.rtd3.env)",
-    )
-    parser.add_argument(
-        "--world",
-        choices=WORLD_MODELS,
-        default="realistic",
-        help="realistic: a noisy lidar, acceleration limits, measured velocities (as `dream run`); "
-        "ideal: the exact world that training sees",
-    )
-    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
 
 
 def main(args: argparse.Namespace) -> int:

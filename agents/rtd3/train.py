@@ -28,74 +28,12 @@ from agents.rtd3.env import VALIDATION_SEED_BASE, NavEnv
 from agents.rtd3.evaluate import actor_controller, evaluate, reactive_controller
 from agents.rtd3.networks import ACT_DIM, OBS_DIM, build
 from agents.rtd3.td3 import TD3, TD3Config
+from agents.rtd3.train_cli import build_parser as build_parser  # re-exported: the options live in a light module
 from world.scenario import CURRICULUM
-from world.sensors import WORLD_MODELS
 
 log = logging.getLogger(__name__)
 
 CURVE_FIELDS = ("env_steps", "episodes", "level", "success_rate", "val_success_rate", "val_collision_rate", "wall_s")
-
-
-def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--steps", type=int, default=150_000, help="environment steps in total (a resumed run continues up to this)"
-    )
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("runs/policy"), help="output directory")
-    parser.add_argument(
-        "--buffer",
-        choices=("categorized", "balanced", "uniform"),
-        default="uniform",
-        help="replay: the paper's proportional split, an equal share per category, or uniform "
-        "(the default: measured best, docs/policy.md 'Ablation')",
-    )
-    parser.add_argument("--arch", choices=("rtd3", "td3"), default="rtd3", help="td3: the plain 800/600 baseline")
-    parser.add_argument(
-        "--no-curriculum", dest="curriculum", action="store_false", help="train at the top level from the start"
-    )
-    parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    parser.add_argument("--batch-size", type=int, default=256)
-    parser.add_argument("--buffer-size", type=int, default=300_000)
-    parser.add_argument("--learning-starts", type=int, default=2_000, help="steps before the first update")
-    parser.add_argument(
-        "--warmup",
-        choices=("random", "reactive"),
-        default="random",
-        help="who acts in the first --warmup-steps: uniform random actions, or the reactive "
-        "controller with exploration noise (its episodes seed the replay buffer)",
-    )
-    parser.add_argument("--warmup-steps", type=int, default=None, help="default: --learning-starts")
-    parser.add_argument("--utd", type=float, default=1.0, help="gradient updates per environment step")
-    parser.add_argument("--expl-noise", type=float, default=0.3, help="action noise std at the start")
-    parser.add_argument("--expl-noise-end", type=float, default=0.05, help="... decayed linearly to this")
-    parser.add_argument("--gamma", type=float, default=0.99)
-    parser.add_argument("--tau", type=float, default=0.005, help="Polyak factor of the target networks")
-    parser.add_argument("--window", type=int, default=50, help="episodes in the success window")
-    parser.add_argument("--promote", type=float, default=0.85, help="window success rate that promotes")
-    parser.add_argument("--eval-every", type=int, default=5_000, help="steps between validations")
-    parser.add_argument("--eval-episodes", type=int, default=30, help="validation episodes (top level)")
-    parser.add_argument("--collision", choices=("contact", "lidar"), default="contact")
-    parser.add_argument(
-        "--shaping",
-        type=float,
-        default=0.0,
-        help="reward per metre of progress toward the goal (0: the paper's reward alone)",
-    )
-    parser.add_argument(
-        "--peers",
-        type=int,
-        default=0,
-        help="other robots in each training arena, driven by the learner's own actor: moving "
-        "obstacles, as team mates are in a fleet (validation stays one robot alone)",
-    )
-    parser.add_argument(
-        "--world",
-        choices=WORLD_MODELS,
-        default="ideal",
-        help="the world core trained (and validated) in: ideal (exact, as the shipped weights were trained), "
-        "or realistic (a noisy lidar, acceleration limits, measured velocities)",
-    )
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
 
 
 class Run:
