@@ -170,6 +170,10 @@ def main(args: argparse.Namespace) -> int:
 def analyse(fit_set: list[Journey], test_set: list[Journey], args: argparse.Namespace, command: str) -> None:
     """Fit on `fit_set`, score on `test_set`, write the model (`--save`), the journeys (`--data`) and
     the report (`--write-docs`)."""
+    if args.data:  # first: the missions took long, and what follows may find something it cannot fit
+        args.data.write_text(
+            json.dumps({"fit": [j.__dict__ for j in fit_set], "test": [j.__dict__ for j in test_set]}, indent=1)
+        )
     fitted = fit(fit_set)
     paper = paper_model()
     unit = np.array([paper.leg(j.plan) for j in fit_set])
@@ -195,15 +199,18 @@ def analyse(fit_set: list[Journey], test_set: list[Journey], args: argparse.Name
         for name, m in (("drove_plan", drove), ("detoured", ~drove))
     }
     flown = flown_fit(fit_set, test_set)
-    # the straight-leg fit again, on the fitting journeys that drove their plan only
-    clean = fit([j for j in fit_set if j.flown_turn_rad - j.turn_rad <= DETOUR_RAD])
-    clean_pred = np.array([clean.leg(j.plan) for j in test_set])
-    clean_fit: dict[str, Any] = {
-        "per_m": clean.per_m,
-        "per_rad": clean.per_rad,
-        "all": score(clean_pred, drawn),
-        "drove_plan": score(clean_pred[drove], drawn[drove]) if drove.sum() > 1 else {},
-    }
+    # the straight-leg fit again, on the fitting journeys that drove their plan only (if any did)
+    straight = [j for j in fit_set if j.flown_turn_rad - j.turn_rad <= DETOUR_RAD]
+    clean = fit(straight) if straight else None
+    clean_fit: dict[str, Any] = {"journeys": len(straight)}
+    if clean is not None:
+        clean_pred = np.array([clean.leg(j.plan) for j in test_set])
+        clean_fit |= {
+            "per_m": clean.per_m,
+            "per_rad": clean.per_rad,
+            "all": score(clean_pred, drawn),
+            "drove_plan": score(clean_pred[drove], drawn[drove]) if drove.sum() > 1 else {},
+        }
     model = {
         "name": "fitted",
         "per_m": fitted.per_m,
@@ -219,10 +226,6 @@ def analyse(fit_set: list[Journey], test_set: list[Journey], args: argparse.Name
         "diagnosis": {"detour_rad": DETOUR_RAD, "split": split, "flown_fit": flown, "fit_on_drove_plan": clean_fit},
     }
     args.save.write_text(json.dumps(model, indent=2) + "\n")
-    if args.data:
-        args.data.write_text(
-            json.dumps({"fit": [j.__dict__ for j in fit_set], "test": [j.__dict__ for j in test_set]}, indent=1)
-        )
     report = "\n".join(
         [
             "## Planning energy model vs what the batteries drew",
@@ -258,9 +261,13 @@ def analyse(fit_set: list[Journey], test_set: list[Journey], args: argparse.Name
                 )
             ),
             "",
-            f"Fitted on the fitting journeys that drove their plan only, the straight-leg model ({clean.per_m:.4f} Wh/m, "
-            f"{clean.per_rad:.4f} Wh/rad) scores R^2 {clean_fit['drove_plan'].get('r2', float('nan')):.3f} on the test journeys "
-            f"that drove theirs, but {clean_fit['all']['r2']:.3f} on all of them (it does not pay for detours).  ",
+            (
+                f"Fitted on the fitting journeys that drove their plan only, the straight-leg model ({clean.per_m:.4f} Wh/m, "
+                f"{clean.per_rad:.4f} Wh/rad) scores R^2 {clean_fit['drove_plan'].get('r2', float('nan')):.3f} on the test "
+                f"journeys that drove theirs, but {clean_fit['all']['r2']:.3f} on all of them (it does not pay for detours).  "
+                if clean is not None
+                else f"No fitting journey drove its plan (turned at most {DETOUR_RAD} rad more): no fit on those alone.  "
+            ),
             f"The same form fitted to the odometry's distance and turning ({flown['per_m']:.4f} Wh/m, "
             f"{flown['per_rad']:.4f} Wh/rad) scores R^2 {flown['r2']:.3f} on the test journeys: the form holds, "
             "the straight-leg plan does not foresee the detours.",
