@@ -237,13 +237,18 @@ class Agent:
         )
 
     def set_state(self, state: str, stamp: float, detail: str = "") -> None:
+        """A new state, published as the robot's status and logged: a warning for any but `ok`. Back to
+        `ok` from a watchdog stop is logged at debug level: a starved process flaps (stop, ok, stop...
+        every second or so), and its stops, collapsed to one line per 10 s with their count
+        (`base.logrepeats`), say all there is (#21: an exploration under load printed 228 flaps)."""
         if state != self.state:
+            level = logging.WARNING if state != "ok" else logging.DEBUG if self.state == "watchdog" else logging.INFO
             self.state = state
             self.bus.publish(
                 self.keys.status(self.robot),
                 RobotStatus(stamp=stamp, robot=self.robot, state=state, rejected=self.bus.rejected, detail=detail),
             )
-            log.log(logging.WARNING if state != "ok" else logging.INFO, "robot %d: %s %s", self.robot, state, detail)
+            log.log(level, "robot %d: %s %s", self.robot, state, detail)
 
     def command(self, tick: int, stamp: float, v: float, omega: float) -> None:
         self.bus.publish(
