@@ -238,8 +238,9 @@ class SafetyShield:
     def filter(self, obs: Observation, v: float, omega: float) -> tuple[float, float]:
         self._now = (obs.v, obs.omega)
         # every command's times are a prefix of these
-        longest = self.times if self.ramp is None else np.cumsum(self.steps(max(V_MAX, abs(v))))
-        self._peers = [(p, self.peer_poses(p, longest)) for p in obs.peers if math.hypot(p.x, p.y) < PEER_RANGE]
+        near = [p for p in obs.peers if math.hypot(p.x, p.y) < PEER_RANGE]
+        longest = self.times if self.ramp is None or not near else np.cumsum(self.steps(max(V_MAX, abs(v))))
+        self._peers = [(p, self.peer_poses(p, longest)) for p in near]
         px, py = self.remember(obs, *self.returns(obs))
         if px.size == 0 and not self._peers:
             return v, omega
