@@ -199,8 +199,10 @@ class Progress:
             self.scored_at = now
             bar.n = round(100 * (m.map_score()["coverage"] or 0.0))
         rtf = ""
-        if self.first_tick is not None and now - self.first_tick[0] > 0.5:  # a few ticks: a rate worth showing
-            rtf = f", {(m.sim_time - self.first_tick[1]) / (now - self.first_tick[0]):.1f}x real time"
+        if self.first_tick is not None:
+            wall, sim = now - self.first_tick[0], m.sim_time - self.first_tick[1]
+            if wall > 0 and (wall > 0.5 or sim >= 1.0):  # a few ticks (or a fast fleet's second): worth showing
+                rtf = f", {sim / wall:.1f}x real time"
         home = sum(t.phase == "home" for t in m.tasks.values())
         bar.set_postfix_str(f"sim {m.sim_time:.1f} of {self.max_sim_time:g} s{rtf}, {home}/{m.robots} home")
 
