@@ -36,6 +36,7 @@ from agents.battery import MODELS as BATTERY_MODELS
 from agents.battery import Battery
 from agents.mapper import Mapper
 from agents.observation import Controller, Observation, Peer, blind, goal_polar
+from agents.planner import RoutePlanner
 from agents.power import power
 from agents.tasks import TaskFollower
 from allocator.energy import MODELS as ENERGY_MODELS
@@ -84,6 +85,7 @@ DISABLE = ("watchdog", "sensor-check", "identity", "claim-check")  # handlings a
 #: slam: each scan matched to the robot's map (the realistic world's default); odometry: dead reckoning,
 #: the wheel odometry taken for the pose (exact in the ideal world)
 LOCALIZATION = ("slam", "odometry")
+PLANNERS = ("route", "none")
 #: m. A robot whose sensors err (the realistic world: `MissionSpec.lidar_error` > 0) counts a goal or
 #: its dock reached this much inside the goal radius of where it believes it is, so that it truly is
 #: within the radius (judged by the world's truth): its estimate is off by 0.02-0.09 m (8 robots,
@@ -149,11 +151,13 @@ class Agent:
         explore: bool = False,
         sensor_check: bool = True,
         localizer: Localizer | None = None,
+        planner: RoutePlanner | None = None,
     ) -> None:
         """Without `allocation` the robot follows the mission's fixed assignment. `explore`: the goals
         are the frontiers of the shared map (`allocation` built on `mapper`'s). Without `sensor_check`
         a lidar that reads nothing plausible is driven on (a negative control). Without `localizer`
-        the odometry is taken for the pose."""
+        the odometry is taken for the pose. With `planner` the policy drives for the next waypoint of a
+        route on the robot's map (`agents.planner`), else straight for the target."""
         self.bus, self.keys, self.robot = bus, bus.keys, robot
         self.spec = spec
         self.policy = policy
@@ -162,6 +166,7 @@ class Agent:
         self.allocation = allocation
         self.mapper = mapper or Mapper(robot, spec)
         self.localizer = localizer or Localizer(self.mapper.grid, match=False)
+        self.planner = planner
         self.pose: tuple[float, float, float] | None = None  # the estimate at tick `located`
         self.located = -1
         self.matched = False  # whether the scan of tick `located` was matched to the map
@@ -293,6 +298,9 @@ class Agent:
         else:
             _, gx, gy = self.tasks.target
             dist, angle = goal_polar(x, y, yaw, gx, gy)
+            if self.planner is not None:
+                wx, wy, dist = self.planner.waypoint(scan.tick, x, y, (gx, gy), lambda: self.mapper.reference()[0])
+                angle = goal_polar(x, y, yaw, wx, wy)[1]
             peers = self.peers_near(scan.tick, (x, y, yaw))
             v, omega = self.policy(Observation.from_scan(scan, dist, angle, odom.v, odom.omega, peers))
             if self.tasks.phase == "to_home" and self.spec.decel > 0:  # brake so as to stand at the dock
@@ -607,6 +615,11 @@ class AgentConfig(ProcessOptions):
         choices=METHODS + ("fixed",),
     )
     energy_model: str = option("fitted", "energy model the allocation plans with", choices=ENERGY_MODELS)
+    planner: str = option(
+        "route",
+        "route: drive for the next waypoint of a route planned on the robot's own map; none: straight for the goal",
+        choices=PLANNERS,
+    )
     localization: str = option(
         "slam",
         "slam: match every scan to the robot's map to correct its odometry; odometry: dead reckoning, the wheel "
@@ -686,6 +699,7 @@ def main(args: argparse.Namespace) -> int:
             explore,
             sensor_check="sensor-check" not in cfg.disable,
             localizer=Localizer(mapper.grid, match=cfg.localization == "slam"),
+            planner=RoutePlanner(mapper.grid) if cfg.planner == "route" else None,
         )
         agent.subscribe()
         if cfg.expect_logger and not wait_alive(bus, "logger", stop, cfg.startup_timeout):
