@@ -4,7 +4,9 @@
   the odometry: what the fleet flew before the realistic world;
 - `dead-reckoning`: the realistic world (noisy lidar, drifting wheel odometry, acceleration limits),
   the odometry taken for the pose, no matching;
-- `slam`: the realistic world, every scan matched to the map (`slam.Localizer`).
+- `slam`: the realistic world, every scan matched to the map (`slam.Localizer`);
+- `no-planner`: as `slam`, the policy driving straight for its target instead of for the waypoints of
+  a route on the robot's map (`agents.planner`): what the fleet flew before the planner.
 
 Per mission: ATE (the median over robots of each one's RMSE of estimated against true position) and
 the worst final error, map IoU and coverage against the layout, mission success (exploring: the
@@ -39,6 +41,7 @@ MODES = {
     "ideal": ("--world", "ideal"),
     "dead-reckoning": ("--world", "realistic", "--localization", "odometry"),
     "slam": ("--world", "realistic", "--localization", "slam"),
+    "no-planner": ("--world", "realistic", "--localization", "slam", "--planner", "none"),
 }
 
 
