@@ -23,7 +23,7 @@ import numpy as np
 
 from base.platform import ROBOT_WIDTH
 from mapping.grid import CELL, GridSpec, known_occupied
-from mapping.paths import clearance, shortest_path
+from mapping.paths import clearance, in_sight, shortest_path
 
 #: m the centre keeps from occupied cells: the box's half-width and a cell (a cell's centre lies up to
 #: half a cell from the surface it marks; the shield keeps its own margin on the lidar's returns).
@@ -47,7 +47,7 @@ class RoutePlanner:
         self.grid = grid
         self.xs, self.ys = grid.centres()
         self.route: np.ndarray | None = None  # (N, 2) cell centres, robot to goal
-        self.room = np.full(grid.shape, np.inf)  # m to the nearest occupied cell, as of the last check
+        self.clear = np.ones(grid.shape, dtype=bool)  # cells a line to the waypoint may cross (last check)
         self.goal: tuple[float, float] | None = None
         self.along = 0  # index on the route the robot has come to
         self.checked = -REPLAN_TICKS  # tick of the last check against the map
@@ -70,7 +70,8 @@ class RoutePlanner:
     def check(self, x: float, y: float, logodds: np.ndarray) -> None:
         """Plan again if there is no route, the robot has left it, or the map now blocks it."""
         occupied = known_occupied(logodds)
-        room = self.room = clearance(occupied, self.grid.resolution)
+        room = clearance(occupied, self.grid.resolution)
+        self.clear = room > TIGHT_RADIUS
         if self.route is not None:
             ahead = self.route[self.along :]
             off = float(np.min(np.hypot(ahead[:, 0] - x, ahead[:, 1] - y)))
@@ -114,14 +115,13 @@ class RoutePlanner:
         return float(wx), float(wy), math.dist((x, y), (wx, wy)) + float(walked[-1] - walked[k - self.along])
 
     def in_sight(self, x: float, y: float, wx: float, wy: float) -> bool:
-        """Whether the straight line to (wx, wy) keeps the robot clear (beyond `FREE_AROUND` of it)."""
-        n = max(2, int(math.dist((x, y), (wx, wy)) / (CELL / 2)))
-        t = np.linspace(0.0, 1.0, n)
-        px, py = x + t * (wx - x), y + t * (wy - y)
-        far = np.hypot(px - x, py - y) > FREE_AROUND
-        rows, cols = self.grid.cell_of(px[far], py[far])
-        inside = (rows >= 0) & (rows < self.grid.height) & (cols >= 0) & (cols < self.grid.width)
-        return bool(np.all(self.room[rows[inside], cols[inside]] > TIGHT_RADIUS))
+        """Whether the straight line to (wx, wy) keeps the robot clear, from `FREE_AROUND` on."""
+        d = math.dist((x, y), (wx, wy))
+        if d <= FREE_AROUND:
+            return True
+        f = FREE_AROUND / d
+        near, far = self.cell(x + f * (wx - x), y + f * (wy - y)), self.cell(wx, wy)
+        return in_sight(self.clear, np.array(near, dtype=float), np.array(far, dtype=float))
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         rows, cols = self.grid.cell_of(np.array([x]), np.array([y]))

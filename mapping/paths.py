@@ -66,12 +66,37 @@ def shortest_path(
     return [(p // w, p % w) for p in reversed(path)]
 
 
-def path_length(cells: list[tuple[int, int]], resolution: float) -> float:
-    """Metres along a chain of cells."""
-    if len(cells) < 2:
-        return 0.0
-    steps = np.diff(np.asarray(cells, dtype=float), axis=0)
-    return float(np.hypot(steps[:, 0], steps[:, 1]).sum() * resolution)
+def taut_length(cells: list[tuple[int, int]], free: np.ndarray, resolution: float) -> float:
+    """Metres along a chain of cells pulled taut over `free` cells. An 8-connected chain is up to 8 %
+    longer than the straight line it stands for (at 22.5°), which would flatter every score by as
+    much. Three pulls, from alternate ends: one pull cuts no corner beyond the first it reaches, and
+    the third takes less than a centimetre more off any layout tried."""
+    points = np.asarray(cells, dtype=float)
+    for _ in range(3):
+        points = _pull(points, free)[::-1]
+    return float(np.hypot(*np.diff(points, axis=0).T).sum()) * resolution
+
+
+def _pull(points: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """The chain from its first point straight on to the farthest point of it in sight, and again from
+    there; as points a cell or less apart along the new segments, so that the next pull may cut anywhere."""
+    out, a = [points[:1]], 0
+    while a < len(points) - 1:
+        b = a + 1
+        while b + 1 < len(points) and in_sight(free, points[a], points[b + 1]):
+            b += 1
+        n = max(int(np.ceil(np.abs(points[b] - points[a]).max())), 1)
+        out.append(points[a] + (points[b] - points[a]) * np.linspace(0.0, 1.0, n + 1)[1:, None])
+        a = b
+    return np.concatenate(out)
+
+
+def in_sight(free: np.ndarray, p: np.ndarray, q: np.ndarray) -> bool:
+    """Whether the segment between two points (row, column, in cells) stays on `free` cells (sampled
+    every half cell)."""
+    n = max(int(np.ceil(2 * np.abs(q - p).max())), 1)
+    i, j = np.rint(p[:, None] + (q - p)[:, None] * (np.arange(n + 1) / n)).astype(int)
+    return bool(free[i, j].all())
 
 
 def _inside(cell: tuple[int, int], h: int, w: int) -> bool:

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import math
 import subprocess
 import sys
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -27,7 +29,10 @@ from agents.rtd3.networks import build, parameter_counts, to_command
 from agents.rtd3.td3 import TD3
 from agents.shield import SafetyShield
 from agents.turn_first import TurnFirst
-from world.scenario import Level
+from base.platform import DT, V_MAX
+from mapping.grid import CELL
+from protocol.messages import MissionSpec, Obstacle, Pose2D
+from world.scenario import Level, generate
 
 torch.set_num_threads(1)
 
@@ -266,3 +271,59 @@ def test_shipped_weights_pass_a_short_evaluation(tmp_path) -> None:
     # these 30 episodes gave 29 successes and 1 collision when the weights shipped; 200 episodes give
     # 100 % (seed 1), 97.5 % (seeds 2 and 3), docs/policy.md
     assert result["episodes"] == 30 and result["success_rate"] >= 0.9 and result["collision_rate"] <= 0.1
+
+
+def _to_goal(raw: Callable[[], Observation], speed: float = 1.0) -> Callable[[np.ndarray], np.ndarray]:
+    """Turns to the goal on the spot, then drives at `speed` times the top speed steering at it:
+    reaches any goal in sight."""
+
+    def control(obs: np.ndarray) -> np.ndarray:
+        a = raw().goal_angle
+        return np.array([2 * speed - 1 if abs(a) < 0.3 else -1.0, np.clip(2 * a, -1, 1)])
+
+    return control
+
+
+def test_score_of_an_episode_is_barns_formula() -> None:
+    level = Level(obstacles=0, goal_distance=(2.0, 4.0))
+    seeds = rtd3_eval.eval_seeds(0, 2)
+    env = NavEnv(level)
+    runs = [rtd3_eval.run_episode(env, _to_goal, s) for s in seeds]
+    assert rtd3_eval.evaluate(env, _to_goal, seeds)["mean_score"] == pytest.approx(np.mean([r["score"] for r in runs]))
+    slow = rtd3_eval.run_episode(env, functools.partial(_to_goal, speed=0.3), seeds[0])
+    assert runs[0]["score"] == 0.5 and 0.25 < slow["score"] < 0.45  # full speed hits the clip, 30 % of it does not
+    runs.append(slow)
+    env.close()
+    multi = MultiNavEnv(2, level)
+    runs += rtd3_eval.run_multi_episode(multi, _to_goal, seeds[0])
+    multi.close()
+    for r in runs:
+        t, t_opt = r["steps"] * DT, r["t_opt_s"]
+        assert r["outcome"] == "goal" and not r["no_path"]
+        assert r["score"] == pytest.approx(t_opt / min(max(t, 2 * t_opt), 8 * t_opt))
+        assert 0.125 <= r["score"] <= 0.5
+
+
+def test_optimal_time_on_an_empty_arena_is_the_straight_line() -> None:
+    for seed in range(3):
+        spec = generate(2, seed, Level(obstacles=0))
+        for k, (s, g) in enumerate(zip(spec.starts, spec.goals)):
+            t_opt, found = rtd3_eval.optimal_time(spec, k)
+            assert found and t_opt * V_MAX == pytest.approx(math.hypot(g.x - s.x, g.y - s.y), abs=2 * CELL)
+
+
+def test_optimal_time_goes_round_an_obstacle_and_falls_back_to_the_straight_line() -> None:
+    box = Obstacle(shape="box", x=0.0, y=0.0, size_x=1.0, size_y=1.0)
+    spec = MissionSpec(obstacles=(box,), starts=(Pose2D(x=-3.0), Pose2D(x=-0.6)), goals=(Pose2D(x=3.0),) * 2)
+    t_opt, found = rtd3_eval.optimal_time(spec, 0)
+    # round the box, kept half a robot width from it: 2 * hypot(2.5, 0.67) + 1.0 = 6.2 m
+    assert found and 6.1 < t_opt * V_MAX < 6.3
+    # robot 1 starts 0.1 m from the box, where no robot fits: the straight line, and it says so
+    assert rtd3_eval.optimal_time(spec, 1) == (3.6 / V_MAX, False)
+
+
+def test_a_failed_episode_scores_zero() -> None:
+    env = NavEnv(Level(obstacles=0, goal_distance=(2.0, 4.0)))
+    run = rtd3_eval.run_episode(env, lambda raw: lambda obs: np.array([1.0, 0.0]), 3)  # straight on, into the wall
+    env.close()
+    assert run["outcome"] == "collision" and run["score"] == 0.0 and run["t_opt_s"] > 0.0

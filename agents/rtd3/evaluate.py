@@ -6,6 +6,13 @@ arenas for the same seed. `mean_path_ratio` (path length over the start-goal dis
 successful episodes only: a path that ends at an obstacle says nothing about efficiency.
 `--world realistic` (the default, as `dream run`'s) evaluates in the realistic world core, with a
 noisy lidar and acceleration limits; `ideal` in the world that training sees.
+
+`mean_score` is the BARN challenge's metric (Xiao et al. 2022), over all (robot-)episodes, so that
+speed and success are weighed in one number, as the navigation benchmarks report them: an episode
+scores success × t_opt / clip(t, 2·t_opt, 8·t_opt), with t its time (steps × the tick) and t_opt the
+shortest collision-free path's length on the true grid over the top speed (`optimal_time`). A robot
+at top speed on the optimal path scores 0.5 (the clip allows for turning and slowing down); one that
+takes eight times as long or longer, 1/8; a failure, 0. t_opt ignores the other robots, which move.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import math
 from collections.abc import Callable
 from dataclasses import replace
 from typing import cast
@@ -27,7 +35,12 @@ from agents.rtd3.env import EVAL_SEED_BASE, VALIDATION_SEED_BASE, NavEnv, resolv
 from agents.rtd3.evaluate_cli import build_parser as build_parser  # re-exported: the options live in a light module
 from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
-from base.platform import LIDAR_ERROR, OMEGA_MAX, V_MAX, Ramp
+from agents.rtd3.routed import Routed
+from base.platform import LIDAR_ERROR, OMEGA_MAX, ROBOT_WIDTH, V_MAX, Ramp
+from mapping.grid import GridSpec
+from mapping.paths import clearance, shortest_path, taut_length
+from mapping.truth import truth
+from protocol.messages import MissionSpec
 
 #: obs vector -> action in [-1, 1]^2; a fresh one per robot and episode (controllers may keep state).
 Controller = Callable[[np.ndarray], np.ndarray]
@@ -77,43 +90,107 @@ def from_command(v: float, omega: float) -> np.ndarray:
     return np.array([2.0 * v / V_MAX - 1.0, omega / OMEGA_MAX], dtype=np.float32)
 
 
-def run_episode(env: NavEnv, control: Controller, layout_seed: int) -> dict:
-    """One episode on one layout; returns its outcome, steps and path ratio."""
+@functools.lru_cache(maxsize=4)
+def _room(spec: MissionSpec) -> tuple[GridSpec, np.ndarray, np.ndarray]:
+    """The layout's grid, its true free cells and their clearance (m): once per layout, for all its robots."""
+    grid = GridSpec.for_arena(spec.arena)
+    free, occupied = truth(spec, grid)
+    return grid, free, clearance(occupied, grid.resolution)
+
+
+@functools.lru_cache(maxsize=4096)
+def optimal_time(spec: MissionSpec, robot: int) -> tuple[float, bool]:
+    """Seconds that robot `robot` needs at `V_MAX` along the shortest path from its start to its goal
+    on the true grid with its centre kept `ROBOT_WIDTH`/2 from every occupied cell (pulled taut, see
+    `taut_length`), and whether that path exists. If it does not (a start or goal nearer an obstacle
+    than that: the grid's rounding, a tight layout), the inflation one cell less; failing that, the
+    straight line. Neither is longer than any path the robot can drive, so a fallback never flatters
+    a score. Cached: training validates on the same layouts again and again."""
+    grid, free, clear = _room(spec)
+    start, goal = spec.starts[robot], spec.goals[robot]
+    rows, cols = grid.cell_of(np.array([start.x, goal.x]), np.array([start.y, goal.y]))
+    ends = (int(rows[0]), int(cols[0])), (int(rows[1]), int(cols[1]))
+    for radius in (ROBOT_WIDTH / 2, ROBOT_WIDTH / 2 - grid.resolution):
+        room = free & (clear >= radius)
+        cells = shortest_path(room, *ends)
+        if cells is not None:
+            return taut_length(cells, room, grid.resolution) / V_MAX, radius == ROBOT_WIDTH / 2
+    return math.hypot(goal.x - start.x, goal.y - start.y) / V_MAX, False
+
+
+def barn_score(spec: MissionSpec, robot: int, outcome: str, steps: int) -> dict:
+    """An episode's BARN score (see the module's docstring), its `t_opt_s`, and `no_path` if
+    `optimal_time` had to fall back."""
+    t_opt, found = optimal_time(spec, robot)
+    t = steps * spec.dt
+    return {
+        "t_opt_s": t_opt,
+        "score": (outcome == "goal") * t_opt / float(np.clip(t, 2 * t_opt, 8 * t_opt)),
+        "no_path": not found,
+    }
+
+
+def observe(env: NavEnv | MultiNavEnv, k: int, planner: bool) -> Callable[[], Observation]:
+    """Robot k's observation of the episode just reset: of its goal, or (`planner`) of its route's next
+    waypoint on the map it makes of its scans (`agents.rtd3.routed`)."""
+    raw = functools.partial(env.raw_observation, k)
+    if not planner:
+        return raw
+    robot = env.world.robots[k]
+    assert env.mission is not None  # reset() made it
+    return Routed(raw, lambda: (robot.x, robot.y, robot.yaw), env.mission.arena)
+
+
+def run_episode(env: NavEnv, make: Factory, layout_seed: int, planner: bool = False) -> dict:
+    """One episode on one layout; returns its outcome, steps, path ratio and score."""
     obs, _ = env.reset(options={"layout_seed": layout_seed})
+    control = make(observe(env, 0, planner))
     while True:
         obs, _, terminated, truncated, info = env.step(control(obs))
         if terminated or truncated:
             break
+    assert env.mission is not None  # reset() made it
     return {
         "layout_seed": layout_seed,
         "outcome": info["outcome"],
         "steps": env.steps,
         "path_ratio": info["path_length"] / max(info["start_distance"], 1e-9),
+        **barn_score(env.mission, 0, info["outcome"], env.steps),
     }
 
 
-def run_multi_episode(env: MultiNavEnv, make: Factory, layout_seed: int) -> list[dict]:
+def run_multi_episode(env: MultiNavEnv, make: Factory, layout_seed: int, planner: bool = False) -> list[dict]:
     """One episode of all robots on one layout; one result per robot."""
     obs, _ = env.reset(options={"layout_seed": layout_seed})
-    controls = {a: make(functools.partial(env.raw_observation, k)) for k, a in enumerate(env.possible_agents)}
+    controls = {a: make(observe(env, k, planner)) for k, a in enumerate(env.possible_agents)}
     steps: dict[str, int] = {}
     while env.agents:
         obs, _, terms, truncs, _ = env.step({a: controls[a](obs[a]) for a in env.agents})
         steps.update({a: env.steps for a in terms if terms[a] or truncs[a]})
+    spec = env.mission
+    assert spec is not None  # reset() made it
     return [
-        {"layout_seed": layout_seed, "outcome": env.outcomes[a], "steps": steps[a], "path_ratio": env.path_ratio(k)}
+        {
+            "layout_seed": layout_seed,
+            "outcome": env.outcomes[a],
+            "steps": steps[a],
+            "path_ratio": env.path_ratio(k),
+            **barn_score(spec, k, env.outcomes[a], steps[a]),
+        }
         for k, a in enumerate(env.possible_agents)
     ]
 
 
-def evaluate(env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int]) -> dict:
-    """Rates over the episodes on `seeds` (over robot-episodes in a multi-robot env)."""
+def evaluate(env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int], planner: bool = False) -> dict:
+    """Rates, means and the BARN score over the episodes on `seeds` (over robot-episodes in a
+    multi-robot env); `no_path`: the episodes whose `optimal_time` fell back. With `planner` every
+    robot drives for its route's waypoints (`observe`)."""
     if isinstance(env, MultiNavEnv):
-        runs = [r for s in seeds for r in run_multi_episode(env, make, s)]
+        runs = [r for s in seeds for r in run_multi_episode(env, make, s, planner)]
     else:
         # pettingzoo ships no types: with `ParallelEnv` as Any, mypy cannot rule MultiNavEnv out here
         nav = cast(NavEnv, env)
-        runs = [run_episode(nav, make(nav.raw_observation), s) for s in seeds]
+        runs = [run_episode(nav, make, s, planner) for s in seeds]
     n = len(runs)
     rate = {k: sum(r["outcome"] == k for r in runs) / n for k in ("goal", "collision", "timeout")}
     ratios = [r["path_ratio"] for r in runs if r["outcome"] == "goal"]
@@ -124,6 +201,8 @@ def evaluate(env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int]) -> dict
         "timeout_rate": rate["timeout"],
         "mean_steps": float(np.mean([r["steps"] for r in runs])),
         "mean_path_ratio": float(np.mean(ratios)) if ratios else float("nan"),
+        "mean_score": float(np.mean([r["score"] for r in runs])),
+        "no_path": sum(r["no_path"] for r in runs),
     }
 
 
@@ -178,6 +257,8 @@ def main(args: argparse.Namespace) -> int:
         "timeout_rate",
         "mean_steps",
         "mean_path_ratio",
+        "mean_score",
+        "no_path",
         "actor_params",
         "critic_params",
     ):
