@@ -13,7 +13,17 @@ from agents.tasks import TaskFollower
 from base.platform import ACCEL_MAX, DECEL_MAX, LIDAR_RANGE, ROBOT_LENGTH, ROBOT_WIDTH, V_MAX, V_REVERSE, LidarGeometry
 from protocol.messages import MissionSpec, Obstacle, Pose2D
 from world.core import World
-from world.scenario import CLUTTER, CURRICULUM, FLEET, ROBOT_CLEARANCE, generate, obstacle_radius
+from world.scenario import (
+    CLUTTER,
+    CURRICULUM,
+    DENSE,
+    DENSE_DETOUR,
+    FLEET,
+    ROBOT_CLEARANCE,
+    generate,
+    obstacle_radius,
+    solvable,
+)
 from world.sensors import OdometryReading, Realism
 
 
@@ -106,6 +116,62 @@ def test_layouts_are_reproducible_and_keep_clearance(robots: int) -> None:
 def test_curriculum_and_clutter_layouts_fit() -> None:
     for level in CURRICULUM + (CLUTTER,):
         assert len(generate(1, 5, level).obstacles) == level.obstacles
+
+
+def _passages(layout: MissionSpec) -> np.ndarray:
+    """Free widths between each cylinder and a neighbour (or its nearest wall) with no third cylinder
+    in the way: no centre inside the circle on the two as diameter (the Gabriel graph)."""
+    c = np.array([(o.x, o.y) for o in layout.obstacles])
+    r = np.array([o.size_x / 2 for o in layout.obstacles])
+    half = layout.arena / 2
+    wall = np.argmax(np.abs(c), axis=1)  # the nearer wall's axis; its foot is the other end
+    foot = c.copy()
+    foot[np.arange(len(c)), wall] = np.sign(c[np.arange(len(c)), wall]) * half
+    i, j = np.triu_indices(len(c), 1)
+    near = np.hypot(*(c[i] - c[j]).T) < 1.5  # farther than that is wide open anyway
+    a = np.concatenate([c[i[near]], c])
+    b = np.concatenate([c[j[near]], foot])
+    gaps = np.concatenate([np.hypot(*(a - b).T)[: near.sum()] - r[i[near]] - r[j[near]], np.hypot(*(c - foot).T) - r])
+    mid, rad = (a + b) / 2, np.hypot(*(a - b).T) / 2
+    inside = np.hypot(mid[:, None, 0] - c[None, :, 0], mid[:, None, 1] - c[None, :, 1]) < rad[:, None] - 1e-9
+    ends = np.concatenate([np.stack([i[near], j[near]], 1), np.stack([np.arange(len(c))] * 2, 1)])
+    inside[np.arange(len(ends)), ends[:, 0]] = inside[np.arange(len(ends)), ends[:, 1]] = False
+    return gaps[~inside.any(axis=1)]
+
+
+def test_dense_layouts_are_solvable_fields_of_thin_cylinders_with_dead_ends() -> None:
+    layouts = [generate(1, seed, DENSE) for seed in range(3)]
+    assert layouts[0] == generate(1, 0, DENSE) and layouts[0] != layouts[1]
+    for layout in layouts:
+        assert solvable(layout, DENSE_DETOUR)
+        assert len(layout.obstacles) > 100
+        assert all(o.shape == "cylinder" and o.size_x == o.size_y for o in layout.obstacles)
+        assert all(DENSE.size[0] <= o.size_x <= DENSE.size[1] for o in layout.obstacles)
+        gaps = _passages(layout)
+        closed, open_ = gaps[gaps < ROBOT_WIDTH], gaps[gaps >= ROBOT_WIDTH]
+        assert len(closed) > 0 and len(open_) > 0  # walls of cylinders, and ways between them
+        assert open_.min() >= ROBOT_WIDTH + 0.1 and closed.max() < ROBOT_WIDTH - 0.03
+        (s,), (g,) = layout.starts, layout.goals
+        xs = [o.x for o in layout.obstacles]
+        assert s.x < min(xs) - ROBOT_CLEARANCE and g.x > max(xs) + ROBOT_CLEARANCE  # the field lies between
+        assert DENSE.goal_distance[0] <= math.hypot(g.x - s.x, g.y - s.y) <= DENSE.goal_distance[1]
+
+
+def test_dense_layouts_for_a_few_robots() -> None:
+    layout = generate(3, 1, DENSE)
+    assert solvable(layout, DENSE_DETOUR)
+    points = [(p.x, p.y) for p in layout.starts + layout.goals]
+    assert all(math.dist(p, q) >= 2 * ROBOT_CLEARANCE for k, p in enumerate(points) for q in points[k + 1 :])
+    xs = [o.x for o in layout.obstacles]
+    assert all(s.x < min(xs) < max(xs) < g.x for s, g in zip(layout.starts, layout.goals))
+
+
+def test_solvable_fails_a_layout_walled_off() -> None:
+    """The check the dense level redraws on: a wall of cylinders across the arena leaves no way."""
+    wall = [Obstacle(shape="cylinder", x=0.0, y=y, size_x=0.2, size_y=0.2) for y in np.arange(-5.0, 5.01, 0.3)]
+    layout = MissionSpec(starts=(Pose2D(x=-3.0, y=0.0),), goals=(Pose2D(x=3.0, y=0.0),), obstacles=tuple(wall))
+    assert not solvable(layout)
+    assert solvable(MissionSpec(starts=layout.starts, goals=layout.goals, obstacles=tuple(wall[:15] + wall[17:])))
 
 
 def test_sector_minima() -> None:

@@ -38,7 +38,7 @@ from agents.rtd3.networks import to_command
 from base.platform import DT, V_MAX
 from protocol.messages import MissionSpec
 from world.core import World
-from world.scenario import CLUTTER, CURRICULUM, Level, generate
+from world.scenario import CLUTTER, CURRICULUM, DENSE, Level, generate
 from world.sensors import realism_for
 
 GOAL_REWARD = 200.0
@@ -51,13 +51,15 @@ EVAL_SEED_BASE = 2**31
 
 
 def resolve_level(level: int | str | Level) -> Level:
-    """A curriculum index, "top", "clutter", or a `Level` itself."""
+    """A curriculum index, "top", "clutter", "dense", or a `Level` itself."""
     if isinstance(level, Level):
         return level
     if level == "top":
         return CURRICULUM[-1]
     if level == "clutter":
         return CLUTTER
+    if level == "dense":
+        return DENSE
     return CURRICULUM[int(level)]
 
 

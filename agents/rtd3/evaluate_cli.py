@@ -25,14 +25,24 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         help="eval: arenas training never saw; validation: training's progress-check arenas "
         "(to choose a checkpoint without touching the eval arenas)",
     )
-    parser.add_argument("--level", default=None, help="curriculum level index (default: the top level)")
+    parser.add_argument(
+        "--level",
+        default=None,
+        help="a curriculum level index, or top, clutter or dense as in --setting (default: --setting)",
+    )
     parser.add_argument(
         "--setting",
-        choices=("top", "clutter"),
+        choices=("top", "clutter", "dense"),
         default="top",
-        help="top: the curriculum's last level; clutter: 30 obstacles",
+        help="top: the curriculum's last level; clutter: 30 obstacles; dense: a field of thin cylinders "
+        "wall to wall between start and goal, with dead ends and pockets (world.scenario.DENSE)",
     )
-    parser.add_argument("--obstacles", type=int, default=None, help="override the number of obstacles")
+    parser.add_argument(
+        "--obstacles",
+        type=int,
+        default=None,
+        help="override the number of obstacles (not the dense level's: its field sets its own)",
+    )
     parser.add_argument(
         "--policy",
         choices=("rtd3", "reactive"),

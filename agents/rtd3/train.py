@@ -1,7 +1,8 @@
 """`dream train policy`: train the RTD3 navigation policy (or the plain TD3 baseline) on one CPU core.
 
 One robot in `NavEnv`, a curriculum over `world.scenario.CURRICULUM` (promotion when the success
-rate over the last `--window` episodes at a level reaches `--promote`), and every `--eval-every`
+rate over the last `--window` episodes at a level reaches `--promote`; `--dense` adds
+`world.scenario.DENSE` as its last rung), and every `--eval-every`
 steps a validation at the top level on fixed layouts that neither training nor `dream eval policy`
 uses. The validation success is the learning curve (`curve.csv`, `curve.png`) and decides the
 checkpoints: `actor.pt` (the actor alone, small) is rewritten whenever it improves. `last.pt` holds
@@ -29,7 +30,7 @@ from agents.rtd3.evaluate import actor_controller, evaluate, reactive_controller
 from agents.rtd3.networks import ACT_DIM, OBS_DIM, build
 from agents.rtd3.td3 import TD3, TD3Config
 from agents.rtd3.train_cli import build_parser as build_parser  # re-exported: the options live in a light module
-from world.scenario import CURRICULUM
+from world.scenario import CURRICULUM, DENSE
 
 log = logging.getLogger(__name__)
 
@@ -46,10 +47,11 @@ class Run:
         self.agent = TD3(actor, critic, TD3Config(gamma=args.gamma, tau=args.tau))
         self.buffer = make_buffer(args.buffer, args.buffer_size, OBS_DIM, ACT_DIM)
         self.rng = np.random.default_rng(args.seed)
-        self.top = len(CURRICULUM) - 1
+        self.curriculum = CURRICULUM + ((DENSE,) if args.dense else ())
+        self.top = len(self.curriculum) - 1
         self.level = 0 if args.curriculum else self.top
         self.env = NavEnv(
-            self.level,
+            self.curriculum[self.level],
             collision=args.collision,
             shaping=args.shaping,
             peers=args.peers,
@@ -82,11 +84,14 @@ class Run:
             "arch": self.args.arch,
             "buffer_kind": self.args.buffer,
             "eval_episodes": self.args.eval_episodes,
+            "dense": self.args.dense,
         }
 
     def load_state_dict(self, state: dict) -> None:
         if (state["arch"], state["buffer_kind"]) != (self.args.arch, self.args.buffer):
             raise SystemExit(f"--resume: the run was {state['arch']} with a {state['buffer_kind']} buffer")
+        if state.get("dense", False) != self.args.dense:
+            raise SystemExit(f"--resume: the run was {'' if state.get('dense') else 'not '}trained with --dense")
         self.agent.load_state_dict(state["agent"])
         self.buffer.load_state_dict(state["buffer"])
         self.step, self.episode, self.level = int(state["step"]), int(state["episode"]), int(state["level"])
@@ -99,7 +104,7 @@ class Run:
         self.rng.bit_generator.state = state["rng"]
         self.env.np_random.bit_generator.state = state["env_rng"]
         torch.set_rng_state(state["torch_rng"])
-        self.env.set_level(self.level)
+        self.env.set_level(self.curriculum[self.level])
 
     def noise(self) -> float:
         a = self.args
@@ -133,7 +138,7 @@ def save_actor(run: Run, path: Path, val: dict) -> None:
     )
 
 
-def plot_curve(csv_path: Path, png_path: Path) -> None:
+def plot_curve(csv_path: Path, png_path: Path, rungs: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -153,7 +158,7 @@ def plot_curve(csv_path: Path, png_path: Path) -> None:
     ax2 = ax.twinx()
     ax2.step(steps, [int(r["level"]) for r in rows], where="post", color="grey", ls=":", label="level")
     ax2.set_ylabel("curriculum level")
-    ax2.set_yticks(range(len(CURRICULUM)))
+    ax2.set_yticks(range(rungs))
     fig.legend(loc="upper left", bbox_to_anchor=(0.08, 0.97), fontsize=8)
     fig.tight_layout()
     fig.savefig(png_path, dpi=100)
@@ -210,7 +215,7 @@ def main(args: argparse.Namespace) -> int:
                 if run.level < run.top and len(run.window) == args.window and np.mean(run.window) >= args.promote:
                     run.level += 1
                     run.window.clear()
-                    run.env.set_level(run.level)
+                    run.env.set_level(run.curriculum[run.level])
                     log.info("step %d: promoted to level %d", run.step, run.level)
                 obs, _ = run.env.reset()
                 warmup = reactive(run.env.raw_observation) if reactive else None
@@ -237,7 +242,7 @@ def main(args: argparse.Namespace) -> int:
                             f"{wall:.1f}",
                         ]
                     )
-                plot_curve(curve, out / "curve.png")
+                plot_curve(curve, out / "curve.png", len(run.curriculum))
                 score = (val["success_rate"], -val["collision_rate"])
                 if score > run.best:
                     run.best = score

@@ -31,6 +31,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-curriculum", dest="curriculum", action="store_false", help="train at the top level from the start"
     )
+    parser.add_argument(
+        "--dense",
+        action="store_true",
+        help="add the dense level (world.scenario.DENSE: thin cylinders, dead ends, pockets) as the "
+        "curriculum's last rung; validation stays at the default top level",
+    )
     parser.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     parser.add_argument("--batch-size", type=int, default=256, help="transitions per gradient update")
     parser.add_argument("--buffer-size", type=int, default=300_000, help="replay buffer capacity, in transitions")
