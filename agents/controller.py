@@ -20,7 +20,7 @@ from agents.observation import Controller, Observation
 from agents.reactive import ReactivePolicy
 from agents.recovery import Recovering
 from agents.rtd3.networks import build, to_command
-from agents.shield import SafetyShield
+from agents.shield import P3DX, Footprint, SafetyShield
 from agents.turn_first import TurnFirst
 from base.platform import DT, Ramp
 
@@ -80,13 +80,15 @@ def navigation(
     ramp: Ramp | None = None,
     lidar_error: float = 0.0,
     peer_error: float = 0.0,
+    footprint: Footprint = P3DX,
 ) -> Controller:
     """One robot's controller (it keeps state): `rtd3`, the shipped actor (or `weights`) with its
     recovery behind the shield, or `reactive`, the classical baseline alone. `dt`: the mission's tick;
-    `ramp`, `lidar_error` and `peer_error`: the robot's acceleration limits, its lidar's error and how
-    far off the robots' estimates of each other may be, which the shield allows for (`agents.shield`)."""
+    `ramp`, `lidar_error`, `peer_error` and `footprint`: the robot's acceleration limits, its lidar's
+    error, how far off the robots' estimates of each other may be and the robot's shape, which the
+    shield allows for (`agents.shield`)."""
     if policy == "rtd3":
-        shield = SafetyShield(dt=dt, ramp=ramp, error=lidar_error, peer_error=peer_error)
+        shield = SafetyShield(dt=dt, ramp=ramp, error=lidar_error, peer_error=peer_error, footprint=footprint)
         return Shielded(Recovering(Turning(Actor(load_actor(weights))), ReactivePolicy()), shield)
     if policy == "reactive":
         return ReactivePolicy()

@@ -9,7 +9,8 @@ Needs only torch and NumPy: no Zenoh, no PyBullet. The raw ranges go through
 and the training environment use -- so the policy sees here exactly what it saw in training.
 As in the agents, a target well off the heading is first turned to on the spot
 (`agents.turn_first`), and the command then passes the safety shield (`agents.shield`);
-`load_policy(shield=False, turn_first=False)` gives the bare actor.
+`load_policy(shield=False, turn_first=False)` gives the bare actor, and
+`load_policy(footprint=Footprint("disc", radius=0.25))` a shield for a robot of another shape.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import torch
 
 from agents.controller import Actor, Shielded, Turning, load_actor
 from agents.observation import Controller, Observation
-from agents.shield import SafetyShield
+from agents.shield import P3DX, Footprint, SafetyShield
 from base.platform import Ramp
 
 Act = Callable[[np.ndarray | Sequence[float], float, float, float, float], tuple[float, float]]
@@ -34,17 +35,21 @@ def observation_policy(
     turn_first: bool = True,
     ramp: Ramp | None = None,
     lidar_error: float = 0.0,
+    footprint: Footprint = P3DX,
 ) -> Controller:
     """The actor as a controller on an SI `Observation`, as the agents stack it: with `turn_first` a
     target well off the heading is turned to on the spot; with `shield` the command then passes the
-    safety shield (which allows for the robot's acceleration limits `ramp` and its lidar's error)."""
+    safety shield (which allows for the robot's acceleration limits `ramp`, its lidar's error and its
+    shape, `footprint`)."""
     command: Controller = Actor(actor.eval())
     if turn_first:
         command = Turning(command)
-    return Shielded(command, SafetyShield(ramp=ramp, error=lidar_error)) if shield else command
+    return Shielded(command, SafetyShield(ramp=ramp, error=lidar_error, footprint=footprint)) if shield else command
 
 
-def load_policy(weights_path: str | Path | None = None, shield: bool = True, turn_first: bool = True) -> Act:
+def load_policy(
+    weights_path: str | Path | None = None, shield: bool = True, turn_first: bool = True, footprint: Footprint = P3DX
+) -> Act:
     """Load an actor (default: the shipped RTD3 weights) and return `act`.
 
     `act(ranges, goal_distance, goal_angle, v, omega) -> (v_cmd, omega_cmd)`, all SI units:
@@ -54,9 +59,10 @@ def load_policy(weights_path: str | Path | None = None, shield: bool = True, tur
     current velocities. Returns v_cmd in [0, 0.5] m/s and omega_cmd in [-1, 1] rad/s.
     With `turn_first` (the default) a goal more than 1 rad off the heading is turned to on the spot
     first; with `shield` (the default) a command that would drive into a return the lidar sees is
-    replaced by the nearest clear one.
+    replaced by the nearest clear one. `footprint`: the shape of the robot it drives (default: the
+    P3-DX box it was trained on; e.g. `Footprint("disc", radius=0.25)` for a round robot).
     """
-    command = observation_policy(load_actor(weights_path), shield, turn_first)
+    command = observation_policy(load_actor(weights_path), shield, turn_first, footprint=footprint)
 
     def act(
         ranges: np.ndarray | Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float

@@ -2,21 +2,23 @@
 the robot into what its lidar has seen.
 
 A learned policy collides now and then (a few per cent of episodes in clutter or among other robots);
-a robot's owner wants none. Each tick the shield predicts the footprint (the P3-DX box) over a short
-horizon under the policy's command, and passes the command when the footprint keeps `margin` from
-every return, or at least does not come closer to any than it is now (so that a robot already too
-close can drive along the wall it is near, or turn away). Otherwise it takes the clear command
-nearest to the policy's, where losing speed weighs more than changing the turn (a robot that
-swerves round an obstacle keeps going), and when that would mean standing still it turns in place,
-so that the next tick shows the policy another scene instead of the one it keeps answering the
-same way; it keeps turning that way for a while, and then until the policy's own command is clear.
-The policy stays in charge wherever it is clear.
+a robot's owner wants none. Each tick the shield predicts the footprint (`Footprint`: the P3-DX box
+unless told another) over a short horizon under the policy's command, and passes the command when
+the footprint keeps `margin` from every return, or at least does not come closer to any than it is
+now (so that a robot already too close can drive along the wall it is near, or turn away).
+Otherwise it takes the clear command nearest to the policy's, where losing speed weighs more than
+changing the turn (a robot that swerves round an obstacle keeps going), and when that would mean
+standing still it turns in place, so that the next tick shows the policy another scene instead of
+the one it keeps answering the same way; it keeps turning that way for a while, and then until the
+policy's own command is clear. The policy stays in charge wherever it is clear.
 
 Two traps of a forward-only box are kept out of: something ahead inside the circle that its
-corners sweep turning in place (it could then neither drive nor turn: `clearance_to_turn`), and
-what is beside or behind it when it turns. The lidar sees the front half only, so the shield
-remembers the returns near the robot, moved by its own motion (each observation's v and omega,
-held for one control tick, `dt`: the mission's), and checks those that have gone out of view too.
+corners sweep turning in place (it could then neither drive nor turn: `Footprint.clearance_to_turn`),
+and what is beside or behind it when it turns. Where what is beside a corner blocks the turn
+that the policy wants, the robot moves straight back or on a little and then turns that way
+(`SafetyShield.room`) rather than away against the policy. The lidar sees the front half only, so
+the shield remembers the returns near the robot, moved by its own motion (each observation's v and
+omega, held for one control tick, `dt`: the mission's), and checks those that have gone out of view too.
 
 A robot whose velocities ramp (the P3-DX's acceleration limits, `base.platform.Ramp`: 1.7 s and
 0.42 m to stop from full speed) cannot stop at once: the shield then predicts the command as the
@@ -46,11 +48,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
 from agents.observation import BLIND_RANGE, Observation, Peer
-from base.platform import DT, LIDAR_RANGE, OMEGA_MAX, ROBOT_LENGTH, ROBOT_RADIUS, ROBOT_WIDTH, V_MAX, Ramp
+from base.platform import DT, LIDAR_RANGE, OMEGA_MAX, ROBOT_LENGTH, ROBOT_WIDTH, V_MAX, Ramp
 
 OMEGAS = tuple(np.linspace(-OMEGA_MAX, OMEGA_MAX, 9))  # turn rates tried when the policy's is not clear
 #: How much more losing speed weighs than changing the turn rate, in choosing a fallback: a robot
@@ -76,44 +80,78 @@ BOXED_TICKS = 40
 #: leaves room: about 10 cm, with the ramp.
 BACK_SPEED = 0.15
 BACK_TICKS = 10
+#: A fallback slower than this (m/s) is standing, and turns in place instead: under a millimetre a
+#: tick, less than the lidar's noise (`base.platform.LIDAR_SIGMA`, 5 mm), so the next scan shows the
+#: policy the same scene. A policy slowing to a stop gets fallbacks of a fraction of its speed: one
+#: of 0.0003 m/s, its turn blocked, left a robot standing about 400 ticks with the way open.
+STANDSTILL = 0.01
 BRAKE_STEP = 0.1  # s between the poses checked while a ramped robot brakes after the horizon
 PEER_RANGE = 2.0  # m: robots further than this cannot reach this one within the horizon and braking
 
 
-def outline(spacing: float = 0.06) -> np.ndarray:
-    """Points along the footprint's edge, at most `spacing` apart, in the robot's frame: (2, n)."""
-    hx, hy = ROBOT_LENGTH / 2, ROBOT_WIDTH / 2
-    corners = np.array([(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy), (hx, hy)])
-    points = []
-    for a, b in zip(corners, corners[1:]):
-        n = math.ceil(math.dist(a, b) / spacing)
-        points.append(a + (b - a) * np.arange(n)[:, None] / n)
-    return np.concatenate(points).T
+@dataclass(frozen=True)
+class Footprint:
+    """The robot's shape as the shield keeps it clear, in its own frame (x ahead, y to the left, centred
+    where it turns): a box `length` × `width`, or a disc of `radius`. The policy sees only ranges and
+    the goal, so behind a shield that knows another robot's shape it can drive that robot."""
+
+    kind: Literal["box", "disc"] = "box"
+    length: float = ROBOT_LENGTH  # m, a box's side along the heading (default: the P3-DX's)
+    width: float = ROBOT_WIDTH  # m, a box's side across it
+    radius: float = 0.0  # m, a disc's
+
+    def __post_init__(self) -> None:
+        sizes = (self.length, self.width) if self.kind == "box" else (self.radius,)
+        if self.kind not in ("box", "disc") or not all(s > 0.0 for s in sizes):
+            raise ValueError(f"not a footprint: {self}")
+
+    @property
+    def front(self) -> float:
+        """How far ahead of the centre the footprint reaches (m): its front bumper."""
+        return self.length / 2 if self.kind == "box" else self.radius
+
+    @property
+    def sweep(self) -> float:
+        """The radius of the circle that the footprint sweeps turning in place (m)."""
+        return math.hypot(self.length, self.width) / 2 if self.kind == "box" else self.radius
+
+    def outline(self, spacing: float = 0.06) -> np.ndarray:
+        """Points along the footprint's edge, at most `spacing` apart: (2, n)."""
+        if self.kind == "disc":
+            a = np.linspace(0.0, 2 * math.pi, math.ceil(2 * math.pi * self.radius / spacing), endpoint=False)
+            return self.radius * np.vstack([np.cos(a), np.sin(a)])
+        hx, hy = self.length / 2, self.width / 2
+        corners = np.array([(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy), (hx, hy)])
+        points = []
+        for a, b in zip(corners, corners[1:]):
+            n = math.ceil(math.dist(a, b) / spacing)
+            points.append(a + (b - a) * np.arange(n)[:, None] / n)
+        return np.concatenate(points).T
+
+    def clearance(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """Signed distance of points (in the robot's frame) from the footprint: negative inside."""
+        if self.kind == "disc":
+            return np.hypot(px, py) - self.radius
+        dx = np.abs(px) - self.length / 2
+        dy = np.abs(py) - self.width / 2
+        outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
+        return np.where((dx > 0) | (dy > 0), outside, np.maximum(dx, dy))
+
+    def clearance_to_turn(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+        """`clearance`, and for a point ahead of the front bumper also its distance outside the circle
+        that the footprint sweeps turning in place, less `TURN_SLACK`, whichever is less.
+
+        The robot drives forward only. Stopped with something in front inside that circle, it could
+        neither drive nor turn without touching it: a trap. Keeping what is ahead outside the circle
+        keeps the turn in place possible. Points beside the robot may come closer: it passes gaps
+        little wider than itself, and drives on along a wall it is near. (A disc sweeps only itself.)
+        """
+        ahead = px > self.front
+        turn = np.where(ahead, np.hypot(px, py) - self.sweep + TURN_SLACK, np.inf)
+        return np.minimum(self.clearance(px, py), turn)
 
 
-OUTLINE = outline()
-
-
-def box_clearance(px: np.ndarray, py: np.ndarray) -> np.ndarray:
-    """Signed distance of points (in the robot's frame) from its footprint: negative inside."""
-    dx = np.abs(px) - ROBOT_LENGTH / 2
-    dy = np.abs(py) - ROBOT_WIDTH / 2
-    outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
-    return np.where((dx > 0) | (dy > 0), outside, np.maximum(dx, dy))
-
-
-def clearance_to_turn(px: np.ndarray, py: np.ndarray) -> np.ndarray:
-    """`box_clearance`, and for a point ahead of the front bumper also its distance outside the circle
-    that the corners sweep turning in place, less `TURN_SLACK`, whichever is less.
-
-    The robot drives forward only. Stopped with something in front inside that circle, it could
-    neither drive nor turn without touching it: a trap. Keeping what is ahead outside the circle
-    keeps the turn in place possible. Points beside the robot may come closer: it passes gaps
-    little wider than itself, and drives on along a wall it is near.
-    """
-    ahead = px > ROBOT_LENGTH / 2
-    turn = np.where(ahead, np.hypot(px, py) - ROBOT_RADIUS + TURN_SLACK, np.inf)
-    return np.minimum(box_clearance(px, py), turn)
+P3DX = Footprint()  # the platform's: the box the world's robots are
 
 
 class SafetyShield:
@@ -129,10 +167,12 @@ class SafetyShield:
         ramp: Ramp | None = None,
         error: float = 0.0,
         peer_error: float = 0.0,
+        footprint: Footprint = P3DX,
     ) -> None:
         """`ramp`: the robot's acceleration limits (None: its velocities jump to the command);
         `error`: how much further than it is the lidar may read a return (m); `peer_error`: how far
-        another robot may be from where the two robots' estimates put it (m)."""
+        another robot may be from where the two robots' estimates put it (m); `footprint`: the
+        robot's shape, and that of the robots near (a fleet of one kind)."""
         # margin and horizon: 6 cm kept free over 0.3 s, chosen on the validation arenas (clutter,
         # alone and four robots); two robots closing head-on at full speed cover 0.1 m a tick
         self.margin = margin  # m of free space the footprint keeps from every return
@@ -143,11 +183,14 @@ class SafetyShield:
         self.ramp = ramp
         self.error = error
         self.peer_error = peer_error
+        self.footprint = footprint
+        self._outline = footprint.outline()
         #: the robots near this tick, each with its poses over the longest horizon a command may need
         self._peers: list[tuple[Peer, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
         self._now = (0.0, 0.0)  # the robot's velocities this tick (the observation's)
         self._memory = np.empty((2, 0))  # x, y of remembered returns, in this tick's frame
         self._escape: tuple[float, float, int] | None = None  # the escape under way (v, omega), its ticks left
+        self._then = 0.0  # the turn rate that the escape's straight move makes room for (0: none)
         self._boxed = 0  # ticks in a row the policy's command was blocked and the robot turned in place
         self.backups = 0  # times it backed out of a place where it could not turn
         self.vetoes = 0  # commands changed so far
@@ -217,22 +260,23 @@ class SafetyShield:
         x, y, theta, times = self.poses(v, omega)
         c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
         dx, dy = px[None, :] - x[:, None], py[None, :] - y[:, None]
-        least = float(clearance_to_turn(c * dx + s * dy, -s * dx + c * dy).min()) if px.size else math.inf
+        shape, (lx, ly) = self.footprint, self._outline
+        least = float(shape.clearance_to_turn(c * dx + s * dy, -s * dx + c * dy).min()) if px.size else math.inf
         for _, path in self._peers:
             qx, qy, qth = (a[: times.size] for a in path)
             qc, qs = np.cos(qth)[:, None], np.sin(qth)[:, None]
-            ox = qx[:, None] + qc * OUTLINE[0] - qs * OUTLINE[1] - x[:, None]
-            oy = qy[:, None] + qs * OUTLINE[0] + qc * OUTLINE[1] - y[:, None]
-            least = min(least, float(box_clearance(c * ox + s * oy, -s * ox + c * oy).min()) - self.peer_error)
+            ox = qx[:, None] + qc * lx - qs * ly - x[:, None]
+            oy = qy[:, None] + qs * lx + qc * ly - y[:, None]
+            least = min(least, float(shape.clearance(c * ox + s * oy, -s * ox + c * oy).min()) - self.peer_error)
         return least
 
     def peer_clearance(self) -> float:
         """The least clearance of the robots near from the footprint now."""
-        least = math.inf
+        least, (lx, ly) = math.inf, self._outline
         for p, _ in self._peers:
             c, s = math.cos(p.yaw), math.sin(p.yaw)
-            ox, oy = p.x + c * OUTLINE[0] - s * OUTLINE[1], p.y + s * OUTLINE[0] + c * OUTLINE[1]
-            least = min(least, float(box_clearance(ox, oy).min()) - self.peer_error)
+            ox, oy = p.x + c * lx - s * ly, p.y + s * lx + c * ly
+            least = min(least, float(self.footprint.clearance(ox, oy).min()) - self.peer_error)
         return least
 
     def filter(self, obs: Observation, v: float, omega: float) -> tuple[float, float]:
@@ -244,16 +288,20 @@ class SafetyShield:
         px, py = self.remember(obs, *self.returns(obs))
         if px.size == 0 and not self._peers:
             return v, omega
-        clear = clearance_to_turn(px, py)
+        clear = self.footprint.clearance_to_turn(px, py)
         need = min(self.margin, float(clear.min()) if clear.size else math.inf, self.peer_clearance()) - 1e-9
         if self._escape is not None:
             ev, w, left = self._escape
-            blocked = ev == 0.0 and self.clearance(px, py, v, omega) < need  # a backup lasts its ticks only
+            blocked = ev == 0.0 and self.clearance(px, py, v, omega) < need  # a straight move lasts its ticks only
             if self.clearance(px, py, ev, w) >= TURN_FLOOR and (left > 0 or blocked):
                 self._escape = (ev, w, left - 1)
                 self.vetoes += 1
                 return self.boxed_in(px, py) or (ev, w)
-            self._escape = None
+            self._escape, then, self._then = None, self._then, 0.0
+            if then and self.clearance(px, py, v, omega) < need and self.clearance(px, py, 0.0, then) >= TURN_FLOOR:
+                self._escape = (0.0, then, 0)  # made room for the policy's turn: turn so while it is blocked
+                self.vetoes += 1
+                return self.boxed_in(px, py) or (0.0, then)
         if self.clearance(px, py, v, omega) >= need:
             self._boxed = 0
             return v, omega
@@ -264,20 +312,53 @@ class SafetyShield:
                 cost = SPEED_WEIGHT * (1.0 - k) * v / V_MAX + abs(w - omega) / OMEGA_MAX
                 if cost < best_cost and self.clearance(px, py, v * k, w) >= need:
                     best, best_cost = (v * k, w), cost
-        if best[0] == 0.0 and (v > 0.0 or best[1] == 0.0):
+        if abs(best[0]) < STANDSTILL and (v > 0.0 or best[1] == 0.0):
             # Stopped while the policy wants to move: it would ask again for the same blocked move.
             # Turn in place instead, away from the nearest return first, so that the next tick shows
             # it another scene. A turn may eat into the margin, never into the last half of it (a
             # robot wedged so that neither way keeps that: down to TURN_FLOOR): it is checked
             # again every tick, and over the horizon it is three ticks' worth. It goes on
             # for ESCAPE_TICKS, then while the policy's command stays blocked: a policy that wants
-            # the blocked way round would otherwise win back what the turn gained, for good.
+            # the blocked way round would otherwise win back what the turn gained, for good. A
+            # policy that turns is turned its own way first, and where that is blocked, moved
+            # straight to where it is not (`room`): turned the other way, it turns back, for good.
             away = OMEGA_MAX if clear.size and py[int(np.argmin(clear))] < 0.0 else -OMEGA_MAX
+            if omega != 0.0:
+                away = math.copysign(OMEGA_MAX, omega)
+                move = self.room(px, py, away, need / 2) if self.clearance(px, py, 0.0, away) < need / 2 else None
+                if move is not None:
+                    self._escape, self._then = (move, 0.0, BACK_TICKS - 1), away
+                    return move, 0.0
             for least in (need / 2, TURN_FLOOR):
                 for w in (away, -away):
                     if self.clearance(px, py, 0.0, w) >= least:
                         self._escape = (0.0, w, ESCAPE_TICKS - 1)
                         return self.boxed_in(px, py) or (0.0, w)
+        return best
+
+    def room(self, px: np.ndarray, py: np.ndarray, omega: float, least: float) -> float | None:
+        """The speed of a straight move (forward or back at `BACK_SPEED`, for `BACK_TICKS`) that keeps
+        `least` from the returns, and from whose end a turn in place `omega`'s way, as far as an escape
+        turns, keeps `TURN_FLOOR`: of the two, the one that leaves the turn more room; None: neither.
+
+        Something beside a front corner blocks the turn to that side; the escape turned away from it
+        while the policy, its target that side, turned back, for good (a robot with a cylinder at its
+        front-left corner and its target to the left was wedged so 60 s exploring; a scene like it
+        in tests/test_shield.py). A little way back or on, the corner clears it. (The robots near
+        are checked tick by tick as the move goes, as in every escape.)"""
+        if px.size == 0:
+            return None
+        shift = BACK_SPEED * BACK_TICKS * self.dt  # m: what the move covers (ramped: with its braking)
+        turn = np.linspace(0.0, math.copysign(ESCAPE_TICKS * OMEGA_MAX * self.dt, omega), 9)[:, None]
+        c, s = np.cos(turn), np.sin(turn)
+        best, most = None, TURN_FLOOR
+        for speed in (BACK_SPEED, -BACK_SPEED):
+            d = math.copysign(shift, speed)
+            along = self.footprint.clearance_to_turn(px[None, :] - d * np.linspace(0.25, 1.0, 4)[:, None], py)
+            qx = px[None, :] - d
+            turned = float(self.footprint.clearance_to_turn(c * qx + s * py, -s * qx + c * py).min())
+            if along.min() >= least and turned >= most:
+                best, most = speed, turned
         return best
 
     def boxed_in(self, px: np.ndarray, py: np.ndarray) -> tuple[float, float] | None:

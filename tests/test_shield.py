@@ -11,9 +11,10 @@ import pytest
 import agents.shield as shield_module
 from agents.controller import navigation
 from agents.observation import Observation, Peer, goal_polar
+from agents.policy_api import load_policy
 from agents.rtd3.env import NavEnv, resolve_level
 from agents.rtd3.evaluate import from_command
-from agents.shield import TURN_SLACK, SafetyShield, clearance_to_turn
+from agents.shield import P3DX, TURN_SLACK, Footprint, SafetyShield
 from base.platform import (
     LIDAR_ERROR,
     LIDAR_RANGE,
@@ -27,7 +28,7 @@ from base.platform import (
     Ramp,
     wrap_angle,
 )
-from protocol.messages import Pose2D
+from protocol.messages import MissionSpec, Obstacle, Pose2D
 from slam.localizer import compose, inverse
 from world.core import World
 from world.scenario import FLEET, generate
@@ -183,6 +184,21 @@ def test_a_wall_ahead_turns_the_robot_instead_of_driving_it_into_the_wall() -> N
     assert shield.clearance(*shield.returns(_obs(wall)), v, w) >= shield.margin / 2
 
 
+def test_a_policy_creeping_at_a_wall_is_turned_and_not_left_standing() -> None:
+    """A policy slowing to a stop asks for a millimetre a second; where only a quarter of that keeps
+    the margin, that quarter (0.3 mm/s) is the nearest clear fallback. It is standing all the same:
+    the shield must turn the robot in place, not leave it facing the same scene for good (a robot
+    stood so about 400 ticks with the way open)."""
+    v = 0.0012  # m/s: as the actor asks slowing to a stop (0.24 % of full speed)
+    shield = SafetyShield()
+    # a wall ahead, as near as keeps the margin from the turning circle at v / 4 over the horizon, not at v / 2
+    near = ROBOT_RADIUS - TURN_SLACK + shield.margin + 0.375 * v * shield.horizon
+    wall = _obs(np.minimum(near / np.cos(ANGLES), LIDAR_RANGE))
+    px, py = shield.returns(wall)
+    assert shield.clearance(px, py, v / 2, 0.0) < shield.margin <= shield.clearance(px, py, v / 4, 0.0)
+    assert shield.filter(wall, v, 0.0) in ((0.0, OMEGA_MAX), (0.0, -OMEGA_MAX))  # it turns in place
+
+
 def test_a_robot_already_too_close_may_still_turn_away() -> None:
     ranges = np.full(LIDAR_RAYS, LIDAR_RANGE)
     ranges[:10] = 0.22  # something at its right side, closer than the margin
@@ -194,10 +210,31 @@ def test_a_robot_already_too_close_may_still_turn_away() -> None:
 
 
 def test_what_is_ahead_keeps_out_of_the_turning_circle_and_what_is_beside_need_not() -> None:
-    ahead = clearance_to_turn(np.array([ROBOT_LENGTH / 2 + 0.03]), np.array([0.0]))[0]
-    beside = clearance_to_turn(np.array([0.0]), np.array([ROBOT_WIDTH / 2 + 0.03]))[0]
+    ahead = P3DX.clearance_to_turn(np.array([ROBOT_LENGTH / 2 + 0.03]), np.array([0.0]))[0]
+    beside = P3DX.clearance_to_turn(np.array([0.0]), np.array([ROBOT_WIDTH / 2 + 0.03]))[0]
     assert ahead == pytest.approx(ROBOT_LENGTH / 2 + 0.03 - ROBOT_RADIUS + TURN_SLACK)
     assert ahead < 0.01 < beside == pytest.approx(0.03)
+
+
+def test_a_round_robot_is_kept_its_margin_at_the_sides_where_the_box_has_room() -> None:
+    """The policy drives another robot behind a shield told its shape. A return 0.27 m to the left is
+    8 cm off the P3-DX box's side (half its width: 0.19 m), 2 cm off a disc of 0.25 m radius: a
+    swerve toward it passes for the box, not for the disc, and the policy drives each so."""
+    disc = Footprint("disc", radius=0.25)
+    ranges = _points((0.0, 0.27))
+    swerve = (0.25, OMEGA_MAX)
+    assert SafetyShield().filter(_obs(ranges), *swerve) == swerve
+    round_guard = SafetyShield(footprint=disc)
+    v, w = round_guard.filter(_obs(ranges), *swerve)
+    px, py = round_guard.returns(_obs(ranges))
+    assert (v, w) != swerve and round_guard.clearance(px, py, v, w) >= round_guard.clearance(px, py, 0.0, 0.0)
+    d, angle = 3.0, 1.2  # a target to the left
+    command = load_policy(shield=False, turn_first=False)(ranges, d, angle, 0.0, 0.0)
+    driven = load_policy(turn_first=False, footprint=disc)(ranges, d, angle, 0.0, 0.0)
+    assert driven == SafetyShield(footprint=disc).filter(_obs(ranges), *command)
+    assert navigation("rtd3", footprint=disc).shield.footprint == disc  # as the agents drive
+    with pytest.raises(ValueError):
+        Footprint("disc")  # of no size
 
 
 def test_turning_in_place_sweeps_the_corners() -> None:
@@ -219,17 +256,13 @@ def test_what_went_out_of_view_is_remembered() -> None:
     assert shield.filter(later, *turn_right) != turn_right
 
 
-def drive_home_from_a_pocket(boxed_ticks: int, monkeypatch) -> tuple[bool, int, int]:
-    """Exploring seed 0 in the realistic world: robot 2 came to stand between a cylinder and the north
-    wall, its goal behind it, the cylinder inside the circle its corners sweep. Whether the shipped
-    controller gets it to within 0.3 m of the goal in 60 s, its collisions, its backups."""
-    monkeypatch.setattr(shield_module, "BOXED_TICKS", boxed_ticks)
-    spec = replace(generate(3, 0, FLEET, arena=10.0), starts=(Pose2D(x=3.34, y=4.49, yaw=0.1),))
-    goal = (0.92, 1.97)
+def drive_there(spec: MissionSpec, goal: tuple[float, float], ticks: int) -> tuple[bool, int, int]:
+    """Whether the shipped controller gets robot 0 of `spec`, in the realistic world, to within 0.3 m
+    of `goal` in `ticks`; its collisions, its backups."""
     controller = navigation("rtd3", None, spec.dt, Ramp(), LIDAR_ERROR)
     lidar = LidarGeometry()
     with World(spec, realism=Realism(seed=0)) as world:
-        for _ in range(600):
+        for _ in range(ticks):
             r, odom = world.robots[0], world.odometry(0)
             dist, angle = goal_polar(r.x, r.y, r.yaw, *goal)
             if dist < 0.3:
@@ -241,8 +274,35 @@ def drive_home_from_a_pocket(boxed_ticks: int, monkeypatch) -> tuple[bool, int, 
         return dist < 0.3, world.robots[0].collisions, controller.shield.backups
 
 
+def drive_home_from_a_pocket(monkeypatch, backup: bool, room: bool) -> tuple[bool, int, int]:
+    """Exploring seed 0 in the realistic world: robot 2 came to stand between a cylinder and the north
+    wall, its goal behind it, the cylinder inside the circle its corners sweep. Whether the shipped
+    controller gets it to within 0.3 m of the goal in 60 s, its collisions, its backups; with a shield
+    that backs up when boxed in or not, and makes room to turn the policy's way (`room`) or not."""
+    spec = replace(generate(3, 0, FLEET, arena=10.0), starts=(Pose2D(x=3.34, y=4.49, yaw=0.1),))
+    with monkeypatch.context() as m:
+        if not backup:
+            m.setattr(shield_module, "BOXED_TICKS", 10**9)
+        if not room:
+            m.setattr(SafetyShield, "room", lambda *_: None)
+        return drive_there(spec, (0.92, 1.97), 600)
+
+
 def test_a_robot_boxed_in_backs_out_and_goes_on(monkeypatch) -> None:
-    boxed_ticks = shield_module.BOXED_TICKS
-    assert drive_home_from_a_pocket(10**9, monkeypatch)[0] is False  # without backing up: stuck for good
-    arrived, collisions, backups = drive_home_from_a_pocket(boxed_ticks, monkeypatch)
+    assert drive_home_from_a_pocket(monkeypatch, backup=False, room=False)[0] is False  # stuck for good
+    arrived, collisions, backups = drive_home_from_a_pocket(monkeypatch, backup=True, room=False)
     assert arrived and collisions == 0 and backups >= 1
+    # making room to turn its way first, it is never boxed in
+    assert drive_home_from_a_pocket(monkeypatch, backup=True, room=True) == (True, 0, 0)
+
+
+def test_a_robot_with_a_cylinder_at_its_front_left_corner_backs_off_and_turns_to_its_target_left() -> None:
+    """The turn left sweeps the front-left corner into the cylinder: the shield's escape turned the
+    robot right, away from it, and the policy (turning first to its target) back left, over and over
+    (a robot exploring was wedged so 60 s; here 44 s, backed out four times when boxed in). Backed
+    off a little first, then turned left, it is there within 10 s (in 8.4 s), never boxed in."""
+    spec = MissionSpec(
+        obstacles=(Obstacle(shape="cylinder", x=0.2, y=0.36, size_x=0.3, size_y=0.3),), starts=(Pose2D(),)
+    )
+    target = (2.5 * math.cos(1.6), 2.5 * math.sin(1.6))  # 2.5 m away, 1.6 rad to the left
+    assert drive_there(spec, target, 100) == (True, 0, 0)

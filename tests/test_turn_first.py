@@ -9,11 +9,11 @@ from dataclasses import replace
 import numpy as np
 
 from agents.controller import navigation
-from agents.observation import Observation
+from agents.observation import Observation, goal_polar
 from agents.policy_api import load_policy
 from agents.turn_first import TurnFirst
 from base.platform import LIDAR_RAYS, OMEGA_MAX, wrap_angle
-from protocol.messages import Pose2D
+from protocol.messages import MissionSpec, Obstacle, Pose2D
 from world.core import World
 from world.scenario import generate
 
@@ -56,6 +56,18 @@ def test_a_turn_that_gets_nowhere_is_given_up_and_the_policy_drives_a_while() ->
     for _ in range(1 + align.rest):
         assert align(seen(0.6, -1.4), POLICY) == POLICY  # given up: the policy finds a way
     assert align(seen(0.6, -1.4), POLICY) == (0.0, -OMEGA_MAX)  # then it may try again
+
+
+def test_turning_to_and_fro_on_the_spot_starts_a_turn_to_the_target() -> None:
+    def standing(omega: float) -> Observation:  # the target 0.8 rad to the right: under `start`
+        return Observation.from_raw(np.full(LIDAR_RAYS, 2.0), 5.0, -0.8, 0.0, omega)
+
+    align = TurnFirst()
+    for k in range(align.stall_ticks - 1):
+        assert align(standing(0.4 if k % 2 else -0.4), POLICY) == POLICY
+    assert align(standing(0.4), POLICY) == (0.0, -OMEGA_MAX)
+    steady = TurnFirst()
+    assert all(steady(standing(0.4), POLICY) == POLICY for _ in range(3 * align.stall_ticks))  # its own turn
 
 
 def journey(seed: int, k: int, turn_first: bool, ticks: int = 900) -> tuple[float, int]:
@@ -108,4 +120,31 @@ def test_a_robot_beside_an_obstacle_that_hides_its_target_gets_there_untouched()
             d = math.hypot(gx - r.x, gy - r.y)
             world.step({0: act(Observation.from_raw(world.scans([0])[0], d, angle, r.v, r.omega))})
         assert math.hypot(gx - r.x, gy - r.y) < spec.goal_radius, (r.x, r.y)
+        assert r.collisions == 0
+
+
+def test_an_actor_standing_and_turning_to_and_fro_is_turned_to_its_target() -> None:
+    # a scene found among random ones round a robot with its target 0.6-0.95 rad off (not a log's): a
+    # cylinder 11 cm ahead of its bumper, a large one ahead to the right, the target 2.4 m off, 0.84 rad
+    # right, beyond it. The actor stands (0 m/s), turning left and right, the target 0.66-0.82 rad off,
+    # until the recovery takes over at 10 s (there at 17 s); turned to the target after 1.5 s of it, it
+    # sees the large cylinder, goes round it and is there at 8.5 s
+    spec = MissionSpec(
+        obstacles=(
+            Obstacle(shape="cylinder", x=0.49, y=0.051, size_x=0.311, size_y=0.311),
+            Obstacle(shape="cylinder", x=0.843, y=-0.487, size_x=0.969, size_y=0.969),
+            Obstacle(shape="box", x=-0.137, y=0.668, yaw=0.083, size_x=0.271, size_y=0.378),
+        ),
+        starts=(Pose2D(),),
+    )
+    target = (1.623, -1.823)
+    act = navigation("rtd3")  # as the agents drive
+    with World(spec) as world:
+        r = world.robots[0]
+        for _ in range(120):
+            d, angle = goal_polar(r.x, r.y, r.yaw, *target)
+            if d < spec.goal_radius:
+                break
+            world.step({0: act(Observation.from_raw(world.scans([0])[0], d, angle, r.v, r.omega))})
+        assert d < spec.goal_radius, (r.x, r.y)
         assert r.collisions == 0
