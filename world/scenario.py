@@ -43,6 +43,8 @@ class Level:
     gap: float = 0.9  # free space kept between obstacles (m)
     fixed_layout: bool = False  # the same obstacles whatever the seed
     dense: bool = False  # a field of thin cylinders (`size`, `gap`) between starts and goals, not `obstacles`
+    #: An episode's time limit in straight-line driving times to the goal at top speed (`agents.rtd3.env`)
+    time_factor: float = 2.0
 
 
 #: The fleet's default (`dream run`): sparse obstacles, far goals, gaps wide enough for two robots.
@@ -58,7 +60,11 @@ CURRICULUM: tuple[Level, ...] = (
 CLUTTER = Level(obstacles=30, goal_distance=(3.0, 8.0), gap=0.5)
 #: Thin cylinders wall to wall between starts and goals: passages from the robot's width + 10 cm,
 #: dead ends and U-shaped pockets where some gaps are closed (see `_dense_obstacles`).
-DENSE = Level(obstacles=0, size=(0.10, 0.20), goal_distance=(5.0, 9.0), gap=ROBOT_WIDTH + 0.1, dense=True)
+#: Its time limit is eight straight-line times: the BARN score's floor is at 8 t_opt, and t_opt is at
+#: most 1.5 straight-line times here (`DENSE_DETOUR`), so a robot has more than 5 t_opt to get through.
+DENSE = Level(
+    obstacles=0, size=(0.10, 0.20), goal_distance=(5.0, 9.0), gap=ROBOT_WIDTH + 0.1, dense=True, time_factor=8.0
+)
 
 _FIXED = (  # level 0's layout in a 10 m arena: four pillars around the centre
     Obstacle(shape="box", x=-2.5, y=-2.5, size_x=1.0, size_y=1.0),

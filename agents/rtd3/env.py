@@ -21,7 +21,8 @@ noisy lidar, velocities that ramp at the acceleration limits, and the wheels' me
 The goal vector and the reward keep the true pose (localization is not the policy's problem).
 
 Step limit: 250 ticks, raised for far goals to twice the straight-line driving time so that an
-8 m goal (16 s at full speed) leaves as much slack for detours as a 4 m one.
+8 m goal (16 s at full speed) leaves as much slack for detours as a 4 m one (the dense level: eight
+times, `world.scenario.DENSE`).
 """
 
 from __future__ import annotations
@@ -79,9 +80,10 @@ def action_space() -> gym.spaces.Box:
     return gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
 
 
-def step_limit(distance: float, base: int = MAX_STEPS) -> int:
-    """`base` ticks, or twice the straight-line driving time to the goal if that is longer."""
-    return max(base, math.ceil(2.0 * distance / (V_MAX * DT)))
+def step_limit(distance: float, base: int = MAX_STEPS, factor: float = 2.0) -> int:
+    """`base` ticks, or `factor` (the level's `time_factor`) times the straight-line driving time to
+    the goal if that is longer."""
+    return max(base, math.ceil(factor * distance / (V_MAX * DT)))
 
 
 class WorldCache:
@@ -211,7 +213,8 @@ class NavEnv(gym.Env):
         self.steps = 0
         s, g = spec.starts[0], spec.goals[0]
         self.start_distance = math.hypot(g.x - s.x, g.y - s.y)
-        self.limit = step_limit(self.start_distance, self.max_steps) if self.scale_steps else self.max_steps
+        scaled = step_limit(self.start_distance, self.max_steps, self.level.time_factor)
+        self.limit = scaled if self.scale_steps else self.max_steps
         self._moving = list(range(1, 1 + self.peers))
         self._ranges = world.scans()
         self._goal_distance = self.start_distance

@@ -21,12 +21,14 @@ import argparse
 import functools
 import json
 import math
+import sys
 from collections.abc import Callable
 from dataclasses import replace
 from typing import cast
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from agents.controller import load_actor
 from agents.observation import Observation
@@ -181,16 +183,19 @@ def run_multi_episode(env: MultiNavEnv, make: Factory, layout_seed: int, planner
     ]
 
 
-def evaluate(env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int], planner: bool = False) -> dict:
+def evaluate(
+    env: NavEnv | MultiNavEnv, make: Factory, seeds: list[int], planner: bool = False, progress: str | None = None
+) -> dict:
     """Rates, means and the BARN score over the episodes on `seeds` (over robot-episodes in a
     multi-robot env); `no_path`: the episodes whose `optimal_time` fell back. With `planner` every
-    robot drives for its route's waypoints (`observe`)."""
+    robot drives for its route's waypoints (`observe`). `progress`: a bar on stderr, so named."""
+    shown = tqdm(seeds, desc=progress, disable=progress is None, file=sys.stderr, unit="arena", leave=False)
     if isinstance(env, MultiNavEnv):
-        runs = [r for s in seeds for r in run_multi_episode(env, make, s, planner)]
+        runs = [r for s in shown for r in run_multi_episode(env, make, s, planner)]
     else:
         # pettingzoo ships no types: with `ParallelEnv` as Any, mypy cannot rule MultiNavEnv out here
         nav = cast(NavEnv, env)
-        runs = [run_episode(nav, make, s, planner) for s in seeds]
+        runs = [run_episode(nav, make, s, planner) for s in shown]
     n = len(runs)
     rate = {k: sum(r["outcome"] == k for r in runs) / n for k in ("goal", "collision", "timeout")}
     ratios = [r["path_ratio"] for r in runs if r["outcome"] == "goal"]
@@ -214,6 +219,21 @@ def eval_seeds(seed: int, episodes: int, split: str = "eval") -> list[int]:
     return [base + seed * 1_000_000 + i for i in range(episodes)]
 
 
+#: What `dream eval policy` prints of each evaluation, in this order.
+SHOWN = (
+    "episodes",
+    "success_rate",
+    "collision_rate",
+    "timeout_rate",
+    "mean_steps",
+    "mean_path_ratio",
+    "mean_score",
+    "no_path",
+    "actor_params",
+    "critic_params",
+)
+
+
 def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     level = resolve_level(args.level if args.level is not None else args.setting)
@@ -221,49 +241,54 @@ def main(args: argparse.Namespace) -> int:
         level = replace(level, obstacles=args.obstacles)
     if args.episodes < 1 or args.seed < 0 or args.robots < 1:
         raise SystemExit("--episodes and --robots must be >= 1 and --seed >= 0")
-    if args.policy == "rtd3":
-        actor = load_actor(args.weights)
-        make = actor_controller(actor, args.shield, args.turn_first, args.world == "realistic")
-        counts = parameter_counts("rtd3" if isinstance(actor, Actor) else "td3")
-    else:
-        make = reactive_controller()
-        counts = {"actor_params": 0, "critic_params": 0}
+    runs = [(args.policy, args.planner == "route")]
+    if args.beside:
+        runs += [r for r in (("rtd3", False), ("reactive", False)) if r != runs[0]]
     env = (
         NavEnv(level, collision=args.collision, world_model=args.world)
         if args.robots == 1
         else MultiNavEnv(args.robots, level, world_model=args.world)
     )
+    seeds = eval_seeds(args.seed, args.episodes, args.split)
+    results = []
     try:
-        rates = evaluate(env, make, eval_seeds(args.seed, args.episodes, args.split))
-        result = {
-            "policy": args.policy,
-            "shield": args.policy == "rtd3" and args.shield,
-            "turn_first": args.policy == "rtd3" and args.turn_first,
-            "seed": args.seed,
-            "split": args.split,
-            "world": args.world,
-            "robots": args.robots,
-            "arenas": args.episodes,
-            "level": vars(level),
-            **rates,
-            **counts,
-        }
+        for policy, planner in runs:
+            if policy == "rtd3":
+                actor = load_actor(args.weights)
+                make = actor_controller(actor, args.shield, args.turn_first, args.world == "realistic")
+                counts = parameter_counts("rtd3" if isinstance(actor, Actor) else "td3")
+            else:
+                make = reactive_controller()
+                counts = {"actor_params": 0, "critic_params": 0}
+            name = f"{policy}{' + route' if planner else ''}"
+            rates = evaluate(env, make, seeds, planner, progress=name if sys.stderr.isatty() else None)
+            results.append(
+                {
+                    "name": name,
+                    "policy": policy,
+                    "planner": "route" if planner else "none",
+                    "shield": policy == "rtd3" and args.shield,
+                    "turn_first": policy == "rtd3" and args.turn_first,
+                    "seed": args.seed,
+                    "split": args.split,
+                    "world": args.world,
+                    "robots": args.robots,
+                    "arenas": args.episodes,
+                    "level": vars(level),
+                    **rates,
+                    **counts,
+                }
+            )
     finally:
         env.close()
-    for key in (
-        "episodes",
-        "success_rate",
-        "collision_rate",
-        "timeout_rate",
-        "mean_steps",
-        "mean_path_ratio",
-        "mean_score",
-        "no_path",
-        "actor_params",
-        "critic_params",
-    ):
-        print(f"{key:16s} {result[key]:.4g}" if isinstance(result[key], float) else f"{key:16s} {result[key]}")
+    wide = len(results) > 1  # side by side, a column each
+    if wide:
+        print(f"{'':16s}" + "".join(f"{r['name']:>18s}" for r in results))
+    for key in SHOWN:
+        cells = [f"{r[key]:.4g}" if isinstance(r[key], float) else str(r[key]) for r in results]
+        print(f"{key:16s}" + ("".join(f"{c:>18s}" for c in cells) if wide else f" {cells[0]}"))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2) + "\n")
+        out = {**results[0], "beside": results[1:]} if args.beside else results[0]
+        args.json.write_text(json.dumps(out, indent=2) + "\n")
     return 0

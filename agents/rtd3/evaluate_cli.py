@@ -64,6 +64,19 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         "actor drives (agents.turn_first), as the agents do",
     )
     parser.add_argument(
+        "--planner",
+        choices=("route", "none"),
+        default="route",
+        help="route: the robot maps its own scans and drives for the waypoints of a route on that map "
+        "(agents.planner), as the agents do; none: straight for the goal",
+    )
+    parser.add_argument(
+        "--beside",
+        action="store_true",
+        help="also evaluate, on the same arenas in the same run, the policy with --planner none and the "
+        "reactive controller, and print the three side by side",
+    )
+    parser.add_argument(
         "--robots",
         type=int,
         default=1,

@@ -112,7 +112,7 @@ class MultiNavEnv(ParallelEnv):
         self.outcomes = {}
         self.steps = 0
         far = max(math.hypot(g.x - s.x, g.y - s.y) for s, g in zip(self.mission.starts, self.mission.goals))
-        self.limit = step_limit(far, self.max_steps) if self.scale_steps else self.max_steps
+        self.limit = step_limit(far, self.max_steps, self.level.time_factor) if self.scale_steps else self.max_steps
         self._ranges = self.world.scans()
         obs = {a: self.raw_observation(k).vector() for k, a in enumerate(self.possible_agents)}
         return obs, {a: {"layout_seed": int(layout_seed)} for a in self.agents}
