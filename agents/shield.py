@@ -16,9 +16,11 @@ Two traps of a forward-only box are kept out of: something ahead inside the circ
 corners sweep turning in place (it could then neither drive nor turn: `Footprint.clearance_to_turn`),
 and what is beside or behind it when it turns. Where what is beside a corner blocks the turn
 that the policy wants, the robot moves straight back or on a little and then turns that way
-(`SafetyShield.room`) rather than away against the policy. The lidar sees the front half only, so
-the shield remembers the returns near the robot, moved by its own motion (each observation's v and
-omega, held for one control tick, `dt`: the mission's), and checks those that have gone out of view too.
+(`SafetyShield.room`) rather than away against the policy; in a pocket narrower than that circle,
+its target behind it, it backs straight out until it can turn to it (`SafetyShield.cornered`).
+The lidar sees the front half only, so the shield remembers the returns near the robot, moved by its
+own motion (each observation's v and omega, held for one control tick, `dt`: the mission's), and
+checks those that have gone out of view too.
 
 A robot whose velocities ramp (the P3-DX's acceleration limits, `base.platform.Ramp`: 1.7 s and
 0.42 m to stop from full speed) cannot stop at once: the shield then predicts the command as the
@@ -80,6 +82,12 @@ BOXED_TICKS = 40
 #: leaves room: about 10 cm, with the ramp.
 BACK_SPEED = 0.15
 BACK_TICKS = 10
+#: rad: a target further off the heading than this lies behind the robot. One with it so, in a
+#: pocket narrower than the circle its corners sweep (the walls it sees and remembers beside it),
+#: backs straight out, whatever the policy asks, until it can turn to it (`cornered`): there the
+#: actor (forward only) stood asking to turn, and drove back in when a backup gave it room to
+#: (tests/test_planner.py, a pocket 0.55 m wide).
+BEHIND = math.pi / 2
 #: A fallback slower than this (m/s) is standing, and turns in place instead: under a millimetre a
 #: tick, less than the lidar's noise (`base.platform.LIDAR_SIGMA`, 5 mm), so the next scan shows the
 #: policy the same scene. A policy slowing to a stop gets fallbacks of a fraction of its speed: one
@@ -290,6 +298,13 @@ class SafetyShield:
             return v, omega
         clear = self.footprint.clearance_to_turn(px, py)
         need = min(self.margin, float(clear.min()) if clear.size else math.inf, self.peer_clearance()) - 1e-9
+        toward = math.copysign(OMEGA_MAX, obs.goal_angle)
+        if abs(obs.goal_angle) > BEHIND and self.cornered(px, py, toward):
+            # a straight move, then the turn to the target (`_then`): the policy, driving on, would
+            # take it back in
+            self._escape, self._then, self._boxed = (-BACK_SPEED, 0.0, 0), toward, 0
+            self.vetoes += 1
+            return -BACK_SPEED, 0.0
         if self._escape is not None:
             ev, w, left = self._escape
             blocked = ev == 0.0 and self.clearance(px, py, v, omega) < need  # a straight move lasts its ticks only
@@ -349,17 +364,36 @@ class SafetyShield:
         if px.size == 0:
             return None
         shift = BACK_SPEED * BACK_TICKS * self.dt  # m: what the move covers (ramped: with its braking)
-        turn = np.linspace(0.0, math.copysign(ESCAPE_TICKS * OMEGA_MAX * self.dt, omega), 9)[:, None]
-        c, s = np.cos(turn), np.sin(turn)
         best, most = None, TURN_FLOOR
         for speed in (BACK_SPEED, -BACK_SPEED):
             d = math.copysign(shift, speed)
             along = self.footprint.clearance_to_turn(px[None, :] - d * np.linspace(0.25, 1.0, 4)[:, None], py)
-            qx = px[None, :] - d
-            turned = float(self.footprint.clearance_to_turn(c * qx + s * py, -s * qx + c * py).min())
+            turned = self.turn_clearance(px, py, omega, d)
             if along.min() >= least and turned >= most:
                 best, most = speed, turned
         return best
+
+    def turn_clearance(self, px: np.ndarray, py: np.ndarray, omega: float, shift: float = 0.0) -> float:
+        """The least clearance of the returns from the footprint turning in place `omega`'s way as far
+        as an escape turns (`ESCAPE_TICKS` at full rate), from `shift` m straight ahead."""
+        turn = np.linspace(0.0, math.copysign(ESCAPE_TICKS * OMEGA_MAX * self.dt, omega), 9)[:, None]
+        c, s = np.cos(turn), np.sin(turn)
+        qx = px[None, :] - shift
+        return float(self.footprint.clearance_to_turn(c * qx + s * py, -s * qx + c * py).min())
+
+    def cornered(self, px: np.ndarray, py: np.ndarray, toward: float) -> bool:
+        """Whether the robot is in a pocket it cannot turn round in, with the way back open: the
+        returns beside it (along its length) nearest at its left and at its right closer together
+        than the circle its corners sweep is wide, the turn `toward`'s way (as far as an escape
+        turns) not keeping `TURN_FLOOR`, and straight back at `BACK_SPEED` keeping it. (A wall at
+        one side only blocks the turns too, but backing along it would not free them.)"""
+        beside = np.abs(px) <= self.footprint.front
+        left, right = py[beside & (py > 0.0)], py[beside & (py < 0.0)]
+        if left.size == 0 or right.size == 0 or left.min() - right.max() >= 2 * self.footprint.sweep:
+            return False
+        if self.turn_clearance(px, py, toward) >= TURN_FLOOR:
+            return False
+        return self.clearance(px, py, -BACK_SPEED, 0.0) >= TURN_FLOOR
 
     def boxed_in(self, px: np.ndarray, py: np.ndarray) -> tuple[float, float] | None:
         """Called on every tick of a turn in place: after `BOXED_TICKS` of them in a row, a backup

@@ -6,11 +6,16 @@ import math
 
 import numpy as np
 
+from agents.controller import Shielded, navigation
+from agents.observation import Observation, goal_polar
 from agents.planner import RADIUS, TIGHT_RADIUS, RoutePlanner
+from agents.rtd3.routed import Routed
+from base.platform import ROBOT_RADIUS
 from mapping.grid import HIT, MISS, GridSpec
 from mapping.paths import clearance
 from mapping.truth import truth
 from protocol.messages import MissionSpec, Obstacle, Pose2D
+from world.core import World
 
 ARENA = 6.0
 
@@ -109,3 +114,62 @@ def test_a_passage_narrower_than_the_margin_but_wider_than_the_robot_is_taken() 
     rows, cols = grid.cell_of(planner.route[:, 0], planner.route[:, 1])
     _, occupied = truth(spec, grid)
     assert np.all(clearance(occupied, grid.resolution)[rows, cols] > TIGHT_RADIUS)
+
+
+def test_a_robot_in_a_pocket_it_cannot_turn_round_in_backs_out_and_reaches_its_goal() -> None:
+    """A dead end 0.55 m wide (the circle the P3-DX's corners sweep turning in place is 0.59 m) and
+    1.2 m deep, its mouth at x = 0. The robot is driven in straight, through the stack's own shield,
+    while its map and the shield's memory take in the walls (the actor does not drive into a passage
+    this narrow: it crawls at the mouth and stands inside); then its goal is behind it, outside. The
+    route leads back out; the stack backs out (`SafetyShield.cornered`: without it the robot stood in
+    there for good, turning to and fro), turns round outside and gets there, touching nothing."""
+    width, depth = 0.55, 1.2
+    assert width < 2 * ROBOT_RADIUS
+    walls = (
+        Obstacle(shape="box", x=depth / 2, y=width / 2 + 0.05, size_x=depth, size_y=0.1),
+        Obstacle(shape="box", x=depth / 2, y=-width / 2 - 0.05, size_x=depth, size_y=0.1),
+        Obstacle(shape="box", x=depth + 0.05, y=0.0, size_x=0.1, size_y=width + 0.2),
+    )
+    start, inside, goal = Pose2D(x=-0.8, y=0.0, yaw=0.0), (0.8, 0.0), (-1.5, 0.0)
+    spec = MissionSpec(
+        seed=0,
+        arena=ARENA,
+        dt=0.1,
+        obstacles=walls,
+        starts=(start,),
+        goals=(Pose2D(x=goal[0], y=goal[1]),),
+        homes=(start,),
+        assignment=(0,),
+        goal_radius=0.3,
+    )
+    controller = navigation("rtd3")
+    assert isinstance(controller, Shielded)
+    target = inside
+    with World(spec) as world:
+        robot, ranges = world.robots[0], world.scans()
+
+        def raw() -> Observation:
+            odometry = world.odometry(0)
+            distance, angle = goal_polar(robot.x, robot.y, robot.yaw, *target)
+            return Observation.from_raw(ranges[0], distance, angle, odometry.v, odometry.omega)
+
+        routed = Routed(raw, lambda: (robot.x, robot.y, robot.yaw), spec.arena)
+        collided = False
+        while robot.x < inside[0] - 0.01 and world.tick < 100:
+            collided |= 0 in world.step({0: controller.shield.filter(routed(), 0.3, 0.0)})
+            ranges = world.scans()
+        assert robot.x > inside[0] - 0.02 and not collided, "driven in, to 0.4 m from its bottom"
+        target, entered, backed, most_turned = goal, world.tick, 0.0, 0.0
+        while math.dist((robot.x, robot.y), goal) > spec.goal_radius and world.tick < entered + 600:
+            v, omega = controller(routed())
+            if robot.x > 0.0:
+                backed += max(-v, 0.0) * spec.dt
+                most_turned = max(most_turned, abs(robot.yaw))
+            collided |= 0 in world.step({0: (v, omega)})
+            ranges = world.scans()
+        seconds = (world.tick - entered) * spec.dt
+    assert math.dist((robot.x, robot.y), goal) <= spec.goal_radius, f"not there in {seconds:.0f} s: {robot}"
+    assert not collided
+    assert backed > 0.6, f"backed {backed:.2f} m inside the pocket"
+    assert most_turned < 0.5, "it turned round outside the pocket, not in it"
+    assert seconds < 30.0
