@@ -9,7 +9,10 @@ never seen counted free: the route is optimistic, and is planned again as the ma
 The route is the cheapest chain of cells whose centres keep `RADIUS` from every cell the map says is
 occupied (`mapping.paths`), costlier near obstacles, so that it runs down the middle of a passage.
 The waypoint is the route's point `LOOKAHEAD` ahead of the robot, drawn nearer while the straight
-line to it would pass an obstacle. The policy's observation is unchanged: the goal's bearing is the
+line to it would pass an obstacle; where the map shows nothing in the way to the goal itself, the
+waypoint is the goal, and the robot drives as it would without a route: the route's bends round the
+costlier cells near obstacles turned the robot while it drove, which its localization takes worse
+than a turn on the spot (goals, 2 robots, seed 4: map IoU 0.71 against 0.88 without a route). The policy's observation is unchanged: the goal's bearing is the
 waypoint's, its distance what is left of the route (so that the actor does not slow down for a
 waypoint as if for the goal, and `agents.turn_first` sees a new leg only when the goal changes).
 """
@@ -48,6 +51,7 @@ class RoutePlanner:
         self.xs, self.ys = grid.centres()
         self.route: np.ndarray | None = None  # (N, 2) cell centres, robot to goal
         self.clear = np.ones(grid.shape, dtype=bool)  # cells a line to the waypoint may cross (last check)
+        self.open = np.ones(grid.shape, dtype=bool)  # ...and a line straight to the goal
         self.goal: tuple[float, float] | None = None
         self.along = 0  # index on the route the robot has come to
         self.checked = -REPLAN_TICKS  # tick of the last check against the map
@@ -63,7 +67,7 @@ class RoutePlanner:
         if tick - self.checked >= REPLAN_TICKS:
             self.checked = tick
             self.check(x, y, logodds())
-        if self.route is None:
+        if self.route is None or self.in_sight(x, y, *goal, self.open):
             return goal[0], goal[1], math.dist((x, y), goal)
         return self.pursue(x, y)
 
@@ -71,7 +75,7 @@ class RoutePlanner:
         """Plan again if there is no route, the robot has left it, or the map now blocks it."""
         occupied = known_occupied(logodds)
         room = clearance(occupied, self.grid.resolution)
-        self.clear = room > TIGHT_RADIUS
+        self.clear, self.open = room > TIGHT_RADIUS, room > RADIUS
         if self.route is not None:
             ahead = self.route[self.along :]
             off = float(np.min(np.hypot(ahead[:, 0] - x, ahead[:, 1] - y)))
@@ -109,19 +113,19 @@ class RoutePlanner:
         walked = np.concatenate([[0.0], np.cumsum(steps)])
         k = self.along + int(np.searchsorted(walked, LOOKAHEAD))
         k = min(k, len(route) - 1)
-        while k > self.along + 1 and not self.in_sight(x, y, *route[k]):
+        while k > self.along + 1 and not self.in_sight(x, y, *route[k], self.clear):
             k -= 1
         wx, wy = route[k]
         return float(wx), float(wy), math.dist((x, y), (wx, wy)) + float(walked[-1] - walked[k - self.along])
 
-    def in_sight(self, x: float, y: float, wx: float, wy: float) -> bool:
-        """Whether the straight line to (wx, wy) keeps the robot clear, from `FREE_AROUND` on."""
+    def in_sight(self, x: float, y: float, wx: float, wy: float, clear: np.ndarray) -> bool:
+        """Whether the straight line to (wx, wy) crosses only `clear` cells, from `FREE_AROUND` on."""
         d = math.dist((x, y), (wx, wy))
         if d <= FREE_AROUND:
             return True
         f = FREE_AROUND / d
         near, far = self.cell(x + f * (wx - x), y + f * (wy - y)), self.cell(wx, wy)
-        return in_sight(self.clear, np.array(near, dtype=float), np.array(far, dtype=float))
+        return in_sight(clear, np.array(near, dtype=float), np.array(far, dtype=float))
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         rows, cols = self.grid.cell_of(np.array([x]), np.array([y]))
