@@ -113,7 +113,7 @@ class RoutePlanner:
         walked = np.concatenate([[0.0], np.cumsum(steps)])
         k = self.along + int(np.searchsorted(walked, LOOKAHEAD))
         k = min(k, len(route) - 1)
-        while k > self.along + 1 and not self.in_sight(x, y, *route[k], self.clear):
+        while k > self.along + 1 and not self.in_sight(x, y, float(route[k, 0]), float(route[k, 1]), self.clear):
             k -= 1
         wx, wy = route[k]
         return float(wx), float(wy), math.dist((x, y), (wx, wy)) + float(walked[-1] - walked[k - self.along])
