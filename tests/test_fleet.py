@@ -125,7 +125,9 @@ def check_beacons(path: Path, keys: Keys, summary: dict) -> None:
     assert truly and truly <= seen
 
 
-@pytest.mark.parametrize(("seed", "world"), [(0, "realistic"), (17, "ideal")])
+# the ideal world's mission is slow-marked to keep `make test` under 10 minutes: the battery and
+# allocation missions below fly the ideal world too
+@pytest.mark.parametrize(("seed", "world"), [(0, "realistic"), pytest.param(17, "ideal", marks=pytest.mark.slow)])
 def test_three_robot_mission_in_lockstep(tmp_path: Path, seed: int, world: str) -> None:
     summary = dream_run(tmp_path, "--robots", "3", "--seed", str(seed), "--world", world)
     assert summary["world_model"] == world
@@ -219,6 +221,7 @@ def test_watchdog_stops_the_robot_when_the_world_dies(tmp_path: Path, endpoint: 
             assert agent.wait(20) == 0
 
 
+@pytest.mark.slow  # 35-50 s, out of `make test`'s 10 minutes; `make test-slow` flies 8 robots on 50 seeds below too
 def test_eight_robot_mission(tmp_path: Path) -> None:
     summary = dream_run(tmp_path, "--robots", "8", "--seed", "3")
     check_mission(summary, 8)
