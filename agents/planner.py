@@ -78,10 +78,10 @@ class RoutePlanner:
         self.clear, self.open = room > TIGHT_RADIUS, room > RADIUS
         if self.route is not None:
             ahead = self.route[self.along :]
-            off = float(np.min(np.hypot(ahead[:, 0] - x, ahead[:, 1] - y)))
-            far = np.hypot(ahead[:, 0] - x, ahead[:, 1] - y) > FREE_AROUND
+            apart = np.hypot(ahead[:, 0] - x, ahead[:, 1] - y)
+            far = apart > FREE_AROUND
             rows, cols = self.grid.cell_of(ahead[far, 0], ahead[far, 1])
-            if off <= OFF_ROUTE and not np.any(room[rows, cols] <= TIGHT_RADIUS):
+            if apart.min() <= OFF_ROUTE and not np.any(room[rows, cols] <= TIGHT_RADIUS):
                 return
         self.route = self.plan(x, y, room, occupied)
         self.along = 0
