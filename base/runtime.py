@@ -7,12 +7,17 @@ from __future__ import annotations
 import importlib.metadata
 import os
 import platform
+import select
 import signal
 import socket
-import subprocess
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Protocol
+
+#: The thread-pool sizes of BLAS and OpenMP, read once as numpy and torch load.
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def stop_on_signals(watch_parent: bool = True) -> threading.Event:
@@ -20,7 +25,9 @@ def stop_on_signals(watch_parent: bool = True) -> threading.Event:
     process's `main`): the event they set, set too when the parent process dies.
 
     `dream run` starts its children in their own session (so that Ctrl-C reaches only it, and it
-    can stop them in order); watching the parent keeps a child from outliving a killed `dream run`.
+    can stop them in order); watching the parent (`DREAM_PARENT_PID`, which need not be the parent
+    the kernel knows: a forked child's is the fork server, which outlives `dream run` while children
+    do) keeps a child from outliving a killed `dream run`.
     """
     stop = threading.Event()
 
@@ -30,12 +37,15 @@ def stop_on_signals(watch_parent: bool = True) -> threading.Event:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
     if watch_parent and os.environ.get("DREAM_PARENT_PID"):
-        parent = int(os.environ["DREAM_PARENT_PID"])
+        try:
+            parent = os.pidfd_open(int(os.environ["DREAM_PARENT_PID"]))  # readable once it has exited
+        except ProcessLookupError:  # gone already
+            stop.set()
+            return stop
 
         def watch() -> None:
-            while not stop.wait(0.5):
-                if os.getppid() != parent:
-                    stop.set()
+            select.select([parent], [], [])
+            stop.set()
 
         threading.Thread(target=watch, name="parent-watch", daemon=True).start()
     return stop
@@ -47,7 +57,16 @@ def free_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def wait_listening(port: int, procs: dict[str, subprocess.Popen], timeout: float = 30.0) -> None:
+class Child(Protocol):
+    """A child process as `subprocess.Popen` (or `dream.zygote.Forked`) shows it."""
+
+    @property
+    def returncode(self) -> int | None: ...
+
+    def poll(self) -> int | None: ...
+
+
+def wait_listening(port: int, procs: Mapping[str, Child], timeout: float = 30.0) -> None:
     """Until something accepts connections on 127.0.0.1:`port`; fails early if one of `procs` exits."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from dream.cli import THREAD_VARS
+from base.runtime import THREAD_VARS
 from world.scenario import generate
 
 

@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from types import ModuleType
 
 from base.logrepeats import collapse_repeats
+from base.runtime import THREAD_VARS
 
 Entry = tuple[str, str]  # (module, one-line help)
 
@@ -97,7 +98,6 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
 #: The processes a fleet runs many of side by side get one BLAS/OpenMP thread each: pools of idle
 #: workers spin after every call, and N agents' pools would fight over the same few cores.
 SINGLE_THREADED = ("agent", "world", "logger")
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter):

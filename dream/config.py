@@ -56,6 +56,8 @@ class FleetConfig:
     role_args: dict[str, list[str]] = field(default_factory=dict)
     #: The `dream run` process's own session (default: a peer listening on `endpoint`).
     own_session: ZenohOptions | None = None
+    #: How the processes start: forked from a warm fork server, or each a fresh interpreter (`dream.zygote`).
+    spawn: str = "fork"
 
     @classmethod
     def of(cls, **options: Any) -> FleetConfig:

@@ -53,7 +53,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
         bus = Bus(session, keys, "run")
         monitor = Monitor(bus, cfg.robots, cfg.world.arena, explore=cfg.world.mission == "explore")
         shown = Progress(monitor, cfg.max_sim_time, enabled=progress)
-        fleet = Fleet(cfg.commands(), relay=shown.write if progress else None)
+        fleet = Fleet(cfg.commands(), relay=shown.write if progress else None, spawn=cfg.spawn)
         flight = Flight(cfg, monitor, fleet, session, keys)
         logger_up, logger_live = threading.Event(), threading.Event()
 
@@ -105,7 +105,7 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
                 shown.update()
         finally:
             shown.close(ended)  # None: an error, which says why
-            rss = fleet.rss_mb()
+            memory = fleet.memory()
             if fleet.alive("logger") and not logger_live.is_set():
                 # Running but not heard (stopped past its liveliness lease, cut off): the last truth and
                 # every report must reach it, so the fleet is stopped only once it is back, or time is up.
@@ -125,7 +125,9 @@ def fly(cfg: FleetConfig, progress: bool = True, inject: Callable[[Flight], None
             fleet.join_relays()
     wall = time.monotonic() - t0
     startup = [monitor.joined_at[k] - fleet.started_at[f"agent/{k}"] for k in monitor.joined_at]
-    summary = summarize(cfg, monitor, wall, rss, startup, logger)
+    all_joined = len(monitor.joined_at) == cfg.robots
+    fleet_up = max(monitor.joined_at.values()) - t0 if all_joined else None
+    summary = summarize(cfg, monitor, wall, memory, startup, fleet_up, logger)
     summary.exit_codes = {role: proc.returncode for role, proc in fleet.procs.items()}
     summary.stalled = ended == "stalled"
     summary.interrupted = stop.is_set()

@@ -15,7 +15,7 @@ from dream.config import FLEET_OPTIONS, FleetConfig, no_room, parse_soc, unwrita
 from dream.fleet import fly
 from dream.secure import SecureRouter
 from dream.summary import print_summary
-from dream.supervisor import StartupError
+from dream.supervisor import SPAWN, StartupError
 from logs.logger import LoggerConfig, default_path
 from world.config import WorldConfig
 
@@ -57,6 +57,13 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         "access control: only robot k speaks for robot k (docs/security.md)",
     )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--spawn",
+        choices=SPAWN,
+        default="fork",
+        help="start the processes forked from one warm parent that has imported torch, PyG and PyBaMM "
+        "once, or each as a fresh interpreter",
+    )
 
 
 def main(args: argparse.Namespace) -> int:
@@ -64,6 +71,7 @@ def main(args: argparse.Namespace) -> int:
         **{name: getattr(args, name) for names in FLEET_OPTIONS.values() for name in names},
         max_sim_time=args.max_sim_time,
         soc_per_robot=parse_soc(args.soc, args.robots, args.seed),
+        spawn=args.spawn,
     )
     cfg.logger.out = args.out or default_path()
     if args.print_commands:

@@ -14,6 +14,7 @@ from base.stats import percentiles
 from dream.config import FleetConfig
 from dream.faults.record import Publisher, envelope
 from dream.monitor import ENDED, Monitor
+from dream.supervisor import Memory
 from logs.stream import WIRE_ENCODING, read_stream
 from logs.truth import TruthReader
 from protocol.identity import decode_from, speaker
@@ -102,11 +103,14 @@ class AllocationSummary:
 
 @dataclass
 class ProcessesSummary:
-    """What the fleet's processes cost: memory, and the agents' start-up."""
+    """What the fleet's processes cost: memory, and the agents' start-up. PSS counts each shared page
+    once, split among its sharers (RSS counts it in full in each): forked agents share most of theirs."""
 
     agent_rss_mb: dict[str, float]
+    agent_pss_mb: dict[str, float]
     world_rss_mb: float
     agent_startup_s: dict[str, float]
+    fleet_up_s: float | None  # from `dream run`'s start to the last agent live (None: not all joined)
 
 
 @dataclass
@@ -257,9 +261,16 @@ class RunSummary:
 
 
 def summarize(
-    cfg: FleetConfig, monitor: Monitor, wall: float, rss: dict[str, float], startup: list[float], logger: dict
+    cfg: FleetConfig,
+    monitor: Monitor,
+    wall: float,
+    memory: dict[str, Memory],
+    startup: list[float],
+    fleet_up: float | None,
+    logger: dict,
 ) -> RunSummary:
-    """`logger`: what the logger last said it had written and dropped (`wait_logged`)."""
+    """`memory`: each live child's at the end; `startup`: each agent's, from its start to live;
+    `logger`: what the logger last said it had written and dropped (`wait_logged`)."""
     world_report = monitor.reports.get("world")
     world: dict[str, Any] = (
         json.loads(world_report.extra) if world_report else {"per_robot": [], "sim_time_s": monitor.sim_time}
@@ -373,9 +384,11 @@ def summarize(
         allocation=allocation_summary(cfg, monitor),
         agent_reports=dict(sorted(monitor.agent_reports.items())),
         processes=ProcessesSummary(
-            agent_rss_mb=percentiles([v for r, v in rss.items() if r.startswith("agent")]),
-            world_rss_mb=round(rss.get("world", 0.0), 1),
+            agent_rss_mb=percentiles([m.rss_mb for r, m in memory.items() if r.startswith("agent")]),
+            agent_pss_mb=percentiles([m.pss_mb for r, m in memory.items() if r.startswith("agent")]),
+            world_rss_mb=round(memory["world"].rss_mb, 1) if "world" in memory else 0.0,
             agent_startup_s=percentiles(startup),
+            fleet_up_s=None if fleet_up is None else round(fleet_up, 2),
         ),
         per_robot=per_robot,
     )

@@ -1,8 +1,10 @@
 """The child processes of one run: started in order (the logger first), watched, and stopped in order.
 
-The children are spawned (fork + exec of a fresh interpreter: no Zenoh session is ever inherited)
-in their own session, so that a Ctrl-C reaches only `dream run`, which then stops them in order:
-world and agents first (each publishes its last report), the logger once it has everything."""
+The children are forked from a warm fork server (`dream.zygote`), or spawned (fork + exec of a fresh
+interpreter) where a command is not one the fork server runs or `spawn="exec"` asks for it: no Zenoh
+session is ever inherited. Each runs in its own session, so that a Ctrl-C reaches only `dream run`,
+which then stops them in order: world and agents first (each publishes its last report), the logger
+once it has everything."""
 
 from __future__ import annotations
 
@@ -13,15 +15,28 @@ import subprocess
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import psutil
+
+from dream.zygote import Forked, Zygote, dream_command
 
 log = logging.getLogger(__name__)
 
 GRACE_S = 10.0  # for the last reports, and for the processes to exit: generous, a loaded machine is slow
 
 
+#: How the children start: forked from the warm fork server, or each a fresh interpreter.
+SPAWN = ("fork", "exec")
 LOGGER_UP_S = 60.0  # wall seconds for the logger to come up, before anything else is started
+
+
+@dataclass(frozen=True)
+class Memory:
+    """A process's resident memory, and its proportional share (each shared page split among its sharers)."""
+
+    rss_mb: float
+    pss_mb: float
 
 
 class StartupError(RuntimeError):
@@ -31,12 +46,20 @@ class StartupError(RuntimeError):
 class Fleet:
     """The child processes of one run."""
 
-    def __init__(self, commands: dict[str, list[str]], relay: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self, commands: dict[str, list[str]], relay: Callable[[str], None] | None = None, spawn: str = "fork"
+    ) -> None:
         """`relay`: where each line the children print goes (through a progress bar, which their own
-        writes to the terminal would break); without it they print to this process's stdout and stderr."""
+        writes to the terminal would break); without it they print to this process's stdout and stderr.
+        `spawn`: `fork` (from the fork server, which starts importing now) or `exec`."""
+        if spawn not in SPAWN:
+            raise ValueError(f"unknown spawn {spawn!r}; choose from {SPAWN}")
         self.commands = commands
         self.relay = relay
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.zygote = Zygote() if spawn == "fork" else None
+        if self.zygote is not None:
+            self.zygote.warm_up()
+        self.procs: dict[str, subprocess.Popen | Forked] = {}
         self.started_at: dict[str, float] = {}
         self.relays: list[threading.Thread] = []
 
@@ -46,17 +69,13 @@ class Fleet:
         if relayed:
             env["PYTHONUNBUFFERED"] = "1"  # a line as soon as it is written
         self.started_at[role] = time.monotonic()
+        cmd = self.commands[role]
+        proc: subprocess.Popen | Forked
         try:
-            proc = self.procs[role] = subprocess.Popen(
-                self.commands[role],
-                env=env,
-                start_new_session=True,
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE if relayed else None,  # both streams, into one
-                stderr=subprocess.STDOUT if relayed else None,
-                text=True,
-                errors="replace",
-            )
+            if self.zygote is not None and dream_command(cmd):
+                proc = self.procs[role] = self.zygote.start(cmd, env, capture=relayed)
+            else:
+                proc = self.procs[role] = self._exec(cmd, env, relayed)
         except OSError as err:  # out of processes or memory
             raise StartupError(f"cannot start {role}: {err}") from None
         if relayed:
@@ -64,7 +83,20 @@ class Fleet:
             thread.start()
             self.relays.append(thread)
 
-    def _relay(self, proc: subprocess.Popen) -> None:
+    @staticmethod
+    def _exec(cmd: list[str], env: dict[str, str], relayed: bool) -> subprocess.Popen:
+        return subprocess.Popen(
+            cmd,
+            env=env,
+            start_new_session=True,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE if relayed else None,  # both streams, into one
+            stderr=subprocess.STDOUT if relayed else None,
+            text=True,
+            errors="replace",
+        )
+
+    def _relay(self, proc: subprocess.Popen | Forked) -> None:
         """Every line of `proc` to `relay`, to its end. It reads on whatever becomes of the lines (our
         stderr closed): a child whose pipe fills would block in its next log line, and the fleet with it."""
         assert proc.stdout is not None and self.relay is not None
@@ -115,14 +147,15 @@ class Fleet:
                 proc.terminate()
         self.wait(list(self.procs), GRACE_S)
 
-    def rss_mb(self) -> dict[str, float]:
-        """Resident memory of each live child, in MB."""
+    def memory(self) -> dict[str, Memory]:
+        """The memory of each live child."""
         out = {}
         for role, proc in self.procs.items():
             try:
-                out[role] = psutil.Process(proc.pid).memory_info().rss / 1e6
+                info = psutil.Process(proc.pid).memory_full_info()
             except psutil.Error:
-                pass
+                continue
+            out[role] = Memory(rss_mb=info.rss / 1e6, pss_mb=info.pss / 1e6)
         return out
 
     def agents_up(self, live: set[int]) -> bool:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import shlex
@@ -288,15 +289,25 @@ def test_no_orphans_when_dream_run_is_killed(tmp_path: Path) -> None:
         stderr=subprocess.DEVNULL,
     )
     parent = psutil.Process(run.pid)
+
+    def children() -> list[psutil.Process]:
+        """Its logger, world and agents (forked by its fork server, so its grandchildren)."""
+        found = []
+        for p in parent.children(recursive=True):
+            with contextlib.suppress(psutil.Error):
+                if "dream.cli" in " ".join(p.cmdline()):
+                    found.append(p)
+        return found
+
     deadline = time.monotonic() + 90
-    while len(parent.children()) < 4 and time.monotonic() < deadline:  # logger, world, 2 agents
+    while len(children()) < 4 and time.monotonic() < deadline:  # logger, world, 2 agents
         time.sleep(0.2)
-    children = parent.children()
-    assert len(children) == 4
+    fleet = children()
+    assert len(fleet) == 4
     run.kill()
     run.wait()
-    gone, alive = psutil.wait_procs(children, timeout=15)
-    assert not alive, f"orphans left: {[p.cmdline()[3:5] for p in alive]}"
+    gone, alive = psutil.wait_procs(fleet, timeout=15)
+    assert not alive, f"orphans left: {[p.cmdline() for p in alive]}"
 
 
 def test_summary_counts_everything_after_a_clean_stop(tmp_path: Path) -> None:
