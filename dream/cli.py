@@ -50,6 +50,10 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
         "benchmarks",
         {
             "system": ("benchmarks.system", "latency, tick time, lockstep speed, real-time load, memory"),
+            "scale": (
+                "benchmarks.scale",
+                "fleets of 1 to 64 robots, lockstep and real time: speed, late ticks, latency, PSS, start-up",
+            ),
             "battery": ("benchmarks.battery", "step cost of the DFN, SPMe and SPM battery models"),
             "energy": ("benchmarks.energy_fit", "fit the planning energy model to the batteries' draw, and test it"),
             "energy-ceiling": (
