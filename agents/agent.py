@@ -41,6 +41,7 @@ from agents.power import power
 from agents.tasks import TaskFollower
 from allocator.energy import MODELS as ENERGY_MODELS
 from allocator.energy import energy_model
+from base.cpu import StageClock, thread_cpu_s
 from base.options import ProcessOptions, bounded, option
 from base.platform import Ramp
 from base.runtime import stop_on_signals
@@ -135,6 +136,9 @@ class AgentReport:
     #: scans matched, rejected (a bad fit), skipped (no map yet, too few returns); the distance field's
     #: rebuilds; CPU per matching call (`base.stats.percentiles`; none by dead reckoning)
     localization: dict[str, Any]
+    #: CPU ms per tick of each stage of `Agent.step` (`base.cpu.StageClock`), the ticks stepped, and the
+    #: CPU seconds of each of the process's threads (the Zenoh runtime's decode and deliver messages)
+    cpu: dict[str, Any]
 
 
 class Agent:
@@ -180,6 +184,7 @@ class Agent:
         self.mapped = -1
         self.peer_poses: dict[int, PoseEstimate] = {}  # each peer's latest estimate
         self.watchdog = Watchdog(watchdog)
+        self.cpu = StageClock()  # where each tick's CPU goes (the final report's `cpu`)
         self.watchdog_trips: list[float] = []  # when (monotonic) it stopped the robot: its status may not get out
         # a Queue, not a SimpleQueue: in CPython 3.11 SimpleQueue.get(timeout) can block until the next
         # put when a signal handler runs past the timeout, and after a Ctrl-C nothing more may come
@@ -287,7 +292,9 @@ class Agent:
         that took longer than WOKE_S was stopped inside (SIGSTOP): what it would send is of the old
         plan, so it sends nothing and wakes instead."""
         began = time.monotonic()
-        x, y, yaw = self.locate(scan, odom)
+        self.cpu.tick()
+        with self.cpu.stage("localize"):
+            x, y, yaw = self.locate(scan, odom)
         changed = self.tasks.update(x, y, odom.stamp)
         if self.sensor_check and blind(scan.ranges):
             self.set_state("sensor", scan.stamp, "the lidar reads nothing plausible: holding still")
@@ -299,26 +306,32 @@ class Agent:
             _, gx, gy = self.tasks.target
             dist, angle = goal_polar(x, y, yaw, gx, gy)
             if self.planner is not None:
-                wx, wy, dist = self.planner.waypoint(scan.tick, x, y, (gx, gy), lambda: self.mapper.reference()[0])
+                with self.cpu.stage("route"):
+                    wx, wy, dist = self.planner.waypoint(scan.tick, x, y, (gx, gy), lambda: self.mapper.reference()[0])
                 angle = goal_polar(x, y, yaw, wx, wy)[1]
-            peers = self.peers_near(scan.tick, (x, y, yaw))
-            v, omega = self.policy(Observation.from_scan(scan, dist, angle, odom.v, odom.omega, peers))
+            with self.cpu.stage("policy+shield"):
+                peers = self.peers_near(scan.tick, (x, y, yaw))
+                v, omega = self.policy(Observation.from_scan(scan, dist, angle, odom.v, odom.omega, peers))
             if self.tasks.phase == "to_home" and self.spec.decel > 0:  # brake so as to stand at the dock
                 v = min(v, math.sqrt(2 * self.spec.decel * dist))
         if self.woke_in(began):
             return
-        self.command(scan.tick, scan.stamp, v, omega)
+        with self.cpu.stage("command"):
+            self.command(scan.tick, scan.stamp, v, omega)
         self.answered = scan.tick
         # after the command, so that neither the battery model nor the reports add to its latency
         if self.odom_prev is not None:
             self.distance += ((odom.x - self.odom_prev.x) ** 2 + (odom.y - self.odom_prev.y) ** 2) ** 0.5
         self.odom_prev = odom
         self.turned += abs(odom.omega) * self.dt
-        self.drain_battery(odom)
-        self.update_map(scan, odom)
-        self.publish_pose(scan, odom)
-        if (changed or scan.tick % TASK_EVERY == 0) and not self.woke_in(began):
-            self.publish_task(scan.stamp)
+        with self.cpu.stage("battery"):
+            self.drain_battery(odom)
+        with self.cpu.stage("map"):
+            self.update_map(scan, odom)
+        with self.cpu.stage("publish"):
+            self.publish_pose(scan, odom)
+            if (changed or scan.tick % TASK_EVERY == 0) and not self.woke_in(began):
+                self.publish_task(scan.stamp)
 
     def peers_near(self, tick: int, pose: tuple[float, float, float]) -> tuple[Peer, ...]:
         """The peers as their latest estimates put them, in this robot's frame, moved on at their
@@ -500,6 +513,7 @@ class Agent:
             "field_rebuilds": loc.rebuilds,
             "cpu_ms": percentiles([t * 1000 for t, _ in loc.timings]),
         }
+        cpu = {"ms_per_tick": self.cpu.per_tick(), "ticks": self.cpu.ticks, "threads_s": thread_cpu_s()}
         if self.allocation is None:
             return AgentReport(
                 allocation=[],
@@ -508,6 +522,7 @@ class Agent:
                 watchdog_trips=self.watchdog_trips,
                 claims_unconfirmed={},
                 localization=localization,
+                cpu=cpu,
             )
         rounds = self.allocation.rounds
         return AgentReport(
@@ -517,6 +532,7 @@ class Agent:
             watchdog_trips=self.watchdog_trips,
             claims_unconfirmed=self.allocation.claims.unconfirmed(),
             localization=localization,
+            cpu=cpu,
         )
 
     def run(self, stop: threading.Event) -> None:

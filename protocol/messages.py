@@ -340,20 +340,38 @@ def _hints(cls: type) -> dict[str, Any]:
 # ---------------------------------------------------------------- encoding
 
 
-def _to_wire(obj: Any) -> Any:
-    if not dataclasses.is_dataclass(obj):
-        return obj
+def _pack_floats(value: tuple[float, ...]) -> bytes:
+    return struct.pack(f"<{len(value)}f", *value)  # float arrays travel as float32
+
+
+def _field_encoder(hint: Any) -> Callable[[Any], Any] | None:
+    """How one field of type `hint` goes on the wire (None: as it is)."""
+    if hint == tuple[float, ...]:
+        return _pack_floats
+    if getattr(hint, "__origin__", None) is tuple:
+        item = hint.__args__[0]
+        if isinstance(item, type) and dataclasses.is_dataclass(item):
+            return lambda value: [_to_wire(v) for v in value]
+        return list
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        return _to_wire
+    return None
+
+
+@cache
+def _encoders(cls: type) -> tuple[tuple[str, Callable[[Any], Any] | None], ...]:
+    """Each field of `cls` with how it is encoded, worked out once per class: every message a process
+    publishes is encoded, so nothing of the schema is looked up per message."""
+    hints = _hints(cls)
+    return tuple((f.name, _field_encoder(hints[f.name])) for f in dataclasses.fields(cls))
+
+
+def _to_wire(obj: Any) -> dict[str, Any]:
     kind: type = type(obj)
-    hints = _hints(kind)
     out: dict[str, Any] = {}
-    for f in dataclasses.fields(obj):
-        value = getattr(obj, f.name)
-        if hints[f.name] == tuple[float, ...]:
-            out[f.name] = struct.pack(f"<{len(value)}f", *value)  # float arrays travel as float32
-        elif isinstance(value, tuple):
-            out[f.name] = [_to_wire(v) for v in value]
-        else:
-            out[f.name] = _to_wire(value)
+    for name, encoder in _encoders(kind):
+        value = getattr(obj, name)
+        out[name] = value if encoder is None else encoder(value)
     return out
 
 

@@ -78,7 +78,13 @@ def test_a_dataclass_schema_takes_what_asdict_makes_and_nothing_else() -> None:
 
 def test_agent_reports_are_parsed_once_and_bad_ones_left_out(hub, caplog) -> None:
     good = AgentReport(
-        allocation=[], rounds_total=2, peers_lost={"1": 3.0}, watchdog_trips=[], claims_unconfirmed={}, localization={}
+        allocation=[],
+        rounds_total=2,
+        peers_lost={"1": 3.0},
+        watchdog_trips=[],
+        claims_unconfirmed={},
+        localization={},
+        cpu={},
     )
     with open_session(hub) as session:
         monitor = Monitor(Bus(session, Keys("summary-test"), "run"), robots=3)

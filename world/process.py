@@ -32,6 +32,7 @@ import threading
 import time
 from typing import TYPE_CHECKING
 
+from base.cpu import StageClock, thread_cpu_s
 from base.platform import ACCEL_MAX, ALPHA_MAX, DECEL_MAX, LIDAR_ERROR
 from base.runtime import stop_on_signals
 from base.stats import percentiles
@@ -52,6 +53,7 @@ from world.scenario import FLEET, generate
 from world.sensors import realism_for
 
 if TYPE_CHECKING:  # at run time they load in `main`: `dream world --help` needs neither PyBullet nor Zenoh
+    import numpy as np
     import zenoh
 
     from protocol.bus import Bus
@@ -83,6 +85,7 @@ class WorldNode:
         self.late_ticks = 0
         self.timeouts = 0
         self.tick_ms: list[float] = []
+        self.cpu = StageClock()  # where each tick's CPU goes (the summary's `cpu`)
         self.latency_ms: list[float] = []  # scan published -> that tick's command received
         self._scan_sent: dict[int, float] = {}
         self.wall_s = 0.0
@@ -179,12 +182,12 @@ class WorldNode:
                 self._cond.wait(0.1)
         return not stop.is_set()
 
-    def publish_tick(self) -> None:
+    def publish_tick(self, scans: np.ndarray) -> None:
+        """The tick's clock, and each robot's odometry and scan (`scans`: the lidar's, this tick)."""
         w, t, stamp = self.world, self.world.tick, self.world.sim_time
         self.bus.publish(
             self.keys.clock, ClockTick(stamp=stamp, tick=t, dt=w.dt, lockstep=self.lockstep), reliable=False
         )
-        scans = w.scans()
         lidar = w.lidar
         for k, r in enumerate(w.robots):
             o = w.odometry(k)  # what the wheels report; the collisions are the bumper's
@@ -260,7 +263,11 @@ class WorldNode:
             if self.lockstep and not self.hold_while_alone(stop):
                 break
             start = time.monotonic()
-            self.publish_tick()
+            self.cpu.tick()
+            with self.cpu.stage("lidar"):
+                scans = self.world.scans()
+            with self.cpu.stage("publish"):
+                self.publish_tick(scans)
             if self.lockstep:
                 commands = self.commands_for_tick(self.world.tick, start + self.lockstep_timeout)
             else:
@@ -271,7 +278,8 @@ class WorldNode:
                 if time.monotonic() > next_tick + 0.1 * period:
                     self.late_ticks += 1
                     next_tick = time.monotonic()  # do not try to catch up in a burst
-            self.world.step(commands)
+            with self.cpu.stage("physics"):
+                self.world.step(commands)
             self.tick_ms.append((time.monotonic() - start) * 1000)
         self.wall_s = time.monotonic() - t0
 
@@ -285,6 +293,7 @@ class WorldNode:
             "lockstep_timeouts": self.timeouts,
             "tick_ms": percentiles(self.tick_ms),
             "scan_to_command_ms": percentiles(self.latency_ms),
+            "cpu": {"ms_per_tick": self.cpu.per_tick(), "threads_s": thread_cpu_s()},
             "per_robot": [
                 {"id": k, "collisions": r.collisions, "distance_m": round(r.distance, 3)}
                 for k, r in enumerate(self.world.robots)
