@@ -32,7 +32,12 @@ def test_each_thread_is_counted_under_its_name() -> None:
     threads = thread_cpu_s()
     assert threads["main"] >= 0.04, threads
     seen: dict[str, float] = {}
-    worker = threading.Thread(target=lambda: (spin(0.2), seen.update(thread_cpu_s())))
+
+    def work() -> None:
+        spin(0.2)
+        seen.update(thread_cpu_s())
+
+    worker = threading.Thread(target=work)
     worker.start()
     worker.join()
     assert sum(seen.values()) - seen["main"] >= 0.15, seen  # the worker's own (counted in 10 ms ticks)
