@@ -43,6 +43,7 @@ def one_mission(tmp: Path, robots: int, clock: str, seed: int, args: argparse.Na
     flags += ["--battery-model", "dfn", "--max-sim-time", str(args.max_sim_time), "--spawn", args.spawn]
     s = fleet(tmp, *flags)
     world = s["world"]
+    stages = [r["cpu"]["ms_per_tick"] for r in s["agent_reports"].values()]
     return {
         "sim_speed": s["sim_time_s"] / max(1e-9, world["wall_s"]),
         "late_share": world["late_ticks"] / max(1, world["ticks"]) if clock == "realtime" else None,
@@ -51,6 +52,9 @@ def one_mission(tmp: Path, robots: int, clock: str, seed: int, args: argparse.Na
         "pss_mb": s["processes"]["agent_pss_mb"]["p50"],
         "startup_s": s["processes"]["fleet_up_s"],
         "complete": s["ended"] == "complete" and s["robots_home"] == robots and s["collisions"] == 0,
+        # CPU ms per tick: each stage of an agent's step (median over the agents), and of the world's tick
+        "agent_cpu_ms": {k: float(np.median([st.get(k, 0.0) for st in stages])) for k in sorted(set().union(*stages))},
+        "world_cpu_ms": world["cpu"]["ms_per_tick"],
     }
 
 
@@ -112,6 +116,33 @@ def markdown(r: dict) -> str:
             f"{cell([x['scan_command_p99_ms'] for x in runs], '.1f')} | {cell([x['raw_rtt_p99_ms'] for x in runs], '.3f')} | "
             f"{cell(ratio, '.0f')}x | {cell([x['pss_mb'] for x in runs], '.0f')} | "
             f"{cell([x['startup_s'] for x in runs], '.1f')} | {done}/{len(runs)} |"
+        )
+    lines += [
+        "",
+        "### Where a tick's CPU goes (ms per tick; first run of each row)",
+        "",
+        "The agent's stages are its step (`base.cpu.StageClock`, median over the agents; message decoding "
+        "happens on the Zenoh threads, outside them); the world's are its tick.",
+        "",
+    ]
+    agent = sorted({k for w in r["rows"] for k in w["runs"][0]["agent_cpu_ms"]})
+    world = sorted({k for w in r["rows"] for k in w["runs"][0]["world_cpu_ms"]})
+    lines += [
+        "| robots | clock | "
+        + " | ".join(f"agent {k}" for k in agent)
+        + " | agent total | "
+        + " | ".join(f"world {k}" for k in world)
+        + " |",
+        "|---|---|" + "---|" * (len(agent) + 1 + len(world)),
+    ]
+    for w in r["rows"]:
+        a, wd = w["runs"][0]["agent_cpu_ms"], w["runs"][0]["world_cpu_ms"]
+        lines.append(
+            f"| {w['robots']} | {w['clock']} | "
+            + " | ".join(f"{a.get(k, 0):.2f}" for k in agent)
+            + f" | {sum(a.values()):.2f} | "
+            + " | ".join(f"{wd.get(k, 0):.2f}" for k in world)
+            + " |"
         )
     return "\n".join(lines) + "\n"
 

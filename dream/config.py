@@ -22,9 +22,12 @@ from world.scenario import FLEET, LayoutError, generate
 
 #: What one agent process takes of the machine's memory, for `dream run` to refuse a fleet that cannot
 #: fit: the PSS of `dream agent` (its own pages and its share of the shared ones), at its peak in a
-#: 3-robot `dream run --seed 0`, sampled every 0.5 s with psutil's `memory_full_info`: 351 MiB each
-#: (USS 285, RSS 519 MiB); 328-385 MiB in a 6-robot run (2 cores, 24 GB, Linux).
-AGENT_BYTES = 350 * 2**20
+#: 3-robot `dream run --seed 0`, sampled every 0.5 s with psutil's `memory_full_info`. Started as a fresh
+#: interpreter (`--spawn exec`): 351 MiB each (USS 285, RSS 519 MiB); 328-385 MiB in a 6-robot run.
+#: Forked from the fork server (`--spawn fork`): 108-124 MiB each, the server 319-357 MiB once (goals
+#: and a 60 s exploration; 2 cores, 24 GB, Linux). Rounded up.
+AGENT_BYTES = {"exec": 350 * 2**20, "fork": 150 * 2**20}
+FORK_SERVER_BYTES = {"exec": 0, "fork": 400 * 2**20}
 #: The options of the fleet's processes that `dream run` takes (`--mission` sets the world's and the agents').
 FLEET_OPTIONS = {
     "world": ("robots", "seed", "obstacles", "arena", "docks", "mission", "clock", "world_model"),
@@ -156,7 +159,8 @@ def no_room(cfg: FleetConfig, force: bool) -> str | None:
     """Why the arena or the memory cannot hold the fleet, saying how many robots fit; None if they
     fit. `force`: whatever the memory."""
     available = psutil.virtual_memory().available
-    by_memory = available // AGENT_BYTES
+    agent = AGENT_BYTES[cfg.spawn]
+    by_memory = max(0, available - FORK_SERVER_BYTES[cfg.spawn]) // agent
     limit = cfg.robots if force else min(cfg.robots, by_memory)
     fit = layout_room(cfg, limit)
     if fit == cfg.robots:
@@ -166,7 +170,7 @@ def no_room(cfg: FleetConfig, force: bool) -> str | None:
         why.append(f"the layout of a {cfg.world.arena:g} m arena (seed {cfg.world.seed}) holds {fit}")
     if limit < cfg.robots:
         why.append(
-            f"memory holds {by_memory} ({available / 2**30:.1f} GiB available, {AGENT_BYTES / 2**20:.0f} MiB "
+            f"memory holds {by_memory} ({available / 2**30:.1f} GiB available, {agent / 2**20:.0f} MiB "
             "an agent; --force to try anyway)"
         )
     return f"only {fit} of {cfg.robots} robots fit: " + "; ".join(why)

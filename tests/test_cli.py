@@ -95,7 +95,7 @@ def test_more_agents_than_memory_holds_are_refused_unless_forced(tmp_path: Path,
     code, stderr = refused(tmp_path, "--robots", "1000", "--arena", "100", "--out", str(tmp_path / "run.mcap"))
     assert code == 2 and "Traceback" not in stderr, stderr
     assert re.search(r"only \d+ of 1000 robots fit: memory holds \d+ .*--force", stderr), stderr
-    monkeypatch.setattr(config, "AGENT_BYTES", psutil.virtual_memory().total)
+    monkeypatch.setattr(config, "AGENT_BYTES", dict.fromkeys(config.AGENT_BYTES, psutil.virtual_memory().total))
     assert no_room(FleetConfig.of(robots=3), force=False).startswith("only 0 of 3 robots fit: memory holds 0")
     assert no_room(FleetConfig.of(robots=3), force=True) is None  # --force skips only the memory check
     assert "layout" in no_room(FleetConfig.of(robots=1000), force=True)
