@@ -43,7 +43,9 @@ def forked_from(preload: tuple[str, ...]) -> tuple[int, str]:
         "print(child.wait(60)); print(out)\n"
     )
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
-    done = subprocess.run([sys.executable, "-c", script], env=env, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    done = subprocess.run(
+        [sys.executable, "-c", script], env=env, cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
     code, _, out = done.stdout.partition("\n")
     assert done.returncode == 0, done.stderr
     return int(code), out
