@@ -622,6 +622,9 @@ class AgentConfig(ProcessOptions):
     watchdog: float = option(0.5, "stop after this many seconds without a scan", type=bounded(float, 0, strict=True))
     battery_model: str = option("dfn", "PyBaMM battery model", choices=sorted(BATTERY_MODELS))
     soc: float = option(1.0, "initial state of charge, 0..1", type=bounded(float, 0))
+    battery_interval: float = option(
+        1.0, "seconds between the battery model's steps (0: every tick)", type=bounded(float, 0)
+    )
     mission: str = option(
         "goals", "goals: the mission's goals; explore: goals from the frontiers of the shared map", choices=MISSIONS
     )
@@ -708,7 +711,7 @@ def main(args: argparse.Namespace) -> int:
             cfg.id,
             spec,
             policy,
-            Battery(cfg.battery_model, cfg.soc),
+            Battery(cfg.battery_model, cfg.soc, interval=cfg.battery_interval),
             watchdog,
             allocation,
             mapper,

@@ -8,11 +8,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+from dataclasses import astuple
 
 import pytest
 
+import agents.battery
 from agents import battery_cli
-from agents.battery import CELLS_SERIES, Battery, nominal_current
+from agents.battery import CELLS_SERIES, Battery, BatteryReading, nominal_current, prepare_battery
 from agents.power import K_OMEGA, K_V, P_IDLE, nominal_power, power
 from base.platform import DT, OMEGA_MAX, V_MAX
 from protocol.messages import Pose2D
@@ -103,6 +106,97 @@ def test_bad_inputs_are_refused() -> None:
             battery.draw(bad, DT)
     with pytest.raises(ValueError):
         battery.draw(10.0, 0.0)
+
+
+def mission_power(ticks: int) -> list[float]:
+    """What a robot on a mission draws each tick: driving, turning and standing in turn, 2-4 s each."""
+    legs = ((0.8 * V_MAX, 0.1 * OMEGA_MAX), (0.0, OMEGA_MAX), (0.0, 0.0), (V_MAX, 0.0), (0.5 * V_MAX, -0.3 * OMEGA_MAX))
+    out: list[float] = []
+    while len(out) < ticks:
+        v, omega = legs[len(out) // 30 % len(legs)]
+        out += [power(v, omega)] * (20 + 10 * (len(out) // 30 % 3))
+    return out[:ticks]
+
+
+def discharge(pack: Battery, powers: list[float]) -> list[BatteryReading]:
+    """The readings of `pack` drawing `powers` tick by tick, up to and with the first depleted one."""
+    readings = []
+    for p in powers:
+        readings.append(pack.draw(p, DT))
+        if readings[-1].depleted:
+            break
+    return readings
+
+
+def flat(readings: list[BatteryReading]) -> list[float]:
+    """The readings' fields one after another, as numbers."""
+    return [float(x) for r in readings for x in astuple(r)]
+
+
+@pytest.mark.parametrize("soc", [0.12, 0.117])  # two alignments of the model's steps with cut-off
+def test_a_paced_battery_reads_as_one_stepped_every_tick_down_to_cut_off(soc: float) -> None:
+    # From 12 % at about 37 W the pack is cut off after about 50 s, through the knee where the
+    # voltage falls fastest, with the current jumping by up to 1 A every 2-4 s.
+    powers = mission_power(1500)
+    every = discharge(Battery("spm", soc, interval=0.0), powers)
+    pack = Battery("spm", soc, interval=1.0)
+    steps = 0
+    solve = pack._solve
+
+    def counted(*args: float) -> object:
+        nonlocal steps
+        steps += 1
+        return solve(*args)
+
+    pack._solve = counted  # type: ignore[method-assign]
+    paced = discharge(pack, powers)
+    assert every[-1].depleted and paced[-1].depleted and 300 < len(every) < 1500
+    assert abs(len(paced) - len(every)) <= 1  # cut off within a tick
+    for a, b in zip(every, paced):
+        assert b.soc == pytest.approx(a.soc, abs=1e-3)
+        assert b.voltage == pytest.approx(a.voltage, rel=1e-3)
+        assert b.energy_wh == pytest.approx(a.energy_wh, rel=1e-3)
+    assert steps < len(paced) / 2  # the model stepped at its own pace, not every tick
+
+
+def test_a_prepared_model_builds_the_same_battery_for_any_state_of_charge(monkeypatch) -> None:
+    monkeypatch.setattr(agents.battery, "_PREPARED", {})
+    socs = (1.0, 0.5, 0.1)
+    powers = mission_power(50)
+    fresh = [discharge(Battery("spm", soc), powers) for soc in socs]
+    prepare_battery("spm")
+    assert agents.battery._PREPARED
+    packs = [Battery("spm", soc) for soc in socs]  # one shared model, drawn from in turn
+    cached: list[list[BatteryReading]] = [[] for _ in socs]
+    for p in powers:
+        for pack, readings in zip(packs, cached):
+            readings.append(pack.draw(p, DT))
+    for a, b in zip(fresh, cached):
+        assert flat(b) == pytest.approx(flat(a), rel=1e-9, abs=0.0)
+
+
+def test_a_battery_built_after_a_fork_from_the_prepared_model_reads_as_a_fresh_one(monkeypatch) -> None:
+    """What the fork server does: prepare once, fork, build and step in the child."""
+    monkeypatch.setattr(agents.battery, "_PREPARED", {})
+    powers = mission_power(40)
+    prepare_battery("spm")
+    read, write = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never back into pytest
+        code = 1
+        try:
+            readings = discharge(Battery("spm", 0.4), powers)
+            os.write(write, json.dumps(flat(readings)).encode())
+            code = 0
+        finally:
+            os._exit(code)
+    os.close(write)
+    with os.fdopen(read, "rb") as pipe:
+        child = json.loads(pipe.read())
+    assert os.waitpid(pid, 0)[1] == 0
+    monkeypatch.setattr(agents.battery, "_PREPARED", {})
+    fresh = discharge(Battery("spm", 0.4), powers)
+    assert child == pytest.approx(flat(fresh), rel=1e-9, abs=0.0)
 
 
 @pytest.fixture(scope="module")
