@@ -31,7 +31,16 @@ FORK_SERVER_BYTES = {"exec": 0, "fork": 400 * 2**20}
 #: The options of the fleet's processes that `dream run` takes (`--mission` sets the world's and the agents').
 FLEET_OPTIONS = {
     "world": ("robots", "seed", "obstacles", "arena", "docks", "mission", "clock", "world_model"),
-    "agent": ("policy", "battery_model", "allocator", "energy_model", "alloc_seed", "localization", "planner"),
+    "agent": (
+        "policy",
+        "battery_model",
+        "battery_interval",
+        "allocator",
+        "energy_model",
+        "alloc_seed",
+        "localization",
+        "planner",
+    ),
     "logger": ("out", "foxglove"),
 }
 

@@ -30,7 +30,9 @@ for _var in THREAD_VARS:  # before numpy and torch read them: every fleet proces
     os.environ.setdefault(_var, "1")
 for _name in MODULES:
     importlib.import_module(_name)
-importlib.import_module("agents.battery").load_pybamm()
+# the default battery's model, discretised once for every agent's initial charge (no solver: that is
+# each agent's own, set up after the fork)
+importlib.import_module("agents.battery").prepare_battery("dfn")
 
 #: Threads of the fork server when it last forked (set just before each fork, so read in the child).
 threads_at_fork = 0
