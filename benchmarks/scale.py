@@ -27,6 +27,9 @@ from benchmarks.system import fleet, zenoh_round_trip
 
 SIZES = (1, 2, 3, 4, 8, 16, 32, 64)  # (3: the paper's team, and the latency target's)
 CLOCKS = ("lockstep", "realtime")
+#: How the fleet is run: as `dream run` does by default, and as it did before the fork server and the
+#: battery's own pace (`--baseline` runs each row both ways, side by side).
+SETUPS = {"fork, paced battery": ("fork", 1.0), "exec, battery every tick": ("exec", 0.0)}
 #: The figures of a row, each the median over the row's runs (and, under `runs`, every run's).
 FIGURES = ("sim_speed", "late_share", "scan_command_p99_ms", "raw_rtt_p99_ms", "pss_mb", "startup_s")
 
@@ -36,11 +39,13 @@ def arena_for(robots: int) -> float:
     return max(10.0, round(10.0 * math.sqrt(robots / 8), 1))
 
 
-def one_mission(tmp: Path, robots: int, clock: str, seed: int, args: argparse.Namespace) -> dict:
+def one_mission(tmp: Path, robots: int, clock: str, seed: int, setup: str, max_sim_time: float) -> dict:
     """One mission's figures (and whether it completed), from its summary."""
     rtt = zenoh_round_trip(pings=500)
+    spawn, interval = SETUPS[setup]
     flags = ["--robots", str(robots), "--arena", str(arena_for(robots)), "--clock", clock, "--seed", str(seed)]
-    flags += ["--battery-model", "dfn", "--max-sim-time", str(args.max_sim_time), "--spawn", args.spawn]
+    flags += ["--battery-model", "dfn", "--battery-interval", str(interval), "--spawn", spawn]
+    flags += ["--max-sim-time", str(max_sim_time)]
     s = fleet(tmp, *flags)
     world = s["world"]
     stages = [r["cpu"]["ms_per_tick"] for r in s["agent_reports"].values()]
@@ -58,9 +63,9 @@ def one_mission(tmp: Path, robots: int, clock: str, seed: int, args: argparse.Na
     }
 
 
-def row(robots: int, clock: str, runs: list[dict]) -> dict:
-    """The row of one (N, clock): medians over its runs; `complete` only if every run completed."""
-    out: dict = {"robots": robots, "clock": clock, "arena_m": arena_for(robots)}
+def row(robots: int, clock: str, setup: str, runs: list[dict]) -> dict:
+    """The row of one (N, clock, setup): medians over its runs; `complete` only if every run completed."""
+    out: dict = {"robots": robots, "clock": clock, "setup": setup, "arena_m": arena_for(robots)}
     for name in FIGURES:
         values = [r[name] for r in runs if r[name] is not None]
         out[name] = float(np.median(values)) if values else None
@@ -74,11 +79,12 @@ def measure(args: argparse.Namespace) -> dict:
     rows = []
     for robots in args.robots:
         for clock in args.clocks:
-            runs = []
-            for seed in range(args.runs):
-                print(f"{robots} robots, {clock}, seed {seed} ...", file=sys.stderr, flush=True)
-                runs.append(one_mission(tmp, robots, clock, seed, args))
-            rows.append(row(robots, clock, runs))
+            for setup in list(SETUPS)[: 2 if args.baseline else 1]:
+                runs = []
+                for seed in range(args.runs):
+                    print(f"{robots} robots, {clock}, {setup}, seed {seed} ...", file=sys.stderr, flush=True)
+                    runs.append(one_mission(tmp, robots, clock, seed, setup, args.max_sim_time))
+                rows.append(row(robots, clock, setup, runs))
     return {"machine": machine(), "command": "dream bench scale " + shlex.join(sys.argv[3:]), "rows": rows}
 
 
@@ -101,9 +107,9 @@ def markdown(r: dict) -> str:
         "runs (seeds 0, 1, ...). Start-up: from the command to every agent live. Raw round trip: two "
         "processes ping-ponging 200 B over Zenoh on loopback, measured just before each mission.",
         "",
-        "| robots | arena m | clock | sim s per wall s | late ticks | scan -> command p99 ms | raw RTT p99 ms "
+        "| robots | arena m | clock | setup | sim s per wall s | late ticks | scan -> command p99 ms | raw RTT p99 ms "
         "| p99 ratio | PSS per agent MB | start-up s | complete |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for w in r["rows"]:
         runs = w["runs"]
@@ -111,7 +117,7 @@ def markdown(r: dict) -> str:
         ratio = [x["scan_command_p99_ms"] / x["raw_rtt_p99_ms"] for x in runs]
         done = sum(x["complete"] for x in runs)
         lines.append(
-            f"| {w['robots']} | {w['arena_m']:g} | {w['clock']} | {cell([x['sim_speed'] for x in runs], '.2f')} | "
+            f"| {w['robots']} | {w['arena_m']:g} | {w['clock']} | {w['setup']} | {cell([x['sim_speed'] for x in runs], '.2f')} | "
             f"{cell(late, '.2f')}{' %' if late[0] is not None else ''} | "
             f"{cell([x['scan_command_p99_ms'] for x in runs], '.1f')} | {cell([x['raw_rtt_p99_ms'] for x in runs], '.3f')} | "
             f"{cell(ratio, '.0f')}x | {cell([x['pss_mb'] for x in runs], '.0f')} | "
@@ -128,17 +134,17 @@ def markdown(r: dict) -> str:
     agent = sorted({k for w in r["rows"] for k in w["runs"][0]["agent_cpu_ms"]})
     world = sorted({k for w in r["rows"] for k in w["runs"][0]["world_cpu_ms"]})
     lines += [
-        "| robots | clock | "
+        "| robots | clock | setup | "
         + " | ".join(f"agent {k}" for k in agent)
         + " | agent total | "
         + " | ".join(f"world {k}" for k in world)
         + " |",
-        "|---|---|" + "---|" * (len(agent) + 1 + len(world)),
+        "|---|---|---|" + "---|" * (len(agent) + 1 + len(world)),
     ]
     for w in r["rows"]:
         a, wd = w["runs"][0]["agent_cpu_ms"], w["runs"][0]["world_cpu_ms"]
         lines.append(
-            f"| {w['robots']} | {w['clock']} | "
+            f"| {w['robots']} | {w['clock']} | {w['setup']} | "
             + " | ".join(f"{a.get(k, 0):.2f}" for k in agent)
             + f" | {sum(a.values()):.2f} | "
             + " | ".join(f"{wd.get(k, 0):.2f}" for k in world)
@@ -163,9 +169,11 @@ def plot(r: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.6))
     for ax, (name, label, log) in zip(axes, panels, strict=True):
         for clock in CLOCKS:
-            rows = [w for w in r["rows"] if w["clock"] == clock and w[name] is not None]
-            if rows:
-                ax.plot([w["robots"] for w in rows], [w[name] for w in rows], "o-", label=clock)
+            for setup, style in zip(SETUPS, ("o-", "s--"), strict=True):
+                rows = [w for w in r["rows"] if (w["clock"], w["setup"]) == (clock, setup) and w[name] is not None]
+                if rows:
+                    label = clock if setup == next(iter(SETUPS)) else f"{clock}, {setup}"
+                    ax.plot([w["robots"] for w in rows], [w[name] for w in rows], style, label=label)
         if name == "scan_command_p99_ms":
             rows = [w for w in r["rows"] if w["raw_rtt_p99_ms"] is not None]
             ax.plot([w["robots"] for w in rows], [w["raw_rtt_p99_ms"] for w in rows], "k:", label="raw RTT p99")
@@ -206,7 +214,10 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         "--max-sim-time", type=bounded(float, 0, strict=True), default=300.0, help="end a mission after this (s)"
     )
     parser.add_argument(
-        "--spawn", choices=("fork", "exec"), default="fork", help="how `dream run` starts its processes"
+        "--baseline",
+        action="store_true",
+        help="run every row also as before the fork server and the battery's own pace "
+        "(`--spawn exec --battery-interval 0`), side by side",
     )
     parser.add_argument("--json", type=Path, default=None, help="write the rows as JSON here")
     parser.add_argument("--plot", type=Path, default=None, help="draw each figure against N here (PNG)")
