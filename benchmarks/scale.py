@@ -207,8 +207,8 @@ def clocks(text: str) -> list[str]:
 
 
 def build_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robots", type=sizes, default=list(SIZES), help="fleet sizes, e.g. 1,2,4,8")
-    parser.add_argument("--clocks", type=clocks, default=list(CLOCKS), help="lockstep and/or realtime")
+    parser.add_argument("--robots", type=sizes, default=",".join(map(str, SIZES)), help="fleet sizes")
+    parser.add_argument("--clocks", type=clocks, default=",".join(CLOCKS), help="lockstep and/or realtime")
     parser.add_argument("--runs", type=bounded(int, 1), default=3, help="missions per (size, clock), seeds 0..")
     parser.add_argument(
         "--max-sim-time", type=bounded(float, 0, strict=True), default=300.0, help="end a mission after this (s)"
