@@ -39,16 +39,19 @@ def arena_for(robots: int) -> float:
     return max(10.0, round(10.0 * math.sqrt(robots / 8), 1))
 
 
-def one_mission(tmp: Path, robots: int, clock: str, seed: int, setup: str, max_sim_time: float) -> dict:
+def one_mission(tmp: Path, robots: int, clock: str, seed: int, setup: str, args: argparse.Namespace) -> dict:
     """One mission's figures (and whether it completed), from its summary."""
     rtt = zenoh_round_trip(pings=500)
     spawn, interval = SETUPS[setup]
     flags = ["--robots", str(robots), "--arena", str(arena_for(robots)), "--clock", clock, "--seed", str(seed)]
     flags += ["--battery-model", "dfn", "--battery-interval", str(interval), "--spawn", spawn]
-    flags += ["--max-sim-time", str(max_sim_time)]
-    s = fleet(tmp, *flags)
+    flags += ["--max-sim-time", str(args.max_sim_time)]
+    s = fleet(tmp, *flags, wall_limit=args.wall_limit)
     world = s["world"]
-    stages = [r["cpu"]["ms_per_tick"] for r in s["agent_reports"].values()]
+    reports = s["agent_reports"].values()
+    stages = [r["cpu"]["ms_per_tick"] for r in reports]
+    threads = [r["cpu"]["threads_s"] for r in reports]
+    ticks = [max(1, r["cpu"]["ticks"]) for r in reports]
     return {
         "sim_speed": s["sim_time_s"] / max(1e-9, world["wall_s"]),
         "late_share": world["late_ticks"] / max(1, world["ticks"]) if clock == "realtime" else None,
@@ -60,6 +63,12 @@ def one_mission(tmp: Path, robots: int, clock: str, seed: int, setup: str, max_s
         # CPU ms per tick: each stage of an agent's step (median over the agents), and of the world's tick
         "agent_cpu_ms": {k: float(np.median([st.get(k, 0.0) for st in stages])) for k in sorted(set().union(*stages))},
         "world_cpu_ms": world["cpu"]["ms_per_tick"],
+        # CPU ms per tick of an agent's main thread (its loop), and of all its others (Zenoh's runtime:
+        # decoding and delivering what it receives), start-up included; median over the agents
+        "agent_main_ms": float(np.median([1e3 * t.get("main", 0.0) / n for t, n in zip(threads, ticks, strict=True)])),
+        "agent_other_threads_ms": float(
+            np.median([1e3 * (sum(t.values()) - t.get("main", 0.0)) / n for t, n in zip(threads, ticks, strict=True)])
+        ),
     }
 
 
@@ -76,16 +85,19 @@ def row(robots: int, clock: str, setup: str, runs: list[dict]) -> dict:
 
 def measure(args: argparse.Namespace) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="dream-bench-scale-"))
-    rows = []
+    rows: list[dict] = []
+    results = {"machine": machine(), "command": "dream bench scale " + shlex.join(sys.argv[3:]), "rows": rows}
     for robots in args.robots:
         for clock in args.clocks:
             for setup in list(SETUPS)[: 2 if args.baseline else 1]:
                 runs = []
                 for seed in range(args.runs):
                     print(f"{robots} robots, {clock}, {setup}, seed {seed} ...", file=sys.stderr, flush=True)
-                    runs.append(one_mission(tmp, robots, clock, seed, setup, args.max_sim_time))
+                    runs.append(one_mission(tmp, robots, clock, seed, setup, args))
                 rows.append(row(robots, clock, setup, runs))
-    return {"machine": machine(), "command": "dream bench scale " + shlex.join(sys.argv[3:]), "rows": rows}
+                if args.json:  # as it goes: a long invocation cut short keeps what it measured
+                    args.json.write_text(json.dumps(results, indent=2))
+    return results
 
 
 def cell(values: list[float | None], fmt: str) -> str:
@@ -136,17 +148,18 @@ def markdown(r: dict) -> str:
     lines += [
         "| robots | clock | setup | "
         + " | ".join(f"agent {k}" for k in agent)
-        + " | agent total | "
+        + " | agent total | agent main thread | agent other threads | "
         + " | ".join(f"world {k}" for k in world)
         + " |",
-        "|---|---|---|" + "---|" * (len(agent) + 1 + len(world)),
+        "|---|---|---|" + "---|" * (len(agent) + 3 + len(world)),
     ]
     for w in r["rows"]:
         a, wd = w["runs"][0]["agent_cpu_ms"], w["runs"][0]["world_cpu_ms"]
         lines.append(
             f"| {w['robots']} | {w['clock']} | {w['setup']} | "
             + " | ".join(f"{a.get(k, 0):.2f}" for k in agent)
-            + f" | {sum(a.values()):.2f} | "
+            + f" | {sum(a.values()):.2f} | {w['runs'][0]['agent_main_ms']:.2f} | "
+            + f"{w['runs'][0]['agent_other_threads_ms']:.2f} | "
             + " | ".join(f"{wd.get(k, 0):.2f}" for k in world)
             + " |"
         )
@@ -212,6 +225,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=bounded(int, 1), default=3, help="missions per (size, clock), seeds 0..")
     parser.add_argument(
         "--max-sim-time", type=bounded(float, 0, strict=True), default=300.0, help="end a mission after this (s)"
+    )
+    parser.add_argument(
+        "--wall-limit",
+        type=bounded(float, 0, strict=True),
+        default=900.0,
+        help="interrupt a mission after this many wall seconds (its figures stand; it is not complete)",
     )
     parser.add_argument(
         "--baseline",

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import signal
 import subprocess
 import sys
 import tempfile
@@ -81,8 +82,9 @@ def world_tick_ms(robots: int, ticks: int = 200) -> dict[str, float]:
     return {"robots": robots, "arena": arena, "p50_ms": float(p50), "p99_ms": float(p99)}
 
 
-def fleet(tmp: Path, *args: str) -> dict:
-    """One `dream run` as a user starts it; its summary."""
+def fleet(tmp: Path, *args: str, wall_limit: float = 900.0) -> dict:
+    """One `dream run` as a user starts it; its summary. Past `wall_limit` seconds it is interrupted
+    as by Ctrl-C: it stops in order and its summary says so (`ended`: interrupted)."""
     summary = tmp / f"summary-{time.time_ns()}.json"
     cmd = [
         sys.executable,
@@ -96,7 +98,12 @@ def fleet(tmp: Path, *args: str) -> dict:
         str(summary),
         *args,
     ]
-    subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=900)
+    with subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as run:
+        try:
+            run.wait(wall_limit)
+        except subprocess.TimeoutExpired:
+            run.send_signal(signal.SIGINT)
+            run.wait(120)
     return json.loads(summary.read_text())
 
 
