@@ -49,7 +49,7 @@ AREA_SCALE = 1.139
 LOADED_CELL_VOLTAGE = 3.47
 
 #: s. How often the model is stepped by default: its state changes over seconds, and one step of
-#: 1 s costs the DFN about what one of 0.1 s does (docs/battery.md, "Stepping at its own pace").
+#: 1 s costs the DFN about 1.5 times one of 0.1 s (`dream bench battery --parts cpu`: 5.8x less CPU a tick).
 INTERVAL = 1.0
 #: V, pack. Where the estimated voltage comes this close to cut-off the model is stepped every
 #: tick, so that the pack is depleted at the tick where stepping every tick has it. It covers

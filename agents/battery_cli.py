@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from agents.battery import MODELS, Battery, nominal_current
+from agents.battery import INTERVAL, MODELS, Battery, nominal_current
 from base.platform import DT
 
 log = logging.getLogger(__name__)
@@ -51,6 +51,13 @@ def _soc(text: str) -> float:
     return soc
 
 
+def _interval(text: str) -> float:
+    interval = float(text)
+    if not 0.0 <= interval < float("inf"):
+        raise argparse.ArgumentTypeError(f"the interval must be >= 0 s, got {text}")
+    return interval
+
+
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=sorted(MODELS), default="dfn", help="PyBaMM cell model")
     parser.add_argument(
@@ -61,6 +68,12 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--soc", type=_soc, default=1.0, help="initial state of charge, 0..1")
     parser.add_argument("--mesh-points", type=int, help="mesh points per domain (PyBaMM's default: 20)")
+    parser.add_argument(
+        "--interval",
+        type=_interval,
+        default=INTERVAL,
+        help="s between the model's steps (0: step it every tick, as a model of its own)",
+    )
     parser.add_argument(
         "--max-time",
         type=float,
@@ -79,10 +92,12 @@ def discharge(
     max_time_s: float = 7200.0,
     mesh_points: int | None = None,
     progress: bool = True,
+    interval: float = INTERVAL,
 ) -> Discharge:
-    """Draw `current_a` from a fresh pack in steps of `dt` until cut-off or `max_time_s`."""
+    """Draw `current_a` from a fresh pack in steps of `dt` until cut-off or `max_time_s`, the
+    model stepped every `interval` s (0: every step)."""
     t0 = time.perf_counter()
-    battery = Battery(model, initial_soc=soc, mesh_points=mesh_points)
+    battery = Battery(model, initial_soc=soc, mesh_points=mesh_points, interval=interval)
     setup_s = time.perf_counter() - t0
     reading = battery.reading
     times, volts, socs, step_ms = [0.0], [reading.voltage], [reading.soc], []
@@ -109,6 +124,7 @@ def discharge(
         "current_a": current_a,
         "initial_soc": soc,
         "mesh_points": mesh_points,
+        "interval_s": interval,
         "time_to_cutoff_s": battery.time_s if reading.depleted else None,
         "capacity_ah": current_a * battery.time_s / 3600,
         "energy_wh": reading.energy_wh,
@@ -150,7 +166,14 @@ def plot(result: Discharge, path: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    result = discharge(args.model, args.current, args.soc, max_time_s=args.max_time, mesh_points=args.mesh_points)
+    result = discharge(
+        args.model,
+        args.current,
+        args.soc,
+        max_time_s=args.max_time,
+        mesh_points=args.mesh_points,
+        interval=args.interval,
+    )
     s = result.summary
     if s["time_to_cutoff_s"] is None:
         log.warning("no cut-off within %.0f s of simulated time", args.max_time)

@@ -54,7 +54,10 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
                 "benchmarks.scale",
                 "fleets of 1 to 64 robots, lockstep and real time: speed, late ticks, latency, PSS, start-up",
             ),
-            "battery": ("benchmarks.battery", "step cost of the DFN, SPMe and SPM battery models"),
+            "battery": (
+                "benchmarks.battery",
+                "the battery models: step cost, paced against per-tick stepping (accuracy, CPU), build after a fork",
+            ),
             "energy": ("benchmarks.energy_fit", "fit the planning energy model to the batteries' draw, and test it"),
             "energy-ceiling": (
                 "benchmarks.energy_ceiling",

@@ -9,8 +9,9 @@ import argparse
 import json
 import math
 import os
-from dataclasses import astuple
+from dataclasses import astuple, replace
 
+import numpy as np
 import pytest
 
 import agents.battery
@@ -18,6 +19,7 @@ from agents import battery_cli
 from agents.battery import CELLS_SERIES, Battery, BatteryReading, nominal_current, prepare_battery
 from agents.power import K_OMEGA, K_V, P_IDLE, nominal_power, power
 from base.platform import DT, OMEGA_MAX, V_MAX
+from benchmarks.battery import Drawn, compare, power_trace
 from protocol.messages import Pose2D
 from world import scenario
 from world.core import World
@@ -241,6 +243,37 @@ def test_discharge_command_writes_json_and_plot(tmp_path) -> None:
     assert result["model"] == "spm"
     assert 0 < result["time_to_cutoff_s"] < 0.05 * result["pack_capacity_ah"] * 3600 / result["current_a"]
     assert png.stat().st_size > 10_000
+
+
+def test_discharge_command_can_step_the_model_every_tick() -> None:
+    parser = argparse.ArgumentParser()
+    battery_cli.build_parser(parser)
+    assert parser.parse_args([]).interval == agents.battery.INTERVAL
+    assert parser.parse_args(["--interval", "0"]).interval == 0.0
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--interval", "-1"])
+
+
+def test_benchmark_power_traces_are_seeded_legs_of_the_power_model() -> None:
+    a, b, c = (power_trace(name, 3000) for name in ("mission:1", "mission:1", "mission:2"))
+    assert len(a) == 3000 and (a == b).all() and not (a == c).all()
+    assert P_IDLE <= a.min() and a.max() <= power(V_MAX, OMEGA_MAX)
+    changes = np.flatnonzero(np.diff(a))
+    assert len(changes) > 20 and np.diff(changes).min() >= 2.0 / DT  # legs of 2 s at least
+    assert (power_trace("constant", 5) == nominal_power()).all()
+    with pytest.raises(ValueError):
+        power_trace("mission", 5)
+
+
+def test_benchmark_compares_a_paced_pack_over_the_ticks_both_have() -> None:
+    every = Drawn(np.array([0.5, 0.4, 0.3]), np.array([10.0, 10.0, 9.5]), np.array([1.0, 2.0, 3.0]), 2, 0.0)
+    paced = Drawn(np.array([0.5, 0.41]), np.array([10.0, 10.1]), np.array([1.0, 2.2]), 1, 0.0)
+    errors = compare(every, paced)
+    assert errors["ticks"] == 3 and errors["cutoff_ticks_later"] == -1
+    assert errors["soc_err_max"] == pytest.approx(0.01)
+    assert errors["v_err_max_pct"] == pytest.approx(1.0)
+    assert errors["energy_err"] == pytest.approx(0.1)
+    assert compare(every, replace(paced, cutoff=None))["cutoff_ticks_later"] is None
 
 
 @pytest.mark.slow
