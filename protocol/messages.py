@@ -417,12 +417,27 @@ def _of_type(kind: type, what: str) -> Check:
     return check
 
 
+def _number_checker(kind: type, lo: float | None, hi: float | None) -> Check:
+    """A number's check, with a fast path for a value of the exact type within finite limits (most of
+    what arrives; NaN fails the comparison), and the full check, which says what is wrong, for the rest."""
+    if lo is None or hi is None:
+        return lambda name, value: _check_number(name, value, kind, lo, hi)
+    low, high = lo, hi
+
+    def check(name: str, value: Any) -> Any:
+        if type(value) is kind and low <= value <= high:
+            return value
+        return _check_number(name, value, kind, lo, hi)
+
+    return check
+
+
 def _checker(hint: Any, meta: Mapping[str, Any]) -> Check:
     """The check of a field of type `hint` with limits `meta`, built once per message class: decoding
     runs on every message a process receives, so nothing of the schema is looked up per value."""
     lo, hi = meta.get("lo"), meta.get("hi")
     if hint is int or hint is float:
-        return lambda name, value: _check_number(name, value, hint, lo, hi)
+        return _number_checker(hint, lo, hi)
     if hint is bool:
         return _of_type(bool, "a bool")
     if hint is bytes:
