@@ -425,7 +425,8 @@ def _number_checker(kind: type, lo: float | None, hi: float | None) -> Check:
     low, high = lo, hi
 
     def check(name: str, value: Any) -> Any:
-        if type(value) is kind and low <= value <= high:
+        number: Any = value  # (as `Any`: the type test below would narrow `value` to `object`)
+        if type(value) is kind and low <= number <= high:
             return value
         return _check_number(name, value, kind, lo, hi)
 
