@@ -27,6 +27,7 @@ from benchmarks.system import fleet, zenoh_round_trip
 
 SIZES = (1, 2, 3, 4, 8, 16, 32, 64)  # (3: the paper's team, and the latency target's)
 CLOCKS = ("lockstep", "realtime")
+COLORS = {"lockstep": "tab:blue", "realtime": "tab:green"}  # the same in every panel
 #: How the fleet is run: as `dream run` does by default, and as it did before the fork server and the
 #: battery's own pace (`--baseline` runs each row both ways, side by side).
 SETUPS = {"fork, paced battery": ("fork", 1.0), "exec, battery every tick": ("exec", 0.0)}
@@ -184,9 +185,11 @@ def plot(r: dict, path: Path) -> None:
         for clock in CLOCKS:
             for setup, style in zip(SETUPS, ("o-", "s--"), strict=True):
                 rows = [w for w in r["rows"] if (w["clock"], w["setup"]) == (clock, setup) and w[name] is not None]
+                rows = [w for w in rows if w[name] > 0 or not log]  # (a run that measured none: 0)
                 if rows:
-                    label = clock if setup == next(iter(SETUPS)) else f"{clock}, {setup}"
-                    ax.plot([w["robots"] for w in rows], [w[name] for w in rows], style, label=label)
+                    legend = clock if setup == next(iter(SETUPS)) else f"{clock}, {setup}"
+                    xs, ys = [w["robots"] for w in rows], [w[name] for w in rows]
+                    ax.plot(xs, ys, style, color=COLORS[clock], label=legend)
         if name == "scan_command_p99_ms":
             rows = [w for w in r["rows"] if w["raw_rtt_p99_ms"] is not None]
             ax.plot([w["robots"] for w in rows], [w["raw_rtt_p99_ms"] for w in rows], "k:", label="raw RTT p99")
