@@ -17,6 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from agents.battery import INTERVAL, MODELS, Battery, nominal_current
+from base.options import bounded
 from base.platform import DT
 
 log = logging.getLogger(__name__)
@@ -51,13 +52,6 @@ def _soc(text: str) -> float:
     return soc
 
 
-def _interval(text: str) -> float:
-    interval = float(text)
-    if not 0.0 <= interval < float("inf"):
-        raise argparse.ArgumentTypeError(f"the interval must be >= 0 s, got {text}")
-    return interval
-
-
 def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=sorted(MODELS), default="dfn", help="PyBaMM cell model")
     parser.add_argument(
@@ -70,7 +64,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mesh-points", type=int, help="mesh points per domain (PyBaMM's default: 20)")
     parser.add_argument(
         "--interval",
-        type=_interval,
+        type=bounded(float, 0),
         default=INTERVAL,
         help="s between the model's steps (0: step it every tick, as a model of its own)",
     )

@@ -35,6 +35,7 @@ import numpy as np
 
 from agents.battery import INTERVAL, MODELS, Battery, load_pybamm, prepare_battery
 from agents.power import nominal_power, power
+from base.options import bounded
 from base.platform import DT, OMEGA_MAX, V_MAX
 from base.runtime import machine
 from benchmarks.report import add_docs_argument, spread, write_section
@@ -405,13 +406,6 @@ def _soc(text: str) -> float:
     return soc
 
 
-def _interval(text: str) -> float:
-    interval = float(text)
-    if not 0.0 < interval < float("inf"):
-        raise argparse.ArgumentTypeError(f"the paced pack's interval must be > 0 s (0 is the baseline), got {text}")
-    return interval
-
-
 def build_parser(parser: argparse.ArgumentParser) -> None:
     add_docs_argument(parser, *SECTIONS.values())
     parser.add_argument(
@@ -427,7 +421,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=3, help="step, cpu: fresh packs per model; fork: builds")
     parser.add_argument("--models", type=_choices(list(MODELS)), default="dfn,spm", help="accuracy, cpu, fork: models")
     parser.add_argument("--start-soc", type=_soc, default=1.0, help="accuracy, cpu: initial state of charge")
-    parser.add_argument("--interval", type=_interval, default=INTERVAL, help="accuracy, cpu: the paced pack's s")
+    parser.add_argument(
+        "--interval", type=bounded(float, 0, strict=True), default=INTERVAL, help="accuracy, cpu: the paced pack's s"
+    )
     parser.add_argument(
         "--traces",
         type=_traces,

@@ -74,7 +74,7 @@ def _child(argv: list[str], env: dict[str, str], out: int, err: int) -> None:
     setproctitle(shlex.join(argv))  # what `ps` shows: the command, not the fork server's (before the
     os.environ.clear()  # environment moves: setproctitle finds its room from where the environment lies)
     os.environ.update(env)
-    sys.argv = argv[2:]  # as `python -m dream.cli` has it
+    sys.argv = argv[2:]  # the module, then its arguments (where `python -m` would put its file path)
     from dream.cli import main
 
     sys.exit(main(argv[3:]))
