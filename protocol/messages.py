@@ -297,8 +297,9 @@ class WorldTruth(Message):
 
 @dataclass(frozen=True, kw_only=True)
 class GoalBeacon(Message):
-    """A mission goal's beacon: robot `robot` came within `goal_radius` of goal `goal` at tick `tick`.
-    The world simulates the beacons as it simulates the lidar. Agents believe a robot's claim to have
+    """A mission goal's beacon: robot `robot` came within `goal_radius` of goal `goal`, first at tick
+    `tick`. The world simulates the beacons as it simulates the lidar, and tells every sighting again
+    each second, for a robot that was out of reach when it happened. Agents believe a robot's claim to have
     reached a goal only with its beacon's word (`agents.allocation`): a robot's own keys, in hostile
     hands, can claim anything."""
 

@@ -21,8 +21,10 @@ from allocator.methods import make_allocator
 from allocator.problem import Costs
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, ProcessReport, TaskState, encode
+from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, Pose2D, ProcessReport, TaskState, encode
 from protocol.session import open_session
+from world.core import World
+from world.process import BEACON_REPEAT_S, WorldNode
 from world.scenario import generate
 
 
@@ -246,6 +248,29 @@ def test_a_claim_of_a_goal_counts_only_once_its_beacon_saw_the_claimer_there() -
     restarted = Allocation(0, spec, "greedy", fitted_model(), joined_late=True)
     restarted.on_message(AllocMessage(robot=2, members=(0, 1, 2), open_goals=(1,)))
     assert restarted.view(time.monotonic()).open_goals == (1,)
+
+
+def test_a_sighting_missed_while_out_of_reach_is_heard_again(hub) -> None:
+    """The world tells every beacon sighting again each second, with the tick it happened at: a
+    robot cut off (or stopped) when a peer reached a goal believes that claim once it hears again,
+    instead of driving to the goal a second time (`dream faults run partition` did so)."""
+    keys = Keys("beacon-test")
+    spec = generate(1, 0)
+    goal = spec.goals[0]
+    with World(spec) as core, open_session(hub) as session:
+        node = WorldNode(Bus(session, keys, "world"), core)
+        core.place_robot(0, Pose2D(x=goal.x, y=goal.y, yaw=0.0))
+        node.publish_truth()  # the sighting, heard by nobody
+        heard: list[GoalBeacon] = []
+        Bus(session, keys, "agent/0").subscribe(keys.beacon, GoalBeacon, heard.append)
+        core.place_robot(0, spec.starts[0])  # it drives on
+        for _ in range(round(BEACON_REPEAT_S / spec.dt)):
+            core.step({})
+            node.publish_truth()
+        deadline = time.monotonic() + 5
+        while not heard and time.monotonic() < deadline:
+            time.sleep(0.02)
+    assert [(b.robot, b.goal, b.tick) for b in heard] == [(0, 0, 0)]
 
 
 def test_the_first_step_waits_until_every_robot_of_the_plan_follows_it() -> None:

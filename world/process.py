@@ -63,6 +63,7 @@ log = logging.getLogger(__name__)
 STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
 LIDAR_FAULTS = {"nan": float("nan"), "inf": float("inf"), "zeros": 0.0}
 PLAN_WAIT_S = 1.0  # at most this long (wall time) for the first plan before tick 0
+BEACON_REPEAT_S = 1.0  # every sighting so far is told again this often (sim time), for robots that missed it
 
 
 class WorldNode:
@@ -91,6 +92,7 @@ class WorldNode:
         self.wall_s = 0.0
         self.lidar_faults: dict[int, tuple[float, int]] = {}  # robot -> (reading, last faulty tick)
         self._at_goal: dict[int, int] = {}  # robot -> the goal it was within reach of at the last truth
+        self._sightings: dict[tuple[int, int], int] = {}  # (robot, goal) -> the tick a beacon first saw it
 
     # ------------------------------------------------------------ inputs (Zenoh threads)
     def on_command(self, cmd: VelocityCommand) -> None:
@@ -221,13 +223,23 @@ class WorldNode:
 
     def publish_truth(self) -> None:
         """The tick's truth, and a goal beacon's word for each robot that has just come within reach
-        of a goal (once per visit, reliably: an agent believes a claimed goal only on that word)."""
+        of a goal (once per visit, reliably: an agent believes a claimed goal only on that word).
+        Every sighting so far is told again each BEACON_REPEAT_S: a robot cut off from the network or
+        stopped when a peer reached a goal would otherwise never believe that peer's claim, and would
+        go to the goal again (`dream faults run partition`: robot 1 reached all three goals so)."""
         truth = self.world.truth()
         self.bus.publish(self.keys.truth, truth)
         for k, g in enumerate(truth.goal):
             if g >= 0 and self._at_goal.get(k) != g:
-                self.bus.publish(self.keys.beacon, GoalBeacon(stamp=truth.stamp, tick=truth.tick, robot=k, goal=g))
+                self._sightings.setdefault((k, g), truth.tick)
+                self._tell_beacon(truth.stamp, self._sightings[(k, g)], k, g)
             self._at_goal[k] = g
+        if truth.tick > 0 and truth.tick % max(1, round(BEACON_REPEAT_S / self.world.dt)) == 0:
+            for (k, g), tick in self._sightings.items():
+                self._tell_beacon(truth.stamp, tick, k, g)
+
+    def _tell_beacon(self, stamp: float, tick: int, robot: int, goal: int) -> None:
+        self.bus.publish(self.keys.beacon, GoalBeacon(stamp=stamp, tick=tick, robot=robot, goal=goal))
 
     def commands_for_tick(self, tick: int, deadline: float) -> dict[int, tuple[float, float]]:
         with self._cond:
