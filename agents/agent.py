@@ -82,7 +82,8 @@ TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 #: watchdog (0.5 s) and the world's lockstep timeout (0.5 s), so that neither trips over it.
 FIRST_PLAN_WAIT_S = 0.4
 ROUND_GRACE_S = 1.0  # how long a stopping agent lets a round under way end (as --alloc-timeout by default)
-DISABLE = ("watchdog", "sensor-check", "identity", "claim-check")  # handlings a negative control may switch off
+#: handlings a negative control may switch off
+DISABLE = ("watchdog", "sensor-check", "identity", "claim-check", "radio")
 #: slam: each scan matched to the robot's map (the realistic world's default); odometry: dead reckoning,
 #: the wheel odometry taken for the pose (exact in the ideal world)
 LOCALIZATION = ("slam", "odometry")
@@ -139,6 +140,8 @@ class AgentReport:
     #: CPU ms per tick of each stage of `Agent.step` (`base.cpu.StageClock`), the ticks stepped, and the
     #: CPU seconds of each of the process's threads (the Zenoh runtime's decode and deliver messages)
     cpu: dict[str, Any]
+    #: messages from robots out of radio reach that its bus dropped (0 without a radio)
+    radio_dropped: int
 
 
 class Agent:
@@ -412,7 +415,7 @@ class Agent:
             return
         if self.pose is not None:
             pose = self.pose
-        elif self.spec.tick == 0 and len(self.allocation.live | {self.robot}) == len(self.spec.starts):
+        elif self.spec.tick == 0 and self.team_up():
             origin = self.spec.starts[self.robot]
             pose = (origin.x, origin.y, origin.yaw)
         else:
@@ -433,6 +436,15 @@ class Agent:
                 goals = [(goal, float(gx), float(gy))]
             self.tasks.assign(goals, (home.x, home.y))
             self.publish_task(self.odom.stamp if self.odom else 0.0)
+
+    def team_up(self) -> bool:
+        """Whether every robot this one hears is up: the whole team, or with a finite radio those in
+        reach (once the world has said who they are)."""
+        reach = self.bus.in_reach()
+        if self.bus.radio is not None and reach is None:
+            return False
+        team = set(range(len(self.spec.starts))) if reach is None else reach
+        return self.allocation is not None and team <= self.allocation.live | {self.robot}
 
     def on_ctl(self, query: zenoh.Query) -> None:
         """`{"battery_fault": {"soc": S}}`: the pack suddenly loses charge down to S (fault injection)."""
@@ -514,6 +526,7 @@ class Agent:
             "cpu_ms": percentiles([t * 1000 for t, _ in loc.timings]),
         }
         cpu = {"ms_per_tick": self.cpu.per_tick(), "ticks": self.cpu.ticks, "threads_s": thread_cpu_s()}
+        radio_dropped = self.bus.radio.dropped if self.bus.radio is not None else 0
         if self.allocation is None:
             return AgentReport(
                 allocation=[],
@@ -523,6 +536,7 @@ class Agent:
                 claims_unconfirmed={},
                 localization=localization,
                 cpu=cpu,
+                radio_dropped=radio_dropped,
             )
         rounds = self.allocation.rounds
         return AgentReport(
@@ -533,6 +547,7 @@ class Agent:
             claims_unconfirmed=self.allocation.claims.unconfirmed(),
             localization=localization,
             cpu=cpu,
+            radio_dropped=radio_dropped,
         )
 
     def run(self, stop: threading.Event) -> None:
@@ -654,8 +669,8 @@ class AgentConfig(ProcessOptions):
     disable: list[str] = option(
         [],
         "switch a fault handling off, for a fault scenario's negative control only: the watchdog, the blind-lidar "
-        "check, the check that a message speaks for its key, or that a peer's claim of a goal is borne out by its "
-        "beacon",
+        "check, the check that a message speaks for its key, that a peer's claim of a goal is borne out by its "
+        "beacon, or the radio's reach (hear every robot whatever the mission's radio range)",
         choices=DISABLE,
     )
 
@@ -681,6 +696,8 @@ def main(args: argparse.Namespace) -> int:
         if not 0 <= cfg.id < len(spec.starts):
             log.error("robot %d: the mission has only %d robots", cfg.id, len(spec.starts))
             return 2
+        if spec.radio_range > 0 and "radio" not in cfg.disable:
+            bus.tune_radio(cfg.id)
         explore = cfg.mission == "explore"
         if explore and cfg.allocator == "fixed":
             log.error("robot %d: an exploration mission needs an allocator (its goals come from the map)", cfg.id)

@@ -4,8 +4,8 @@ A secure run is a star around one Zenoh router that knows every process's passwo
 these rules on what each one sends it (ingress). Everything the router forwards (egress) is allowed:
 a process may listen to the whole run, it just cannot speak for another.
 
-    world        scans, odometry, the clock, the mission, its truth, the goals' beacons; its report and
-                 liveliness token
+    world        scans, odometry, the clock, the mission, its truth, the goals' beacons, the radio
+                 links; its report and liveliness token
     agent-<k>    robot k's commands and state (cmd_vel, pose, battery, task, status, map), its allocation
                  messages alloc/<k>, its report and token, its `ctl` queryable
     logger       its report, token and `ctl` queryable
@@ -77,6 +77,7 @@ def access_control(keys: Keys, robots: int, default: str = "deny") -> dict:
                 keys.mission,
                 keys.truth,
                 keys.beacon,
+                keys.radio,
                 keys.report(WORLD),
             ],
         ),

@@ -4,6 +4,7 @@ The bus stamps each outgoing message with the sender, its incarnation (this proc
 per-incarnation sequence number, counts what it publishes (the run summary checks that the log holds
 exactly that many), decodes what arrives, checks it against the key it came on
 (`protocol.identity`), and counts and logs what it rejects instead of raising into Zenoh's threads.
+An agent's bus may be tuned to a finite radio (`tune_radio`): it then hears only the robots in reach.
 """
 
 from __future__ import annotations
@@ -17,9 +18,10 @@ from typing import overload
 
 import zenoh
 
-from protocol.identity import decode_from
+from protocol.identity import decode_from, speaker
 from protocol.keys import Keys
-from protocol.messages import DecodeError, M, Message, ProcessReport, decode, encode
+from protocol.messages import DecodeError, M, Message, ProcessReport, RadioLinks, decode, encode
+from protocol.radio import Radio
 
 log = logging.getLogger(__name__)
 
@@ -52,8 +54,12 @@ class Bus:
         # wait to deliver; they must never wait on that one to count a reject (a deadlock under garbage).
         self._publish_lock = threading.Lock()
         self._reject_lock = threading.Lock()
+        self._reach_lock = threading.Lock()  # orders agents' liveliness with the radio's links
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._handles: list[object] = []  # subscribers, tokens: kept alive until close
+        self.radio: Radio | None = None  # a finite radio (`tune_radio`); None: every robot is heard
+        self._agents_up: set[int] = set()  # agents whose liveliness token is there, heard or not
+        self._agent_watchers: list[Callable[[int, bool], None]] = []
 
     # ------------------------------------------------------------ publishing
     def declare(self, key: str, *, reliable: bool = True) -> None:
@@ -102,7 +108,11 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             key = str(sample.key_expr)
             try:
-                callback(self._decode(key, sample.payload.to_bytes(), msg_type))
+                msg = self._decode(key, sample.payload.to_bytes(), msg_type)
+                if self.radio is not None and not self._in_reach(key):
+                    self.radio.drop()
+                    return
+                callback(msg)
             except DecodeError as err:
                 self.reject(key, err)
             except Exception as err:  # a message we could not handle: never into Zenoh's thread
@@ -116,6 +126,37 @@ class Bus:
             n = self.rejected
         if n <= 10 or n % 1000 == 0:  # a flood of garbage must not flood the log as well
             log.warning("%s rejected message #%d on %s: %s", self.sender, n, key, err)
+
+    # ------------------------------------------------------------ the radio
+    def tune_radio(self, robot: int) -> None:
+        """From now on hear only what robot `robot`'s radio reaches, as the world's `RadioLinks` say:
+        messages from agents out of reach are dropped (and counted), and those agents look gone."""
+        self.radio = Radio(robot)
+        self.subscribe(self.keys.radio, RadioLinks, self._on_links)
+
+    def _in_reach(self, key: str) -> bool:
+        """Whether a message on `key` reaches this bus: the world's always; an agent's, when in reach."""
+        assert self.radio is not None
+        sender = (speaker(key) or ("",))[0]
+        return not sender.startswith("agent/") or self.radio.hears(int(sender.removeprefix("agent/")))
+
+    def _on_links(self, links: RadioLinks) -> None:
+        assert self.radio is not None
+        with self._reach_lock:
+            changed = self.radio.update(links)
+            if changed is None:
+                return
+            came, went = changed
+            for k in sorted((came | went) & self._agents_up - {self.radio.robot}):
+                for watcher in self._agent_watchers:
+                    watcher(k, k in came)
+
+    def in_reach(self) -> frozenset[int] | None:
+        """The robots this bus hears now (every one without a radio: None then), itself included;
+        None too while a tuned radio has heard no links yet."""
+        if self.radio is None or not self.radio.known:
+            return None
+        return self.radio.reach()
 
     # ------------------------------------------------------------ liveliness
     def declare_alive(self, role: str, index: int = 0) -> None:
@@ -133,7 +174,18 @@ class Bus:
             except ValueError as err:
                 self.reject(key, err)
                 return
-            callback(k, sample.kind == zenoh.SampleKind.PUT)
+            alive = sample.kind == zenoh.SampleKind.PUT
+            if role != "agent":
+                callback(k, alive)
+                return
+            with self._reach_lock:
+                (self._agents_up.add if alive else self._agents_up.discard)(k)
+                if self.radio is None or self.radio.hears(k):  # else it comes alive here in reach
+                    callback(k, alive)
+
+        if role == "agent":
+            with self._reach_lock:
+                self._agent_watchers.append(callback)
 
         self._handles.append(
             self.session.liveliness().declare_subscriber(self.keys.alive_all(role), on_sample, history=True)

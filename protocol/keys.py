@@ -86,6 +86,11 @@ class Keys:
         """The goals' beacons (`GoalBeacon`): which robot came within reach of which goal."""
         return f"{self.prefix}/world/beacon"
 
+    @property
+    def radio(self) -> str:
+        """Which robots' radios reach each other (`RadioLinks`), from the world."""
+        return f"{self.prefix}/world/radio"
+
     def report(self, role: str, k: int = 0) -> str:
         return f"{self.prefix}/report/{role}/{k}"
 

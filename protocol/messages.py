@@ -233,6 +233,8 @@ class MissionSpec(Message):
     alpha: float = field(default=0.0, metadata=_lim(0.0, 100.0))
     #: How much further than it is the robots' lidar may read a return (m; its datasheet's figures)
     lidar_error: float = field(default=0.0, metadata=_lim(0.0, 1.0))
+    #: How far a robot's radio reaches (m); 0: every robot hears every robot (`protocol.radio`)
+    radio_range: float = field(default=0.0, metadata=_lim(0.0, 1e6))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -309,6 +311,18 @@ class GoalBeacon(Message):
     goal: int = field(default=0, metadata=_lim(0, 10_000))
 
 
+@dataclass(frozen=True, kw_only=True)
+class RadioLinks(Message):
+    """Which robots' radios reach each other now: the world simulates the medium from where the
+    robots truly are, as it simulates the lidar (`protocol.radio`). `pairs` lists the robots of each
+    link, lower first, flattened: (0, 1, 1, 2) links 0 with 1 and 1 with 2."""
+
+    TYPE: ClassVar[str] = "radio"
+    tick: int = field(default=0, metadata=_lim(0, 2**53))
+    range_m: float = field(default=0.0, metadata=_lim(0.0, 1e6))
+    pairs: tuple[int, ...] = field(default=(), metadata=_lim(0, 10_000, max_len=MAX_ARRAY))
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
     for cls in (
@@ -326,6 +340,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         ProcessReport,
         WorldTruth,
         GoalBeacon,
+        RadioLinks,
     )
 }
 _NESTED: dict[str, type] = {"Obstacle": Obstacle, "Pose2D": Pose2D, "AllocPart": AllocPart}

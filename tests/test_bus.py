@@ -11,7 +11,17 @@ from conftest import spawn
 
 from protocol.bus import Bus
 from protocol.keys import Keys
-from protocol.messages import BatteryState, Odometry, ProcessReport, VelocityCommand, encode
+from protocol.messages import (
+    BatteryState,
+    ClockTick,
+    Odometry,
+    ProcessReport,
+    RadioLinks,
+    TaskState,
+    VelocityCommand,
+    encode,
+)
+from protocol.radio import links_within, neighbours
 from protocol.session import ZenohOptions, open_session
 
 KEYS = Keys("bus-test")
@@ -105,3 +115,43 @@ def test_identity_comes_from_the_key_not_the_payload(hub, endpoint) -> None:
         assert [(c.robot, c.v) for c in commands] == [(1, 0.5)] and reports == [] and tokens == [1]
         assert rx.rejected == 7
         bad_token.undeclare()
+
+
+def test_a_tuned_radio_hears_only_robots_in_reach(hub, endpoint) -> None:
+    """Robot 0's bus, tuned to the radio, hears robot 1 (its messages and its liveliness) only while
+    the world's links join the two; the world it always hears. What it drops it counts."""
+    with open_session(hub) as rx_session, open_session(ZenohOptions(connect=[endpoint])) as tx_session:
+        rx = Bus(rx_session, KEYS, "agent/0")
+        rx.tune_radio(0)
+        tasks: list[TaskState] = []
+        alive: list[tuple[int, bool]] = []
+        rx.subscribe(KEYS.robots("task"), TaskState, tasks.append)
+        rx.subscribe(KEYS.clock, ClockTick, lambda msg: alive.append((-1, True)))
+        rx.watch_alive("agent", lambda k, up: alive.append((k, up)))
+        robot1, world = Bus(tx_session, KEYS, "agent/1"), Bus(tx_session, KEYS, "world")
+        ready = threading.Event()
+        robot1.watch_alive("logger", lambda k, up: ready.set())
+        rx.declare_alive("logger")
+        assert ready.wait(10)
+        robot1.declare_alive("agent", 1)
+        robot1.publish(KEYS.task(1), TaskState(robot=1, goal=0))  # no links heard yet: nobody in reach
+        world.publish(KEYS.clock, ClockTick(tick=1))
+        assert wait_for(lambda: rx.radio is not None and rx.radio.dropped == 1 and (-1, True) in alive)
+        assert rx.in_reach() is None and tasks == [] and (1, True) not in alive
+        world.publish(KEYS.radio, RadioLinks(tick=1, range_m=3.0, pairs=links_within([0, 2, 9], [0, 0, 0], 3.0)))
+        assert wait_for(lambda: (1, True) in alive)
+        assert rx.in_reach() == {0, 1}
+        robot1.publish(KEYS.task(1), TaskState(robot=1, goal=1))
+        assert wait_for(lambda: [t.goal for t in tasks] == [1])
+        world.publish(KEYS.radio, RadioLinks(tick=2, range_m=3.0, pairs=links_within([0, 4, 9], [0, 0, 0], 3.0)))
+        assert wait_for(lambda: (1, False) in alive)
+        robot1.publish(KEYS.task(1), TaskState(robot=1, goal=2))
+        assert wait_for(lambda: rx.radio.dropped == 2)
+        time.sleep(0.2)
+        assert [t.goal for t in tasks] == [1] and rx.in_reach() == {0}
+        assert [a for a in alive if a[0] == 1] == [(1, True), (1, False)]
+
+
+def test_radio_links_join_robots_within_range() -> None:
+    assert links_within([0, 2, 5, 2], [0, 0, 0, 2.9], 3.0) == (0, 1, 1, 2, 1, 3)
+    assert neighbours((0, 1, 1, 2, 1, 3), 1) == {0, 2, 3} and neighbours((0, 1), 2) == set()

@@ -24,7 +24,7 @@ from protocol.keys import Keys
 from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, Pose2D, ProcessReport, TaskState, encode
 from protocol.session import open_session
 from world.core import World
-from world.process import BEACON_REPEAT_S, WorldNode
+from world.process import REPEAT_S, WorldNode
 from world.scenario import generate
 
 
@@ -264,7 +264,7 @@ def test_a_sighting_missed_while_out_of_reach_is_heard_again(hub) -> None:
         heard: list[GoalBeacon] = []
         Bus(session, keys, "agent/0").subscribe(keys.beacon, GoalBeacon, heard.append)
         core.place_robot(0, spec.starts[0])  # it drives on
-        for _ in range(round(BEACON_REPEAT_S / spec.dt)):
+        for _ in range(round(REPEAT_S / spec.dt)):
             core.step({})
             node.publish_truth()
         deadline = time.monotonic() + 5

@@ -31,6 +31,7 @@ from protocol.messages import (
     Pose2D,
     PoseEstimate,
     ProcessReport,
+    RadioLinks,
     RobotStatus,
     TaskState,
     VelocityCommand,
@@ -108,6 +109,7 @@ SAMPLES = [
         dock=(-1, 0),
     ),
     GoalBeacon(**HEADER, tick=125, robot=2, goal=1),
+    RadioLinks(**HEADER, tick=125, range_m=3.0, pairs=(0, 1, 1, 2)),
     LocalMap(
         **HEADER,
         robot=2,

@@ -38,6 +38,12 @@ class WorldConfig(ProcessOptions):
         "lockstep: as fast as the agents answer, reproducible; realtime: 10 Hz wall clock",
         choices=CLOCKS,
     )
+    radio_range: float = option(
+        0.0,
+        "how far the robots' radios reach (m): a robot hears only robots within it, one hop; 0: every robot "
+        "hears every robot",
+        type=bounded(float, 0),
+    )
     lockstep_timeout: float = option(
         0.5, "seconds of wall time to wait for an agent's answer before ticking without it"
     )

@@ -43,10 +43,13 @@ from protocol.messages import (
     LidarScan,
     MissionSpec,
     Odometry,
+    RadioLinks,
     TaskState,
     VelocityCommand,
+    WorldTruth,
     encode,
 )
+from protocol.radio import links_within
 from protocol.session import add_arguments, open_session, options_from_args
 from world.config import WorldConfig
 from world.scenario import FLEET, generate
@@ -63,15 +66,22 @@ log = logging.getLogger(__name__)
 STALE_COMMAND_S = 0.5  # realtime: a command older than this (wall time) is replaced by a stop
 LIDAR_FAULTS = {"nan": float("nan"), "inf": float("inf"), "zeros": 0.0}
 PLAN_WAIT_S = 1.0  # at most this long (wall time) for the first plan before tick 0
-BEACON_REPEAT_S = 1.0  # every sighting so far is told again this often (sim time), for robots that missed it
+REPEAT_S = 1.0  # beacons' sightings and radio links are told again this often (sim time), for those that missed them
 
 
 class WorldNode:
     def __init__(
-        self, bus: Bus, world: World, clock: str = "lockstep", lockstep_timeout: float = 0.5, fresh_only: bool = True
+        self,
+        bus: Bus,
+        world: World,
+        clock: str = "lockstep",
+        lockstep_timeout: float = 0.5,
+        fresh_only: bool = True,
+        radio_range: float = 0.0,
     ) -> None:
         """`fresh_only`: a lockstep tick applies only commands for that tick, and stops a robot whose
-        answer is late; off (a negative control only), it applies each robot's latest command."""
+        answer is late; off (a negative control only), it applies each robot's latest command.
+        `radio_range` > 0: the robots' radios reach that far, and the world says who reaches whom."""
         self.bus, self.world, self.keys = bus, world, bus.keys
         self.lockstep = clock == "lockstep"
         self.lockstep_timeout = lockstep_timeout
@@ -93,6 +103,8 @@ class WorldNode:
         self.lidar_faults: dict[int, tuple[float, int]] = {}  # robot -> (reading, last faulty tick)
         self._at_goal: dict[int, int] = {}  # robot -> the goal it was within reach of at the last truth
         self._sightings: dict[tuple[int, int], int] = {}  # (robot, goal) -> the tick a beacon first saw it
+        self.radio_range = radio_range
+        self._links: tuple[int, ...] | None = None  # the radio links last told
 
     # ------------------------------------------------------------ inputs (Zenoh threads)
     def on_command(self, cmd: VelocityCommand) -> None:
@@ -222,21 +234,34 @@ class WorldNode:
         self.publish_truth()
 
     def publish_truth(self) -> None:
-        """The tick's truth, and a goal beacon's word for each robot that has just come within reach
-        of a goal (once per visit, reliably: an agent believes a claimed goal only on that word).
-        Every sighting so far is told again each BEACON_REPEAT_S: a robot cut off from the network or
-        stopped when a peer reached a goal would otherwise never believe that peer's claim, and would
-        go to the goal again (`dream faults run partition`: robot 1 reached all three goals so)."""
+        """The tick's truth; a goal beacon's word for each robot that has just come within reach of a
+        goal (once per visit, reliably: an agent believes a claimed goal only on that word); and, with
+        a finite radio, who reaches whom when that changes. Every sighting so far and the links are
+        told again each REPEAT_S: a robot cut off from the network or stopped when a peer reached a
+        goal would otherwise never believe that peer's claim, and would go to the goal again
+        (`dream faults run partition`: robot 1 reached all three goals so)."""
         truth = self.world.truth()
         self.bus.publish(self.keys.truth, truth)
+        repeat = truth.tick > 0 and truth.tick % max(1, round(REPEAT_S / self.world.dt)) == 0
         for k, g in enumerate(truth.goal):
             if g >= 0 and self._at_goal.get(k) != g:
                 self._sightings.setdefault((k, g), truth.tick)
                 self._tell_beacon(truth.stamp, self._sightings[(k, g)], k, g)
             self._at_goal[k] = g
-        if truth.tick > 0 and truth.tick % max(1, round(BEACON_REPEAT_S / self.world.dt)) == 0:
+        if repeat:
             for (k, g), tick in self._sightings.items():
                 self._tell_beacon(truth.stamp, tick, k, g)
+        self.publish_links(truth, repeat)
+
+    def publish_links(self, truth: WorldTruth, repeat: bool = False) -> None:
+        """Who reaches whom by radio where `truth` has the robots: when it changed, or `repeat`."""
+        if self.radio_range <= 0:
+            return
+        pairs = links_within(truth.x, truth.y, self.radio_range)
+        if pairs != self._links or repeat:
+            links = RadioLinks(stamp=truth.stamp, tick=truth.tick, range_m=self.radio_range, pairs=pairs)
+            self.bus.publish(self.keys.radio, links)
+            self._links = pairs
 
     def _tell_beacon(self, stamp: float, tick: int, robot: int, goal: int) -> None:
         self.bus.publish(self.keys.beacon, GoalBeacon(stamp=stamp, tick=tick, robot=robot, goal=goal))
@@ -330,13 +355,21 @@ def main(args: argparse.Namespace) -> int:
         spec = dataclasses.replace(spec, goals=(), assignment=())
     if cfg.world_model == "realistic":  # the robots' own platform: velocities that ramp, a lidar that errs
         spec = dataclasses.replace(spec, accel=ACCEL_MAX, decel=DECEL_MAX, alpha=ALPHA_MAX, lidar_error=LIDAR_ERROR)
+    spec = dataclasses.replace(spec, radio_range=cfg.radio_range)
     keys = Keys(cfg.run)
     with (
         open_session(options_from_args(args)) as session,
         World(spec, realism=realism_for(cfg.world_model, spec.seed)) as world,
         Bus(session, keys, "world", block_all=cfg.clock == "lockstep", trust_payload="identity" in cfg.disable) as bus,
     ):
-        node = WorldNode(bus, world, cfg.clock, cfg.lockstep_timeout, fresh_only="freshness" not in cfg.disable)
+        node = WorldNode(
+            bus,
+            world,
+            cfg.clock,
+            cfg.lockstep_timeout,
+            fresh_only="freshness" not in cfg.disable,
+            radio_range=cfg.radio_range,
+        )
         bus.serve(keys.mission, node.on_query)
         bus.serve(keys.ctl("world"), node.on_ctl)
         bus.subscribe(keys.robots("cmd_vel"), VelocityCommand, node.on_command)
@@ -348,12 +381,14 @@ def main(args: argparse.Namespace) -> int:
             keys.mission,
             keys.truth,
             keys.beacon,
+            keys.radio,
             *(keys.odom(k) for k in range(cfg.robots)),
             *(keys.scan(k) for k in range(cfg.robots)),
         ]:
-            bus.declare(key, reliable=key in (keys.mission, keys.truth, keys.beacon))
+            bus.declare(key, reliable=key in (keys.mission, keys.truth, keys.beacon, keys.radio))
         bus.declare_alive("world")
         node.wait_for_fleet(cfg.expect_logger, cfg.startup_timeout, stop)
+        node.publish_links(world.truth())  # who hears whom at the starts: the first round needs it
         if cfg.mission != "explore":
             node.wait_for_plans(stop)
         bus.publish(keys.mission, spec)
