@@ -43,13 +43,16 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", choices=POLICIES, default=DEFAULT_POLICY, help="navigation policy of every agent")
     parser.add_argument("--allocator", default="gnn", help="goal allocator of every agent (`dream run --allocator`)")
     parser.add_argument(
+        "--radio-range", type=float, default=0.0, help="how far the robots' radios reach (m); 0: unlimited"
+    )
+    parser.add_argument(
         "--plot",
         type=Path,
         default=None,
         help=f"map of the first seed (PNG); default: explore-map.png beside the --write-docs file "
         f"({DEFAULT.parent / 'explore-map.png'}), none without it",
     )
-    add_docs_argument(parser, "explore")
+    add_docs_argument(parser, "explore", "explore-radio")
     parser.add_argument("--json", type=Path, default=None, help="also write every summary's key figures here")
 
 
@@ -57,7 +60,7 @@ def main(args: argparse.Namespace) -> int:
     command = "dream bench explore " + shlex.join(sys.argv[3:])
     seeds = [int(s) for s in args.seeds.split(",")]
     tmp = Path(tempfile.mkdtemp(prefix="dream-explore-"))
-    figure = figure_path(args.plot, args.out, "explore-map.png")
+    figure = figure_path(args.plot, args.out, "explore-radio-map.png" if args.radio_range else "explore-map.png")
     rows = []
     for i, seed in enumerate(tqdm(seeds, desc="missions", file=sys.stderr)):
         s = fleet(
@@ -72,6 +75,8 @@ def main(args: argparse.Namespace) -> int:
             args.policy,
             "--allocator",
             args.allocator,
+            "--radio-range",
+            str(args.radio_range),
         )
         if i == 0 and figure:
             run = Replayed()
@@ -116,11 +121,13 @@ def main(args: argparse.Namespace) -> int:
         )
     report = "\n".join(
         [
-            "## Exploration missions",
+            "## Exploration missions" + (f" with a {args.radio_range:g} m radio" if args.radio_range else ""),
             "",
             f"Command: `{command}`  ",
             f"Machine: {machine()}  ",
-            f"{args.robots} robots, policy {args.policy}, allocator {args.allocator}, the default arena (10 m, "
+            f"{args.robots} robots, policy {args.policy}, allocator {args.allocator}, "
+            + (f"radio range {args.radio_range:g} m, " if args.radio_range else "")
+            + "the default arena (10 m, "
             "6 obstacles), DFN batteries, full charge. Target (issue 6): coverage >= 0.90, map IoU >= 0.85, every "
             "robot home, no collision, none stranded.",
             "",
@@ -134,5 +141,5 @@ def main(args: argparse.Namespace) -> int:
     )
     print(report)
     if args.out:
-        write_section("explore", report, args.out)
+        write_section("explore-radio" if args.radio_range else "explore", report, args.out)
     return 0 if all(r["passed"] for r in rows) else 1

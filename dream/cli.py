@@ -68,6 +68,10 @@ COMMANDS: dict[str, Entry | tuple[str, dict[str, Entry]]] = {
                 "the paper's table: allocation energy of random vs GNN (and more) in full missions",
             ),
             "explore": ("benchmarks.explore", "exploration missions per seed: coverage and map IoU of the shared map"),
+            "radio": (
+                "benchmarks.radio",
+                "goal missions under a finite radio range against the unlimited one: waste, energy, connectivity",
+            ),
             "slam": (
                 "benchmarks.slam",
                 "the same missions in the ideal world, by dead reckoning and with SLAM: ATE, IoU",
