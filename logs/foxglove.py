@@ -62,6 +62,7 @@ from protocol.messages import (
     Odometry,
     PoseEstimate,
     ProcessReport,
+    RadioLinks,
     RobotStatus,
     TaskState,
     VelocityCommand,
@@ -105,7 +106,9 @@ STATUS_LEVEL = {
 
 # the last part of every key whose messages are drawn; the rest (allocation rounds: most of an
 # allocating fleet's traffic) is only logged raw, and not even decoded
-SOURCE_TOPICS = frozenset({"scan", "odom", "pose", "cmd_vel", "battery", "task", "status", "clock", "mission", "map"})
+SOURCE_TOPICS = frozenset(
+    {"scan", "odom", "pose", "cmd_vel", "battery", "task", "status", "clock", "mission", "map", "radio"}
+)
 
 
 def derives_from(key: str) -> bool:
@@ -310,9 +313,11 @@ def scene_update(
     reached: set[int],
     t_ns: int,
     targets: dict[int, tuple[float, float]] | None = None,
+    links: tuple[int, ...] = (),
 ) -> SceneUpdate:
     """The whole scene, every time: a seek in Foxglove shows only the last update before it.
-    `targets`: the goal each robot is heading for (exploring, a frontier point), in its colour."""
+    `targets`: the goal each robot is heading for (exploring, a frontier point), in its colour.
+    `links`: the radio's (`RadioLinks.pairs`), drawn as grey lines between the robots' last path points."""
     entities = []
     if mission is not None:
         entities += [wall_entity(mission.arena, t_ns), obstacle_entity(mission.obstacles, t_ns)]
@@ -356,6 +361,16 @@ def scene_update(
         if targets and k in targets:
             tx, ty = targets[k]
             entities.append(_entity(f"target_{k}", MAP, t_ns, cylinders=[_cylinder(tx, ty, 0.15, 0.15, 0.3, color(k))]))
+    ends = [
+        Point3(x=x, y=y, z=ROBOT_HEIGHT)
+        for a, b in zip(links[0::2], links[1::2])
+        if paths.get(a) and paths.get(b)
+        for x, y in (paths[a][-1], paths[b][-1])
+    ]
+    if ends:
+        grey = Color(r=0.6, g=0.6, b=0.6, a=0.8)
+        line = LinePrimitive(type=LinePrimitive.LINE_LIST, pose=pose(), thickness=0.02, color=grey, points=ends)
+        entities.append(_entity("radio", MAP, t_ns, lines=[line]))
     return SceneUpdate(entities=entities)
 
 
@@ -469,6 +484,7 @@ class FoxgloveView:
         self.reported: set[tuple[str, int]] = set()
         self.vanished: dict[tuple[str, int], tuple[int, int]] = {}  # no report yet: (wall ns, log time)
         self.map: FleetMap | None = None
+        self.links: tuple[int, ...] = ()  # the radio's latest links (none: an unlimited radio, or none in reach)
         self.next_grid = 0.0
         self.grid_version = 0
 
@@ -508,6 +524,8 @@ class FoxgloveView:
             out.append(Out(TASKS_TOPIC, t, JsonRecord(TASKS_SCHEMA, body)))
         elif isinstance(msg, RobotStatus):
             out += self.on_status(msg, t)
+        elif isinstance(msg, RadioLinks):
+            self.links = msg.pairs
         elif isinstance(msg, ProcessReport):
             self.reported.add((msg.role, msg.index))
             if (msg.role, msg.index) in self.vanished:  # its report came in after its token went
@@ -600,4 +618,4 @@ class FoxgloveView:
     def scene(self, t_ns: int) -> SceneUpdate:
         reached = {j for task in self.tasks.values() for j in task.goals_reached}
         targets = {k: (t.target_x, t.target_y) for k, t in self.tasks.items() if t.phase == "to_goal"}
-        return scene_update(self.mission, sorted(self.robots), self.paths, reached, t_ns, targets)
+        return scene_update(self.mission, sorted(self.robots), self.paths, reached, t_ns, targets, self.links)

@@ -22,7 +22,7 @@ from mcap.records import Channel, Message, Schema
 from mcap_protobuf.decoder import DecoderFactory
 
 from base.platform import V_MAX
-from logs.foxglove import PATH_STEP_M, SIM_TIME_METADATA, sim_ns
+from logs.foxglove import PATH_STEP_M, SIM_TIME_METADATA, FoxgloveView, sim_ns
 from logs.layout import layout
 from logs.replay import replay
 from logs.stream import LogInfo, read_stream
@@ -38,6 +38,8 @@ from protocol.messages import (
     Obstacle,
     Odometry,
     Pose2D,
+    PoseEstimate,
+    RadioLinks,
     RobotStatus,
     TaskState,
     decode,
@@ -505,3 +507,15 @@ def test_layout_shows_channels_the_logger_writes(mission) -> None:
         topic, field = path.split(".")
         if topic in log.channels:
             assert field in json.loads(log.schemas[topic].data)["properties"]
+
+
+def test_the_scene_draws_the_radio_links_between_the_robots() -> None:
+    """Robots 0 and 1 in reach of each other, 2 of neither: one grey line, from 0 to 1."""
+    view = FoxgloveView()
+    view.on_message(MissionSpec(arena=10.0, radio_range=3.0), 0)
+    for k, x in enumerate((0.0, 2.0, 8.0)):
+        view.on_message(PoseEstimate(robot=k, x=x, y=1.0), 0)
+    view.on_message(RadioLinks(tick=0, range_m=3.0, pairs=(0, 1)), 0)
+    [scene] = [o.message for o in view.on_message(ClockTick(tick=0), 0) if o.topic == "/scene"]
+    [radio] = [e for e in scene.entities if e.id == "radio"]
+    assert [(p.x, p.y) for p in radio.lines[0].points] == [(0.0, 1.0), (2.0, 1.0)]
