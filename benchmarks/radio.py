@@ -3,8 +3,8 @@
 Each run is one `dream run --radio-range R` as a user starts it (world, agents, logger), judged by the
 world's logged truth: whether the mission completed, how many goal visits were wasted (a goal reached
 by more than one robot: groups out of reach of each other planned it twice), the energy the batteries
-gave, the sim time. From the world's radio links in the log: the share of ticks whose radio graph was
-connected, and how many messages the agents' radios dropped. R = 0 is the unlimited radio, the
+gave, the sim time; from the world's report the share of ticks whose radio graph was connected, and
+from the agents' how many messages their radios dropped. R = 0 is the unlimited radio, the
 baseline every other range is read against.
 """
 
@@ -18,43 +18,11 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
 from tqdm import tqdm
 
 from base.runtime import machine
 from benchmarks.report import add_docs_argument, figure_path, spread, write_section
 from benchmarks.system import fleet
-from protocol.keys import Keys
-from protocol.messages import RadioLinks, decode
-from protocol.radio import neighbours
-
-
-def connected(pairs: tuple[int, ...], robots: int) -> bool:
-    """Whether robots 0..robots-1 are one group when messages could go hop by hop over `pairs`."""
-    reached, frontier = {0}, [0]
-    while frontier:
-        new = neighbours(pairs, frontier.pop()) - reached
-        reached |= new
-        frontier += new
-    return len(reached) == robots
-
-
-def connected_share(path: Path, keys: Keys, robots: int, ticks: int) -> float:
-    """The share of the mission's ticks whose radio links (as the world logged them) were connected."""
-    changes: list[tuple[int, bool]] = []
-    with path.open("rb") as f:
-        for _, _, record in make_reader(f).iter_messages(topics=[keys.radio]):
-            msg = decode(record.data, RadioLinks)
-            changes.append((msg.tick, connected(msg.pairs, robots)))
-    if not changes:
-        return 1.0  # no radio: everyone hears everyone
-    state = dict(changes)  # the last word on each tick
-    ticks = max(ticks, 1)
-    now, up = False, 0
-    for t in range(ticks):
-        now = state.get(t, now)
-        up += now
-    return up / ticks
 
 
 def mission(tmp: Path, robots: int, seed: int, radio: float, allocator: str) -> dict:
@@ -84,7 +52,7 @@ def mission(tmp: Path, robots: int, seed: int, radio: float, allocator: str) -> 
         "stranded": s["stranded"],
         "home": s["robots_home"],
         "radio_dropped": sum(r.get("radio_dropped", 0) for r in s["agent_reports"].values()),
-        "connected_share": connected_share(Path(s["mcap"]), Keys(s["run"]), robots, s["truth"]["ticks"]),
+        "connected_share": s["world"]["radio"]["connected_share"],
     }
 
 

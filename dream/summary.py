@@ -463,6 +463,13 @@ def print_summary(summary: RunSummary) -> None:
             f"{'YES' if r.stranded else 'no':>8}"
         )
     print(f"energy drawn: {summary.energy_wh:.3f} Wh in all, {summary.stranded} robots stranded")
+    radio = summary.world.get("radio", {})
+    if radio.get("range_m"):
+        dropped = sum(r.radio_dropped for r in summary.agent_reports.values())
+        print(
+            f"radio: {radio['range_m']:g} m, one hop: its links joined all robots (hop by hop) "
+            f"{100 * radio['connected_share']:.0f} % of the time; {dropped} messages from robots out of reach dropped"
+        )
     failed = [f"{role} exited with code {code}" for role, code in summary.exit_codes.items() if code not in (0, None)]
     if failed:  # a process's crash ends only its own part: the rest fly on, and would hide it
         print(f"WARNING: {', '.join(failed)} (its own lines on stderr say why)")

@@ -36,6 +36,16 @@ def neighbours(pairs: Sequence[int], robot: int) -> frozenset[int]:
     return frozenset(q for p, q in zip(a, b) if p == robot) | frozenset(p for p, q in zip(a, b) if q == robot)
 
 
+def connected(pairs: Sequence[int], robots: int) -> bool:
+    """Whether robots 0..robots-1 would be one group if messages went hop by hop over `pairs`."""
+    reached, frontier = {0}, [0]
+    while frontier:
+        new = neighbours(pairs, frontier.pop()) - reached
+        reached |= new
+        frontier += new
+    return len(reached) >= robots
+
+
 class Radio:
     """Whom robot `robot` hears: itself always, its peers as the world's latest links say (nobody
     before the first links arrive). Thread-safe: links and messages come on Zenoh's threads."""

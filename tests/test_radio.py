@@ -64,3 +64,4 @@ def test_every_round_an_agent_takes_part_in_is_among_robots_in_its_reach(tmp_pat
     assert summary["ended"] == "complete" and summary["collisions"] == 0 and not summary["stranded"]
     assert all(len(rs) == 1 for rs in summary["reached_by"].values()), summary["reached_by"]
     assert all(r["radio_dropped"] > 0 for r in summary["agent_reports"].values())
+    assert 0 < summary["world"]["radio"]["connected_share"] < 1  # apart at the start, together at times

@@ -49,7 +49,7 @@ from protocol.messages import (
     WorldTruth,
     encode,
 )
-from protocol.radio import links_within
+from protocol.radio import connected, links_within
 from protocol.session import add_arguments, open_session, options_from_args
 from world.config import WorldConfig
 from world.scenario import FLEET, generate
@@ -105,6 +105,7 @@ class WorldNode:
         self._sightings: dict[tuple[int, int], int] = {}  # (robot, goal) -> the tick a beacon first saw it
         self.radio_range = radio_range
         self._links: tuple[int, ...] | None = None  # the radio links last told
+        self.radio_ticks = self.connected_ticks = 0  # ticks with a finite radio, and those it connected all
 
     # ------------------------------------------------------------ inputs (Zenoh threads)
     def on_command(self, cmd: VelocityCommand) -> None:
@@ -258,6 +259,8 @@ class WorldNode:
         if self.radio_range <= 0:
             return
         pairs = links_within(truth.x, truth.y, self.radio_range)
+        self.radio_ticks += 1
+        self.connected_ticks += connected(pairs, self.n)
         if pairs != self._links or repeat:
             links = RadioLinks(stamp=truth.stamp, tick=truth.tick, range_m=self.radio_range, pairs=pairs)
             self.bus.publish(self.keys.radio, links)
@@ -328,6 +331,10 @@ class WorldNode:
             "wall_s": round(self.wall_s, 3),
             "late_ticks": self.late_ticks,
             "lockstep_timeouts": self.timeouts,
+            "radio": {
+                "range_m": self.radio_range,  # 0: unlimited
+                "connected_share": round(self.connected_ticks / self.radio_ticks, 4) if self.radio_ticks else 1.0,
+            },
             "tick_ms": percentiles(self.tick_ms),
             "scan_to_command_ms": percentiles(self.latency_ms),
             "cpu": {"ms_per_tick": self.cpu.per_tick(), "threads_s": thread_cpu_s()},
