@@ -5,6 +5,14 @@ Instances have random poses, goals and states of charge and docks placed apart f
 number of instances where it strands a robot, and the mean wall time of one decision. The paper's
 GAEM is `reduction_vs_random` = (E_random - E) / E_random from the mean energies; `gap_vs_optimal`
 = (E - E_optimal) / E_optimal.
+
+`--radio-range R`: each robot hears only the robots within R of its start (one hop, nothing relayed,
+as `dream run --radio-range`). Every method but `optimal` then decides on local information: each
+robot plans its neighbourhood (itself and the robots it hears) for every goal and takes its own part
+of that plan. The parts need not fit together: `conflicts_end` counts goals held by more than one
+robot, `goals_uncovered` the goals nobody holds; energies and stranding are those of the robots'
+own parts. `optimal` stays the full-information bound, computed centrally. `connected_share`: the
+share of instances whose radio graph joins all robots (hop by hop).
 """
 
 from __future__ import annotations
@@ -15,14 +23,16 @@ import shlex
 import sys
 import time
 from pathlib import Path
-from typing import TypedDict
+from typing import NotRequired, TypedDict
 
 import numpy as np
 from tqdm import tqdm
 
-from allocator.energy import MODELS, energy_model
+from allocator.baselines import Allocator
+from allocator.energy import MODELS, EnergyModel, energy_model
 from allocator.methods import METHODS, make_allocator
-from allocator.problem import DOCK_MODES, Costs, random_instance
+from allocator.problem import DOCK_MODES, Costs, Instance, Plan, random_instance
+from protocol.radio import connected, links_within, neighbours
 
 
 class MethodResult(TypedDict):
@@ -34,6 +44,24 @@ class MethodResult(TypedDict):
     mean_decision_ms: float
     reduction_vs_random: float
     gap_vs_optimal: float
+    #: with a finite radio only (`--radio-range`): see the module's docstring
+    conflicts_end: NotRequired[int]
+    goals_uncovered: NotRequired[int]
+    connected_share: NotRequired[float]
+
+
+def local_plan(allocator: Allocator, instance: Instance, model: EnergyModel, pairs: tuple[int, ...]) -> Plan:
+    """What each robot decides on what reaches it: its own part of `allocator`'s plan for itself and
+    the robots it hears (`pairs`: the radio's links), for every goal. Not checked: parts may clash."""
+    goals: list[int | None] = []
+    docks: list[int] = []
+    for i in range(instance.n_robots):
+        members = sorted(neighbours(pairs, i) | {i})
+        near = Instance(instance.robots[members], instance.goals, instance.docks, instance.arena, instance.margin_wh)
+        plan = allocator.allocate(near, model)
+        goals.append(plan.goals[members.index(i)])
+        docks.append(plan.docks[members.index(i)])
+    return Plan(tuple(goals), tuple(docks))
 
 
 def evaluate(
@@ -45,27 +73,45 @@ def evaluate(
     docks: str,
     weights: Path | None,
     progress: bool,
+    radio_range: float = 0.0,
 ) -> dict[str, MethodResult]:
-    """One entry per method: mean_energy, stranded, mean_decision_ms, reduction_vs_random, gap_vs_optimal."""
+    """One entry per method: mean_energy, stranded, mean_decision_ms, reduction_vs_random, gap_vs_optimal
+    (and with `radio_range` > 0 conflicts_end, goals_uncovered, connected_share)."""
     model = energy_model(model_name)
     allocators = {name: make_allocator(name, seed, weights) for name in METHODS}
     rng = np.random.default_rng(seed)
     energy: dict[str, list[float]] = {name: [] for name in METHODS}
     stranded = dict.fromkeys(METHODS, 0)
+    conflicts = dict.fromkeys(METHODS, 0)
+    uncovered = dict.fromkeys(METHODS, 0)
+    joined = 0
     seconds: dict[str, list[float]] = {name: [] for name in METHODS}
     for _ in tqdm(range(instances), desc=f"{robots} robots", disable=not progress, file=sys.stderr):
         inst = random_instance(rng, robots, goals, docks=docks)
         costs = Costs.of(inst, model)
+        pairs = (
+            links_within(inst.robots[:, 0].tolist(), inst.robots[:, 1].tolist(), radio_range)
+            if radio_range > 0
+            else None
+        )
+        joined += pairs is None or connected(pairs, robots)
         for name, allocator in allocators.items():
             t = time.perf_counter()
-            plan = allocator.allocate(inst, model)
+            if pairs is not None and name != "optimal":
+                plan = local_plan(allocator, inst, model, pairs)
+            else:
+                plan = allocator.allocate(inst, model)
+                plan.check(inst)
             seconds[name].append(time.perf_counter() - t)
-            plan.check(inst)
+            held = [g for g in plan.goals if g is not None]
+            conflicts[name] += len(held) - len(set(held))
+            uncovered[name] += inst.n_goals - len(set(held))
             energy[name].append(costs.energy(plan))
             stranded[name] += bool(costs.stranded(plan).any())
     e_random, e_opt = np.mean(energy["random"]), np.mean(energy["optimal"])
-    return {
-        name: {
+    results: dict[str, MethodResult] = {}
+    for name in METHODS:
+        results[name] = {
             "mean_energy": float(np.mean(energy[name])),
             "unit": model.unit,
             "stranded": stranded[name],
@@ -73,23 +119,35 @@ def evaluate(
             "reduction_vs_random": float((e_random - np.mean(energy[name])) / e_random),
             "gap_vs_optimal": float((np.mean(energy[name]) - e_opt) / e_opt),
         }
-        for name in METHODS
-    }
+        if radio_range > 0:
+            results[name]["conflicts_end"] = conflicts[name]
+            results[name]["goals_uncovered"] = uncovered[name]
+            results[name]["connected_share"] = joined / instances
+    return results
 
 
 def table(results: dict[str, MethodResult], instances: int) -> str:
+    radio = "conflicts_end" in results["optimal"]
+    extra = " goals held twice | goals uncovered |" if radio else ""
     rows = [
         f"| method | mean energy ({results['random']['unit']}) | stranded / {instances} | decision ms "
-        "| reduction vs random | gap to optimum |",
-        "|---|---|---|---|---|---|",
+        f"| reduction vs random | gap to optimum |{extra}",
+        "|---" * (8 if radio else 6) + "|",
     ]
     for name, r in results.items():
         rows.append(
             f"| {name} | {r['mean_energy']:.4f} | {r['stranded']} | {r['mean_decision_ms']:.2f} | "
             f"{100 * r['reduction_vs_random']:.1f} % | {100 * r['gap_vs_optimal']:.2f} % |"
+            + (f" {r['conflicts_end']} | {r['goals_uncovered']} |" if radio else "")
         )
     share = results["gnn"]["reduction_vs_random"] / results["optimal"]["reduction_vs_random"]
     rows.append(f"\nGNN reduction vs random is {100 * share:.1f} % of the optimum's.")
+    if radio:
+        rows.append(
+            "Every method but `optimal` (the full-information bound) decided on each robot's local information; "
+            f"the radio graph joined all robots in {100 * results['optimal']['connected_share']:.0f} % of the instances. "
+            "A plan that leaves goals uncovered spends less: compare energies only at equal coverage."
+        )
     return "\n".join(rows)
 
 
@@ -106,6 +164,13 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--docks", choices=DOCK_MODES, default="apart", help="docks placed apart or at the starts")
     parser.add_argument("--weights", type=Path, default=None, help="GNN weights (default: the shipped ones)")
+    parser.add_argument(
+        "--radio-range",
+        type=float,
+        default=0.0,
+        help="each robot hears only robots within this many metres of it, and decides on what it hears "
+        "(0: every robot hears every robot)",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -116,11 +181,21 @@ def main(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     goals = args.robots if args.goals is None else args.goals
     results = evaluate(
-        args.robots, goals, args.instances, args.seed, args.energy_model, args.docks, args.weights, not args.quiet
+        args.robots,
+        goals,
+        args.instances,
+        args.seed,
+        args.energy_model,
+        args.docks,
+        args.weights,
+        not args.quiet,
+        args.radio_range,
     )
     print(
         f"`dream eval allocator {shlex.join(sys.argv[3:])}`: {args.robots} robots, {goals} goals, "
-        f"{args.instances} instances, docks {args.docks}, {args.energy_model} energy model\n"
+        f"{args.instances} instances, docks {args.docks}, {args.energy_model} energy model"
+        + (f", radio range {args.radio_range:g} m" if args.radio_range else "")
+        + "\n"
     )
     print(table(results, args.instances))
     if args.json:

@@ -13,6 +13,7 @@ from allocator.auction import AuctionAllocator, Claim, bid_step, run_auction, va
 from allocator.baselines import OptimalAllocator, brute_force, milp_optimum, options
 from allocator.budget import CUTOFF_SOC, PACK_WH, budget_wh, usable_wh
 from allocator.energy import energy_model
+from allocator.evaluate import evaluate
 from allocator.gnn import AllocatorGNN, GNNAllocator, LocalGraph, batch, degree, encode, with_virtual_goals
 from allocator.methods import METHODS, make_allocator
 from allocator.problem import Costs, Instance, Plan, random_instance
@@ -208,6 +209,21 @@ def test_eval_command_writes_every_method(tmp_path, capsys) -> None:
     assert gnn["reduction_vs_random"] == pytest.approx((e_random - gnn["mean_energy"]) / e_random)
     assert gnn["gap_vs_optimal"] == pytest.approx((gnn["mean_energy"] - e_opt) / e_opt)
     assert "| gnn |" in capsys.readouterr().out
+
+
+def test_with_a_radio_each_robot_decides_on_what_it_hears() -> None:
+    """A radio that reaches across the arena changes nothing; one that reaches no robot leaves each
+    deciding alone: goals held twice by every local method, never by the full-information bound."""
+    unlimited = evaluate(4, 4, 12, 3, "fitted", "apart", None, False)
+    wide = evaluate(4, 4, 12, 3, "fitted", "apart", None, False, radio_range=100.0)
+    alone = evaluate(4, 4, 12, 3, "fitted", "apart", None, False, radio_range=0.01)
+    for name in ("greedy", "optimal", "auction", "gnn"):
+        assert wide[name]["mean_energy"] == pytest.approx(unlimited[name]["mean_energy"])
+        assert wide[name]["conflicts_end"] == wide[name]["goals_uncovered"] == 0
+    assert wide["gnn"]["connected_share"] == 1.0 and alone["gnn"]["connected_share"] == 0.0
+    assert alone["optimal"]["conflicts_end"] == 0
+    assert all(alone[name]["conflicts_end"] > 0 for name in ("greedy", "auction", "gnn"))
+    assert all(alone[m]["conflicts_end"] == alone[m]["goals_uncovered"] for m in alone)  # one goal per robot
 
 
 def test_train_command_writes_weights_and_a_plot(tmp_path) -> None:
