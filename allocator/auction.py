@@ -6,6 +6,11 @@ best option on which it now outbids every holder. Bids never change, so the high
 grow and the auction settles. `bid_step` is a pure function of one robot's own value table and
 everybody's current claims, so the fleet can run the same rounds with the claims sent over Zenoh;
 `AuctionAllocator` runs the rounds in one process.
+
+`run_auction_over` runs them over a radio graph instead, as CBAA does: each robot bids on what it
+believes the claims are, and after each round takes from the robots it hears the newest claim they
+know of every robot (one hop a round, so claims spread hop by hop). Within a connected group the
+beliefs become equal and the claims conflict-free; groups apart never learn of each other.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import numpy as np
 from allocator.baselines import options
 from allocator.energy import EnergyModel
 from allocator.problem import Costs, Instance, Plan
+from protocol.radio import neighbours
 
 
 @dataclass(frozen=True)
@@ -89,15 +95,70 @@ def run_auction(tables: Sequence[np.ndarray], n_goals: int, max_rounds: int = 10
     return claims  # type: ignore[return-value]
 
 
+@dataclass(frozen=True)
+class Belief:
+    """What one robot believes every robot's claim is, each with the round it was made in."""
+
+    claims: tuple[Claim | None, ...]
+    made: tuple[int, ...]
+
+    def with_own(self, robot: int, claim: Claim | None) -> Belief:
+        """This belief once `robot` has made `claim` (a new one counts as newer than any before)."""
+        if claim == self.claims[robot]:
+            return self
+        claims, made = list(self.claims), list(self.made)
+        claims[robot], made[robot] = claim, made[robot] + 1
+        return Belief(tuple(claims), tuple(made))
+
+    @staticmethod
+    def newest(heard: Sequence[Belief]) -> Belief:
+        """Of every robot, the newest claim that any of `heard` knows."""
+        pick = [max(heard, key=lambda b, r=r: b.made[r]) for r in range(len(heard[0].made))]  # type: ignore[misc]
+        return Belief(tuple(b.claims[r] for r, b in enumerate(pick)), tuple(b.made[r] for r, b in enumerate(pick)))
+
+
+def run_auction_over(
+    tables: Sequence[np.ndarray], n_goals: int, pairs: Sequence[int], max_rounds: int = 10_000
+) -> tuple[list[Claim], int]:
+    """Synchronous rounds of bidding and passing on (`pairs`: the radio's links) until no belief
+    changes: each robot's own claim, and how many rounds it took."""
+    n = len(tables)
+    hears = [sorted(neighbours(pairs, i) | {i}) for i in range(n)]
+    beliefs = [Belief((None,) * n, (-1,) * n)] * n
+    rounds = 0
+    while True:
+        rounds += 1
+        bids = [b.with_own(i, bid_step(i, tables[i], b.claims, n_goals)) for i, b in enumerate(beliefs)]
+        new = [Belief.newest([bids[k] for k in hears[i]]) for i in range(n)]
+        if new == beliefs:
+            break
+        if rounds == max_rounds:
+            raise RuntimeError(f"auction did not settle in {max_rounds} rounds")
+        beliefs = new
+    own = [b.claims[i] for i, b in enumerate(beliefs)]
+    if any(c is None for c in own):
+        raise RuntimeError("auction settled with a robot that has no option")
+    return own, rounds  # type: ignore[return-value]
+
+
 class AuctionAllocator:
     """The consensus auction over journey energies, with stranding options priced out."""
 
     name = "auction"
 
     def allocate(self, instance: Instance, model: EnergyModel) -> Plan:
+        claims = run_auction(self.tables(instance, model), instance.n_goals)
+        return Plan(tuple(c.goal for c in claims), tuple(c.dock for c in claims))
+
+    def allocate_over(self, instance: Instance, model: EnergyModel, pairs: Sequence[int]) -> tuple[Plan, int]:
+        """The auction over a radio graph (`run_auction_over`): each robot's own claim, not checked
+        (groups apart may clash), and the rounds it took."""
+        claims, rounds = run_auction_over(self.tables(instance, model), instance.n_goals, pairs)
+        return Plan(tuple(c.goal for c in claims), tuple(c.dock for c in claims)), rounds
+
+    @staticmethod
+    def tables(instance: Instance, model: EnergyModel) -> list[np.ndarray]:
+        """Each robot's value of every option."""
         costs = Costs.of(instance, model)
         table = options(costs)
-        claims = run_auction(
-            [values(table[i], costs.budget[i], costs.n_goals) for i in range(costs.n_robots)], costs.n_goals
-        )
-        return Plan(tuple(c.goal for c in claims), tuple(c.dock for c in claims))
+        return [values(table[i], costs.budget[i], costs.n_goals) for i in range(costs.n_robots)]

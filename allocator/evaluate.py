@@ -11,8 +11,10 @@ as `dream run --radio-range`). Every method but `optimal` then decides on local 
 robot plans its neighbourhood (itself and the robots it hears) for every goal and takes its own part
 of that plan. The parts need not fit together: `conflicts_end` counts goals held by more than one
 robot, `goals_uncovered` the goals nobody holds; energies and stranding are those of the robots'
-own parts. `optimal` stays the full-information bound, computed centrally. `connected_share`: the
-share of instances whose radio graph joins all robots (hop by hop).
+own parts. `optimal` stays the full-information bound, computed centrally. The `auction` is the exception
+that bids over the radio: its claims spread hop by hop, as in CBAA (`allocator.auction.run_auction_over`;
+`rounds`: the mean rounds to settle, each one message a robot). `connected_share`: the share of
+instances whose radio graph joins all robots (hop by hop).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from typing import NotRequired, TypedDict
 import numpy as np
 from tqdm import tqdm
 
+from allocator.auction import AuctionAllocator
 from allocator.baselines import Allocator
 from allocator.energy import MODELS, EnergyModel, energy_model
 from allocator.methods import METHODS, make_allocator
@@ -48,6 +51,7 @@ class MethodResult(TypedDict):
     conflicts_end: NotRequired[int]
     goals_uncovered: NotRequired[int]
     connected_share: NotRequired[float]
+    rounds: NotRequired[float]
 
 
 def local_plan(allocator: Allocator, instance: Instance, model: EnergyModel, pairs: tuple[int, ...]) -> Plan:
@@ -85,6 +89,7 @@ def evaluate(
     conflicts = dict.fromkeys(METHODS, 0)
     uncovered = dict.fromkeys(METHODS, 0)
     joined = 0
+    rounds: list[int] = []
     seconds: dict[str, list[float]] = {name: [] for name in METHODS}
     for _ in tqdm(range(instances), desc=f"{robots} robots", disable=not progress, file=sys.stderr):
         inst = random_instance(rng, robots, goals, docks=docks)
@@ -97,7 +102,10 @@ def evaluate(
         joined += pairs is None or connected(pairs, robots)
         for name, allocator in allocators.items():
             t = time.perf_counter()
-            if pairs is not None and name != "optimal":
+            if pairs is not None and isinstance(allocator, AuctionAllocator):
+                plan, n_rounds = allocator.allocate_over(inst, model, pairs)
+                rounds.append(n_rounds)
+            elif pairs is not None and name != "optimal":
                 plan = local_plan(allocator, inst, model, pairs)
             else:
                 plan = allocator.allocate(inst, model)
@@ -123,6 +131,8 @@ def evaluate(
             results[name]["conflicts_end"] = conflicts[name]
             results[name]["goals_uncovered"] = uncovered[name]
             results[name]["connected_share"] = joined / instances
+    if radio_range > 0:
+        results["auction"]["rounds"] = float(np.mean(rounds))
     return results
 
 
@@ -144,7 +154,8 @@ def table(results: dict[str, MethodResult], instances: int) -> str:
     rows.append(f"\nGNN reduction vs random is {100 * share:.1f} % of the optimum's.")
     if radio:
         rows.append(
-            "Every method but `optimal` (the full-information bound) decided on each robot's local information; "
+            "Every method but `optimal` (the full-information bound) and `auction` (claims passed on hop by hop, "
+            f"{results['auction']['rounds']:.1f} rounds on average) decided on each robot's local information; "
             f"the radio graph joined all robots in {100 * results['optimal']['connected_share']:.0f} % of the instances. "
             "A plan that leaves goals uncovered spends less: compare energies only at equal coverage."
         )

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from allocator.auction import AuctionAllocator, Claim, bid_step, run_auction, values
+from allocator.auction import AuctionAllocator, Claim, bid_step, run_auction, run_auction_over, values
 from allocator.baselines import OptimalAllocator, brute_force, milp_optimum, options
 from allocator.budget import CUTOFF_SOC, PACK_WH, budget_wh, usable_wh
 from allocator.energy import energy_model
@@ -209,6 +209,27 @@ def test_eval_command_writes_every_method(tmp_path, capsys) -> None:
     assert gnn["reduction_vs_random"] == pytest.approx((e_random - gnn["mean_energy"]) / e_random)
     assert gnn["gap_vs_optimal"] == pytest.approx((gnn["mean_energy"] - e_opt) / e_opt)
     assert "| gnn |" in capsys.readouterr().out
+
+
+def test_the_auction_over_a_radio_settles_conflict_free_within_each_connected_group() -> None:
+    """Claims passed on hop by hop: on a complete graph the same claims as the auction in one
+    process; on a chain (0-1-2-3-4, each hearing only its neighbours) still conflict-free, in more
+    rounds; in two groups apart ({0, 1}, {2, 3, 4}) each group conflict-free, and they clash."""
+    inst = random_instance(5, 5, docks="start")
+    model = energy_model("fitted")
+    auction = AuctionAllocator()
+    tables = auction.tables(inst, model)
+    everyone = tuple(v for i in range(5) for j in range(i + 1, 5) for v in (i, j))
+    claims, full_rounds = run_auction_over(tables, 5, everyone)
+    assert claims == run_auction(tables, 5)
+    chain, chain_rounds = auction.allocate_over(inst, model, (0, 1, 1, 2, 2, 3, 3, 4))
+    chain.check(inst)
+    assert chain_rounds > full_rounds
+    apart, _ = auction.allocate_over(inst, model, (0, 1, 2, 3, 3, 4, 2, 4))
+    for group in ((0, 1), (2, 3, 4)):
+        goals, docks = [apart.goals[r] for r in group], [apart.docks[r] for r in group]
+        assert len(set(goals)) == len(goals) and len(set(docks)) == len(docks)
+    assert len(set(apart.goals)) < 5, "in this layout both groups want one goal: they clash"
 
 
 def test_with_a_radio_each_robot_decides_on_what_it_hears() -> None:
