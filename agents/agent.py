@@ -697,7 +697,7 @@ def main(args: argparse.Namespace) -> int:
             log.error("robot %d: the mission has only %d robots", cfg.id, len(spec.starts))
             return 2
         if spec.radio_range > 0 and "radio" not in cfg.disable:
-            bus.tune_radio(cfg.id)
+            bus.tune_radio(cfg.id, mesh=spec.radio_mesh)
         explore = cfg.mission == "explore"
         if explore and cfg.allocator == "fixed":
             log.error("robot %d: an exploration mission needs an allocator (its goals come from the map)", cfg.id)

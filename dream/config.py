@@ -30,7 +30,18 @@ AGENT_BYTES = {"exec": 350 * 2**20, "fork": 150 * 2**20}
 FORK_SERVER_BYTES = {"exec": 0, "fork": 400 * 2**20}
 #: The options of the fleet's processes that `dream run` takes (`--mission` sets the world's and the agents').
 FLEET_OPTIONS = {
-    "world": ("robots", "seed", "obstacles", "arena", "docks", "mission", "clock", "world_model", "radio_range"),
+    "world": (
+        "robots",
+        "seed",
+        "obstacles",
+        "arena",
+        "docks",
+        "mission",
+        "clock",
+        "world_model",
+        "radio_range",
+        "radio_mesh",
+    ),
     "agent": (
         "policy",
         "battery_model",

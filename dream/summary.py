@@ -467,7 +467,8 @@ def print_summary(summary: RunSummary) -> None:
     if radio.get("range_m"):
         dropped = sum(r.radio_dropped for r in summary.agent_reports.values())
         print(
-            f"radio: {radio['range_m']:g} m, one hop: its links joined all robots (hop by hop) "
+            f"radio: {radio['range_m']:g} m, {'mesh' if radio.get('mesh') else 'one hop'}: its links joined all robots "
+            "(hop by hop) "
             f"{100 * radio['connected_share']:.0f} % of the time; {dropped} messages from robots out of reach dropped"
         )
     failed = [f"{role} exited with code {code}" for role, code in summary.exit_codes.items() if code not in (0, None)]

@@ -128,10 +128,11 @@ class Bus:
             log.warning("%s rejected message #%d on %s: %s", self.sender, n, key, err)
 
     # ------------------------------------------------------------ the radio
-    def tune_radio(self, robot: int) -> None:
-        """From now on hear only what robot `robot`'s radio reaches, as the world's `RadioLinks` say:
-        messages from agents out of reach are dropped (and counted), and those agents look gone."""
-        self.radio = Radio(robot)
+    def tune_radio(self, robot: int, mesh: bool = False) -> None:
+        """From now on hear only what robot `robot`'s radio reaches (with `mesh`, hop by hop), as the
+        world's `RadioLinks` say: messages from agents out of reach are dropped (and counted), and
+        those agents look gone."""
+        self.radio = Radio(robot, mesh)
         self.subscribe(self.keys.radio, RadioLinks, self._on_links)
 
     def _in_reach(self, key: str) -> bool:

@@ -235,6 +235,8 @@ class MissionSpec(Message):
     lidar_error: float = field(default=0.0, metadata=_lim(0.0, 1.0))
     #: How far a robot's radio reaches (m); 0: every robot hears every robot (`protocol.radio`)
     radio_range: float = field(default=0.0, metadata=_lim(0.0, 1e6))
+    #: whether the radios forward packets hop by hop (a mesh), so a robot hears its connected group
+    radio_mesh: bool = False
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -8,8 +8,11 @@ any of the agent's callbacks sees it, every message from a robot out of reach, a
 of reach as gone (its liveliness). The bus is the one way an agent's logic reaches the network, so
 none of it can hear past the radio; the logger and `dream run` have no radio and see everything.
 
-One hop: nothing is relayed. A robot out of everyone's reach plans and explores on what it knows;
-groups out of reach of each other plan apart, and meet again as one group when they come in reach.
+One hop by default: nothing is relayed. With a mesh (`radio_mesh`) the radios forward packets hop by
+hop, as a mesh network (802.11s, BATMAN) does below the protocol, so a robot hears every robot its
+links reach through others: its connected group. Either way a robot out of everyone's reach plans
+and explores on what it knows; groups out of reach of each other plan apart, and meet again as one
+group when they come in reach.
 """
 
 from __future__ import annotations
@@ -36,22 +39,29 @@ def neighbours(pairs: Sequence[int], robot: int) -> frozenset[int]:
     return frozenset(q for p, q in zip(a, b) if p == robot) | frozenset(p for p, q in zip(a, b) if q == robot)
 
 
-def connected(pairs: Sequence[int], robots: int) -> bool:
-    """Whether robots 0..robots-1 would be one group if messages went hop by hop over `pairs`."""
-    reached, frontier = {0}, [0]
+def group(pairs: Sequence[int], robot: int) -> frozenset[int]:
+    """`robot` and every robot that `pairs` links it with, hop by hop."""
+    reached, frontier = {robot}, [robot]
     while frontier:
         new = neighbours(pairs, frontier.pop()) - reached
         reached |= new
         frontier += new
-    return len(reached) >= robots
+    return frozenset(reached)
+
+
+def connected(pairs: Sequence[int], robots: int) -> bool:
+    """Whether robots 0..robots-1 would be one group if messages went hop by hop over `pairs`."""
+    return len(group(pairs, 0)) >= robots
 
 
 class Radio:
     """Whom robot `robot` hears: itself always, its peers as the world's latest links say (nobody
-    before the first links arrive). Thread-safe: links and messages come on Zenoh's threads."""
+    before the first links arrive): those it links with, or with `mesh` its whole connected group.
+    Thread-safe: links and messages come on Zenoh's threads."""
 
-    def __init__(self, robot: int) -> None:
+    def __init__(self, robot: int, mesh: bool = False) -> None:
         self.robot = robot
+        self.mesh = mesh
         self.known = False  # links heard at least once
         self.dropped = 0  # messages from robots out of reach, never handed on
         self._reach: frozenset[int] = frozenset({robot})
@@ -65,7 +75,7 @@ class Radio:
             if links.tick < self._tick:
                 return None
             self._tick, self.known = links.tick, True
-            now = neighbours(links.pairs, self.robot) | {self.robot}
+            now = group(links.pairs, self.robot) if self.mesh else neighbours(links.pairs, self.robot) | {self.robot}
             came, went = now - self._reach, self._reach - now
             self._reach = now
         return (came, went) if came or went else None

@@ -21,7 +21,7 @@ from protocol.messages import (
     VelocityCommand,
     encode,
 )
-from protocol.radio import links_within, neighbours
+from protocol.radio import Radio, connected, group, links_within, neighbours
 from protocol.session import ZenohOptions, open_session
 
 KEYS = Keys("bus-test")
@@ -155,3 +155,14 @@ def test_a_tuned_radio_hears_only_robots_in_reach(hub, endpoint) -> None:
 def test_radio_links_join_robots_within_range() -> None:
     assert links_within([0, 2, 5, 2], [0, 0, 0, 2.9], 3.0) == (0, 1, 1, 2, 1, 3)
     assert neighbours((0, 1, 1, 2, 1, 3), 1) == {0, 2, 3} and neighbours((0, 1), 2) == set()
+    assert group((0, 1, 1, 2, 3, 4), 0) == {0, 1, 2} and group((0, 1), 3) == {3}
+    assert connected((0, 1, 1, 2), 3) and not connected((0, 1, 1, 2), 4)
+
+
+def test_a_mesh_radio_hears_its_whole_connected_group_and_one_hop_only_its_neighbours() -> None:
+    chain = RadioLinks(tick=3, pairs=(0, 1, 1, 2, 3, 4))  # 0-1-2, and 3-4 apart
+    hop, mesh = Radio(0), Radio(0, mesh=True)
+    assert hop.update(chain) == ({1}, set()) and mesh.update(chain) == ({1, 2}, set())
+    assert hop.reach() == {0, 1} and mesh.reach() == {0, 1, 2} and not mesh.hears(3)
+    assert mesh.update(RadioLinks(tick=2, pairs=())) is None, "older links than the last are ignored"
+    assert mesh.update(RadioLinks(tick=4, pairs=(1, 2))) == (set(), {1, 2})

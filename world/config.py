@@ -40,9 +40,14 @@ class WorldConfig(ProcessOptions):
     )
     radio_range: float = option(
         0.0,
-        "how far the robots' radios reach (m): a robot hears only robots within it, one hop; 0: every robot "
+        "how far the robots' radios reach (m): a robot hears only robots within it (one hop, or --radio-mesh); 0: every robot "
         "hears every robot",
         type=bounded(float, 0),
+    )
+    radio_mesh: bool = option(
+        False,
+        "with --radio-range: the radios forward packets hop by hop (a mesh network), so a robot hears every robot "
+        "its links reach through others",
     )
     lockstep_timeout: float = option(
         0.5, "seconds of wall time to wait for an agent's answer before ticking without it"

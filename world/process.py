@@ -333,6 +333,7 @@ class WorldNode:
             "lockstep_timeouts": self.timeouts,
             "radio": {
                 "range_m": self.radio_range,  # 0: unlimited
+                "mesh": self.world.spec.radio_mesh,
                 "connected_share": round(self.connected_ticks / self.radio_ticks, 4) if self.radio_ticks else 1.0,
             },
             "tick_ms": percentiles(self.tick_ms),
@@ -362,7 +363,7 @@ def main(args: argparse.Namespace) -> int:
         spec = dataclasses.replace(spec, goals=(), assignment=())
     if cfg.world_model == "realistic":  # the robots' own platform: velocities that ramp, a lidar that errs
         spec = dataclasses.replace(spec, accel=ACCEL_MAX, decel=DECEL_MAX, alpha=ALPHA_MAX, lidar_error=LIDAR_ERROR)
-    spec = dataclasses.replace(spec, radio_range=cfg.radio_range)
+    spec = dataclasses.replace(spec, radio_range=cfg.radio_range, radio_mesh=cfg.radio_mesh)
     keys = Keys(cfg.run)
     with (
         open_session(options_from_args(args)) as session,
