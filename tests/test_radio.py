@@ -12,17 +12,18 @@ from dream.config import FleetConfig
 from dream.fleet import fly
 from protocol.keys import Keys
 from protocol.messages import AllocMessage, RadioLinks, decode
-from protocol.radio import neighbours
+from protocol.radio import group, neighbours
 
 RANGE_M = 3.0
 
 
-def rounds_out_of_reach(path: Path, keys: Keys) -> tuple[int, list[tuple[int, int, float]]]:
+def rounds_out_of_reach(path: Path, keys: Keys, mesh: bool = False) -> tuple[int, list[tuple[int, int, float]]]:
     """From a fleet's MCAP: how many allocation rounds the agents took part in, and (robot, member,
     sim s) for every member of a robot's round who was never in its reach (by the world's logged
     links) while the robot sent that round's messages. A round's members are the robots whose
     contributions the agent waits for and computes its own from: what it acts on. (A round begun in
-    reach is resent until it is agreed or the member is left out, after the member went out of reach.)"""
+    reach is resent until it is agreed or the member is left out, after the member went out of reach.)
+    With `mesh`, reach is hop by hop."""
     links: list[tuple[int, tuple[int, ...]]] = []
     spans: dict[tuple[int, str, int], tuple[int, int, AllocMessage]] = {}  # (robot, view, attempt) -> first, last
     with path.open("rb") as f:
@@ -38,25 +39,33 @@ def rounds_out_of_reach(path: Path, keys: Keys) -> tuple[int, list[tuple[int, in
     for first, last, msg in spans.values():
         # the links in force at some time of the round: the last told before it began, and any since
         during = [pairs for s, pairs in links if s <= first][-1:] + [pairs for s, pairs in links if first < s <= last]
-        heard = set().union(*(neighbours(p, msg.robot) for p in during))
+        heard = set().union(*((group if mesh else neighbours)(p, msg.robot) for p in during))
         outside += [(msg.robot, m, (first - t0) / 1e9) for m in msg.members if m != msg.robot and m not in heard]
     return len(spans), outside
 
 
-@pytest.mark.parametrize("control", [False, pytest.param(True, marks=pytest.mark.slow)])
-def test_every_round_an_agent_takes_part_in_is_among_robots_in_its_reach(tmp_path: Path, control: bool) -> None:
+@pytest.mark.parametrize(
+    "variant", ["hop", pytest.param("mesh", marks=pytest.mark.slow), pytest.param("control", marks=pytest.mark.slow)]
+)
+def test_every_round_an_agent_takes_part_in_is_among_robots_in_its_reach(tmp_path: Path, variant: str) -> None:
     """Seed 0's robots start more than 3 m apart and meet on their way: with a 3 m radio each plans
     alone at first, then with those it meets; the mission is still done (a goal may be reached twice:
     robots that plan apart may pick the same one, and one out of reach never hears the other's claim). The
     control (the agents' radio switched off: they hear everyone) plans with robots out of reach,
-    and the check sees it."""
+    and the check sees it. With a mesh, reach is hop by hop."""
+    control = variant == "control"
     cfg = FleetConfig.of(
-        robots=3, seed=0, radio_range=RANGE_M, out=tmp_path / "run.mcap", endpoint=f"tcp/127.0.0.1:{free_port()}"
+        robots=3,
+        seed=0,
+        radio_range=RANGE_M,
+        radio_mesh=variant == "mesh",
+        out=tmp_path / "run.mcap",
+        endpoint=f"tcp/127.0.0.1:{free_port()}",
     )
     if control:
         cfg.role_args = {f"agent/{k}": ["--disable", "radio"] for k in range(3)}
     summary = fly(cfg, progress=False).to_dict()
-    rounds, outside = rounds_out_of_reach(Path(summary["mcap"]), Keys(summary["run"]))
+    rounds, outside = rounds_out_of_reach(Path(summary["mcap"]), Keys(summary["run"]), mesh=variant == "mesh")
     assert rounds >= 3  # (each robot's own round at the start, at least)
     if control:
         assert outside, "with the radio off, rounds among robots out of reach"
