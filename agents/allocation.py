@@ -31,8 +31,8 @@ from allocator.energy import EnergyModel
 from protocol.messages import AllocMessage, GoalBeacon, MissionSpec, TaskState
 
 log = logging.getLogger(__name__)
-METHODS = ("gnn", "optimal", "greedy", "random", "auction")
-ENERGY_AWARE = ("gnn", "optimal", "auction")  # the methods that plan with the batteries
+METHODS = ("gnn", "optimal", "greedy", "random", "auction", "hungarian")
+ENERGY_AWARE = ("gnn", "optimal", "auction", "hungarian")  # the methods that plan with the batteries
 MAX_BUMPS = 3  # new rounds one robot may ask for because its plan became infeasible
 #: A woken agent plans again only after this (its session has seen to links and tokens that lapsed
 #: while it was stopped), and alone only after REJOIN_S, Zenoh's liveliness lease, in which links

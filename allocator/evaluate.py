@@ -136,6 +136,16 @@ def evaluate(
     return results
 
 
+def ranking(results: dict[str, MethodResult]) -> list[str]:
+    """The methods as the optimum ranks plans: fewer goals left uncovered (with a radio), then fewer
+    instances with a robot stranded, then less energy. A method that strands more is worse, however
+    little it spends."""
+    return sorted(
+        results,
+        key=lambda m: (results[m].get("goals_uncovered", 0), results[m]["stranded"], results[m]["mean_energy"]),
+    )
+
+
 def table(results: dict[str, MethodResult], instances: int) -> str:
     radio = "conflicts_end" in results["optimal"]
     extra = " goals held twice | goals uncovered |" if radio else ""
@@ -152,6 +162,9 @@ def table(results: dict[str, MethodResult], instances: int) -> str:
         )
     share = results["gnn"]["reduction_vs_random"] / results["optimal"]["reduction_vs_random"]
     rows.append(f"\nGNN reduction vs random is {100 * share:.1f} % of the optimum's.")
+    rows.append(
+        "Ranked (fewer goals uncovered, then fewer stranded, then less energy): " + " > ".join(ranking(results)) + "."
+    )
     if radio:
         rows.append(
             "Every method but `optimal` (the full-information bound) and `auction` (claims passed on hop by hop, "

@@ -368,6 +368,19 @@ def _legal(goal: np.ndarray, n_goals: int, cols: int) -> bool:
     return all(c < n_goals or c == n_goals + i for i, c in enumerate(goal)) if cols > n_goals else True
 
 
+class DecoderAllocator:
+    """The GNN's decode and repair with no network: scored by minus the true energies (robot-goal:
+    the first leg; goal-dock: the second leg after it), so that the decode's total score is minus the
+    journeys' energy. The training-free baseline the network has to beat."""
+
+    name = "hungarian"
+
+    def allocate(self, instance: Instance, model: EnergyModel) -> Plan:
+        full = with_virtual_goals(instance)
+        costs = Costs.of(full, model)
+        return decide(costs, instance.n_goals, -costs.first, -(costs.journey - costs.first[..., None]))
+
+
 class GNNAllocator:
     """The trained network as an `Allocator`: encode, score, decode, repair."""
 

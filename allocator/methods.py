@@ -7,7 +7,7 @@ from pathlib import Path
 from allocator.auction import AuctionAllocator
 from allocator.baselines import Allocator, GreedyAllocator, OptimalAllocator, RandomAllocator
 
-METHODS = ("random", "greedy", "optimal", "auction", "gnn")
+METHODS = ("random", "greedy", "optimal", "auction", "hungarian", "gnn")
 
 
 def make_allocator(name: str, seed: int = 0, weights: Path | None = None) -> Allocator:
@@ -20,6 +20,10 @@ def make_allocator(name: str, seed: int = 0, weights: Path | None = None) -> All
         return OptimalAllocator()
     if name == "auction":
         return AuctionAllocator()
+    if name == "hungarian":
+        from allocator.gnn import DecoderAllocator  # (beside the decode it shares: that module loads torch)
+
+        return DecoderAllocator()
     if name == "gnn":
         from allocator.gnn import WEIGHTS, GNNAllocator  # torch is imported only when the GNN is asked for
 

@@ -178,6 +178,21 @@ def test_shipped_gnn_is_close_to_the_optimum() -> None:
     assert e_gnn / e_opt - 1 <= 0.05
 
 
+def test_the_training_free_decoder_scores_by_minus_the_true_energies() -> None:
+    """The GNN's decode on minus the true legs, no network: within 1 % of the optimum on 3 robots."""
+    hungarian, optimal = make_allocator("hungarian"), OptimalAllocator()
+    rng = np.random.default_rng(321)
+    e_dec = e_opt = 0.0
+    for _ in range(50):
+        inst = random_instance(rng, 3)
+        costs = Costs.of(inst, FITTED)
+        plan = hungarian.allocate(inst, FITTED)
+        plan.check(inst)
+        e_dec += costs.energy(plan)
+        e_opt += costs.energy(optimal.allocate(inst, FITTED))
+    assert e_dec / e_opt - 1 <= 0.01
+
+
 def test_eval_command_writes_every_method(tmp_path, capsys) -> None:
     out = tmp_path / "eval.json"
     assert (

@@ -64,7 +64,7 @@ def settle(
     raise AssertionError("the rounds did not settle")
 
 
-@pytest.mark.parametrize("method", ["gnn", "auction", "optimal", "greedy", "random"])
+@pytest.mark.parametrize("method", ["gnn", "auction", "optimal", "greedy", "random", "hungarian"])
 def test_every_member_agrees_on_the_plan_the_method_makes(method: str) -> None:
     """Five robots, messages lost at random: all agree, on exactly the plan the method makes in one process."""
     for seed in range(3):
