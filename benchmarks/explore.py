@@ -81,7 +81,8 @@ def main(args: argparse.Namespace) -> int:
         if i == 0 and figure:
             run = Replayed()
             read_stream(Path(s["mcap"]), run.on_message)
-            plot(run, figure, f"dream run --mission explore --robots {args.robots} --seed {seed}")
+            radio = f" --radio-range {args.radio_range:g}" if args.radio_range else ""
+            plot(run, figure, f"dream run --mission explore --robots {args.robots} --seed {seed}{radio}")
         rows.append(
             {
                 "seed": seed,
