@@ -85,6 +85,7 @@ def test_agent_reports_are_parsed_once_and_bad_ones_left_out(hub, caplog) -> Non
         claims_unconfirmed={},
         localization={},
         cpu={},
+        radio_dropped=0,
     )
     with open_session(hub) as session:
         monitor = Monitor(Bus(session, Keys("summary-test"), "run"), robots=3)
