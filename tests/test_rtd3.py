@@ -29,7 +29,7 @@ from agents.rtd3.networks import build, parameter_counts, to_command
 from agents.rtd3.td3 import TD3
 from agents.shield import SafetyShield
 from agents.turn_first import TurnFirst
-from base.platform import DT, V_MAX
+from base.platform import DT, OMEGA_MAX, V_MAX
 from mapping.grid import CELL
 from protocol.messages import MissionSpec, Obstacle, Pose2D
 from world.scenario import Level, generate
@@ -273,13 +273,13 @@ def test_shipped_weights_pass_a_short_evaluation(tmp_path) -> None:
     assert result["episodes"] == 30 and result["success_rate"] >= 0.9 and result["collision_rate"] <= 0.1
 
 
-def _to_goal(raw: Callable[[], Observation], speed: float = 1.0) -> Callable[[np.ndarray], np.ndarray]:
+def _to_goal(raw: Callable[[], Observation], speed: float = 1.0) -> Callable[[np.ndarray], tuple[float, float]]:
     """Turns to the goal on the spot, then drives at `speed` times the top speed steering at it:
     reaches any goal in sight."""
 
-    def control(obs: np.ndarray) -> np.ndarray:
+    def control(obs: np.ndarray) -> tuple[float, float]:
         a = raw().goal_angle
-        return np.array([2 * speed - 1 if abs(a) < 0.3 else -1.0, np.clip(2 * a, -1, 1)])
+        return (speed * V_MAX if abs(a) < 0.3 else 0.0), float(np.clip(2 * a, -1, 1)) * OMEGA_MAX
 
     return control
 
@@ -324,6 +324,6 @@ def test_optimal_time_goes_round_an_obstacle_and_falls_back_to_the_straight_line
 
 def test_a_failed_episode_scores_zero() -> None:
     env = NavEnv(Level(obstacles=0, goal_distance=(2.0, 4.0)))
-    run = rtd3_eval.run_episode(env, lambda raw: lambda obs: np.array([1.0, 0.0]), 3)  # straight on, into the wall
+    run = rtd3_eval.run_episode(env, lambda raw: lambda obs: (V_MAX, 0.0), 3)  # straight on, into the wall
     env.close()
     assert run["outcome"] == "collision" and run["score"] == 0.0 and run["t_opt_s"] > 0.0

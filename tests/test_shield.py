@@ -13,7 +13,6 @@ from agents.controller import navigation
 from agents.observation import Observation, Peer, goal_polar
 from agents.policy_api import load_policy
 from agents.rtd3.env import NavEnv, resolve_level
-from agents.rtd3.evaluate import from_command
 from agents.shield import P3DX, TURN_SLACK, Footprint, SafetyShield
 from base.platform import (
     LIDAR_ERROR,
@@ -55,7 +54,7 @@ def reckless_collisions(
                 if tick % 10 == 0:
                     omega = rng.uniform(-OMEGA_MAX, OMEGA_MAX)
                 v, w = guard.filter(env.raw_observation(), V_MAX, omega) if shield else (V_MAX, omega)
-                *_, terminated, truncated, info = env.step(from_command(v, w))
+                *_, terminated, truncated, info = env.drive((v, w))
                 if terminated or truncated:
                     collisions += info["outcome"] == "collision"
                     break

@@ -221,7 +221,13 @@ class NavEnv(gym.Env):
         return self.raw_observation().vector(), {"layout_seed": int(layout_seed), "level": self.level}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        commands = {0: to_command(action)}
+        return self.drive(to_command(action))
+
+    def drive(self, command: tuple[float, float]) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """`step` with the learning robot's command in SI units (v, omega): the learner's actions are
+        forward only, the agents' stack is not (the shield backs out of a pocket), and an evaluation
+        drives as the agents do."""
+        commands = {0: command}
         if self._moving:
             assert self.peer_policy is not None  # `__init__` requires one for peers
             peer_obs = np.stack([self.raw_observation(k).vector() for k in self._moving])

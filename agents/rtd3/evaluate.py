@@ -44,8 +44,9 @@ from mapping.paths import clearance, shortest_path, taut_length
 from mapping.truth import truth
 from protocol.messages import MissionSpec
 
-#: obs vector -> action in [-1, 1]^2; a fresh one per robot and episode (controllers may keep state).
-Controller = Callable[[np.ndarray], np.ndarray]
+#: obs vector -> the command (v, omega) in SI units, reverse included (the env's `drive`); a fresh one
+#: per robot and episode (controllers may keep state).
+Controller = Callable[[np.ndarray], tuple[float, float]]
 #: Makes a controller, given a function that returns the robot's current SI observation.
 Factory = Callable[[Callable[[], Observation]], Controller]
 
@@ -64,7 +65,7 @@ def actor_controller(
             if realistic
             else observation_policy(actor, shield, turn_first)
         )
-        return lambda obs: from_command(*command(raw()))
+        return lambda obs: command(raw())
 
     return make
 
@@ -79,8 +80,8 @@ def reactive_controller() -> Factory:
     def make(raw: Callable[[], Observation]) -> Controller:
         policy = ReactivePolicy()
 
-        def control(obs: np.ndarray) -> np.ndarray:
-            return from_command(*policy(raw()))
+        def control(obs: np.ndarray) -> tuple[float, float]:
+            return policy(raw())
 
         return control
 
@@ -148,7 +149,7 @@ def run_episode(env: NavEnv, make: Factory, layout_seed: int, planner: bool = Fa
     obs, _ = env.reset(options={"layout_seed": layout_seed})
     control = make(observe(env, 0, planner))
     while True:
-        obs, _, terminated, truncated, info = env.step(control(obs))
+        obs, _, terminated, truncated, info = env.drive(control(obs))
         if terminated or truncated:
             break
     assert env.mission is not None  # reset() made it
@@ -167,7 +168,7 @@ def run_multi_episode(env: MultiNavEnv, make: Factory, layout_seed: int, planner
     controls = {a: make(observe(env, k, planner)) for k, a in enumerate(env.possible_agents)}
     steps: dict[str, int] = {}
     while env.agents:
-        obs, _, terms, truncs, _ = env.step({a: controls[a](obs[a]) for a in env.agents})
+        obs, _, terms, truncs, _ = env.drive({a: controls[a](obs[a]) for a in env.agents})
         steps.update({a: env.steps for a in terms if terms[a] or truncs[a]})
     spec = env.mission
     assert spec is not None  # reset() made it

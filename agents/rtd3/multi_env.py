@@ -118,9 +118,12 @@ class MultiNavEnv(ParallelEnv):
         return obs, {a: {"layout_seed": int(layout_seed)} for a in self.agents}
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
+        return self.drive({a: to_command(action) for a, action in actions.items()})
+
+    def drive(self, commands: dict[str, tuple[float, float]]) -> tuple[dict, dict, dict, dict, dict]:
+        """`step` with the robots' commands in SI units (v, omega), reverse included (`NavEnv.drive`)."""
         index = {a: self.possible_agents.index(a) for a in self.agents}
-        commands = {index[a]: to_command(actions[a]) for a in self.agents if a in actions}
-        hit = set(self.world.step(commands))
+        hit = set(self.world.step({index[a]: commands[a] for a in self.agents if a in commands}))
         self.steps += 1
         self._ranges = self.world.scans()
         obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}

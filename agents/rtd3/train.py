@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from agents.rtd3.buffers import make_buffer
 from agents.rtd3.env import VALIDATION_SEED_BASE, NavEnv
-from agents.rtd3.evaluate import actor_controller, evaluate, reactive_controller
+from agents.rtd3.evaluate import actor_controller, evaluate, from_command, reactive_controller
 from agents.rtd3.networks import ACT_DIM, OBS_DIM, build
 from agents.rtd3.td3 import TD3, TD3Config
 from agents.rtd3.train_cli import build_parser as build_parser  # re-exported: the options live in a light module
@@ -198,7 +198,7 @@ def main(args: argparse.Namespace) -> int:
             if run.step < warmup_steps and warmup is None:
                 action = run.rng.uniform(-1.0, 1.0, ACT_DIM).astype(np.float32)
             elif run.step < warmup_steps and warmup is not None:
-                a = warmup(obs)
+                a = from_command(*warmup(obs))  # forward only: the learner's action space
                 action = np.clip(a + run.rng.normal(0.0, run.noise(), ACT_DIM), -1.0, 1.0).astype(np.float32)
             else:
                 a = run.agent.act(torch.from_numpy(obs).unsqueeze(0))[0].numpy()
