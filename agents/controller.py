@@ -1,11 +1,12 @@
 """The navigation stack: controllers (`Controller(observation) -> (v, omega)`) and the wrappers the
 agents put round them, in one visible order (`navigation`):
 
-    Shielded(Recovering(Turning(Actor(weights)), ReactivePolicy()), SafetyShield(dt))
+    Shielded(Recovering(Turning(Actor(weights)), ReactivePolicy()), SafetyShield(dt), Passage())
 
 the learned actor; turning on the spot first toward a target well off the heading
-(`agents.turn_first`); the classical controller taking over after a stall (`agents.recovery`); and
-the safety shield over whichever of them drives (`agents.shield`). The observation is built once a
+(`agents.turn_first`); the classical controller taking over after a stall (`agents.recovery`); the
+safety shield over whichever of them drives (`agents.shield`); and a local planner that drives where
+the shield vetoes them in a tight place (`agents.passage`). The observation is built once a
 tick, from the scan with its own ray geometry (`Observation.from_scan`), and handed down the stack.
 """
 
@@ -17,6 +18,7 @@ from pathlib import Path
 import torch
 
 from agents.observation import Controller, Observation
+from agents.passage import Passage
 from agents.reactive import ReactivePolicy
 from agents.recovery import Recovering
 from agents.rtd3.networks import build, to_command
@@ -64,13 +66,19 @@ class Turning:
 
 @dataclass
 class Shielded:
-    """`inner`'s command, or the nearest one the safety shield finds clear."""
+    """`inner`'s command, or the nearest one the safety shield finds clear; with `passage`, in a tight
+    place where the shield vetoes it, the passage planner's (`agents.passage`)."""
 
     inner: Controller
     shield: SafetyShield = field(default_factory=SafetyShield)
+    passage: Passage | None = None
 
     def __call__(self, obs: Observation) -> tuple[float, float]:
-        return self.shield.filter(obs, *self.inner(obs))
+        vetoes = self.shield.vetoes
+        command = self.shield.filter(obs, *self.inner(obs))
+        if self.passage is None:
+            return command
+        return self.passage(obs, self.shield, command, vetoed=self.shield.vetoes > vetoes)
 
 
 def navigation(
@@ -81,15 +89,18 @@ def navigation(
     lidar_error: float = 0.0,
     peer_error: float = 0.0,
     footprint: Footprint = P3DX,
+    passage: bool = True,
 ) -> Controller:
     """One robot's controller (it keeps state): `rtd3`, the shipped actor (or `weights`) with its
-    recovery behind the shield, or `reactive`, the classical baseline alone. `dt`: the mission's tick;
-    `ramp`, `lidar_error`, `peer_error` and `footprint`: the robot's acceleration limits, its lidar's
-    error, how far off the robots' estimates of each other may be and the robot's shape, which the
-    shield allows for (`agents.shield`)."""
+    recovery behind the shield and, with `passage`, the passage planner for tight places, or
+    `reactive`, the classical baseline alone. `dt`: the mission's tick; `ramp`, `lidar_error`,
+    `peer_error` and `footprint`: the robot's acceleration limits, its lidar's error, how far off the
+    robots' estimates of each other may be and the robot's shape, which the shield allows for
+    (`agents.shield`)."""
     if policy == "rtd3":
         shield = SafetyShield(dt=dt, ramp=ramp, error=lidar_error, peer_error=peer_error, footprint=footprint)
-        return Shielded(Recovering(Turning(Actor(load_actor(weights))), ReactivePolicy()), shield)
+        inner = Recovering(Turning(Actor(load_actor(weights))), ReactivePolicy())
+        return Shielded(inner, shield, Passage() if passage else None)
     if policy == "reactive":
         return ReactivePolicy()
     raise ValueError(f"unknown policy {policy!r}")

@@ -23,6 +23,7 @@ import torch
 
 from agents.controller import Actor, Shielded, Turning, load_actor
 from agents.observation import Controller, Observation
+from agents.passage import Passage
 from agents.shield import P3DX, Footprint, SafetyShield
 from base.platform import Ramp
 
@@ -36,19 +37,28 @@ def observation_policy(
     ramp: Ramp | None = None,
     lidar_error: float = 0.0,
     footprint: Footprint = P3DX,
+    passage: bool = True,
 ) -> Controller:
     """The actor as a controller on an SI `Observation`, as the agents stack it: with `turn_first` a
     target well off the heading is turned to on the spot; with `shield` the command then passes the
     safety shield (which allows for the robot's acceleration limits `ramp`, its lidar's error and its
-    shape, `footprint`)."""
+    shape, `footprint`), and with `passage` too the passage planner drives where the shield vetoes
+    it in a tight place (`agents.passage`)."""
     command: Controller = Actor(actor.eval())
     if turn_first:
         command = Turning(command)
-    return Shielded(command, SafetyShield(ramp=ramp, error=lidar_error, footprint=footprint)) if shield else command
+    if not shield:
+        return command
+    guard = SafetyShield(ramp=ramp, error=lidar_error, footprint=footprint)
+    return Shielded(command, guard, Passage() if passage else None)
 
 
 def load_policy(
-    weights_path: str | Path | None = None, shield: bool = True, turn_first: bool = True, footprint: Footprint = P3DX
+    weights_path: str | Path | None = None,
+    shield: bool = True,
+    turn_first: bool = True,
+    footprint: Footprint = P3DX,
+    passage: bool = True,
 ) -> Act:
     """Load an actor (default: the shipped RTD3 weights) and return `act`.
 
@@ -56,13 +66,15 @@ def load_policy(
     `ranges` the 180 raw lidar ranges in metres over 180°, from the robot's right (-90°) to its
     left (+90°), non-finite readings treated as 0 m; `goal_distance` in metres; `goal_angle` in
     radians relative to the heading, positive to the left; `v` (m/s) and `omega` (rad/s) the
-    current velocities. Returns v_cmd in [0, 0.5] m/s and omega_cmd in [-1, 1] rad/s.
+    current velocities. Returns v_cmd in [-0.2, 0.5] m/s (below 0: the shield or the passage planner
+    backing off) and omega_cmd in [-1, 1] rad/s.
     With `turn_first` (the default) a goal more than 1 rad off the heading is turned to on the spot
     first; with `shield` (the default) a command that would drive into a return the lidar sees is
-    replaced by the nearest clear one. `footprint`: the shape of the robot it drives (default: the
+    replaced by the nearest clear one, and with `passage` (the default) too, where it is vetoed
+    in a tight place, the passage planner drives (`agents.passage`). `footprint`: the shape of the robot it drives (default: the
     P3-DX box it was trained on; e.g. `Footprint("disc", radius=0.25)` for a round robot).
     """
-    command = observation_policy(load_actor(weights_path), shield, turn_first, footprint=footprint)
+    command = observation_policy(load_actor(weights_path), shield, turn_first, footprint=footprint, passage=passage)
 
     def act(
         ranges: np.ndarray | Sequence[float], goal_distance: float, goal_angle: float, v: float, omega: float

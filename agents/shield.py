@@ -197,11 +197,18 @@ class SafetyShield:
         self._peers: list[tuple[Peer, tuple[np.ndarray, np.ndarray, np.ndarray]]] = []
         self._now = (0.0, 0.0)  # the robot's velocities this tick (the observation's)
         self._memory = np.empty((2, 0))  # x, y of remembered returns, in this tick's frame
+        #: this tick's returns and the remembered ones out of view, as the last `filter` checked them
+        self.seen: tuple[np.ndarray, np.ndarray] = (np.empty(0), np.empty(0))
         self._escape: tuple[float, float, int] | None = None  # the escape under way (v, omega), its ticks left
         self._then = 0.0  # the turn rate that the escape's straight move makes room for (0: none)
         self._boxed = 0  # ticks in a row the policy's command was blocked and the robot turned in place
         self.backups = 0  # times it backed out of a place where it could not turn
         self.vetoes = 0  # commands changed so far
+
+    @property
+    def now(self) -> tuple[float, float]:
+        """The robot's velocities this tick (the last observation's)."""
+        return self._now
 
     def returns(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
         """The lidar returns (x ahead, y to the left, m) in the robot's frame, each `error` nearer than
@@ -265,13 +272,20 @@ class SafetyShield:
         the horizon, driving (v, omega)."""
         if px.size == 0 and not self._peers:
             return math.inf
-        x, y, theta, times = self.poses(v, omega)
+        return self.clearance_on(px, py, *self.poses(v, omega))
+
+    def clearance_on(
+        self, px: np.ndarray, py: np.ndarray, x: np.ndarray, y: np.ndarray, theta: np.ndarray, times: np.ndarray
+    ) -> float:
+        """The least clearance of the returns (px, py), and of the robots near, from the footprint at
+        the poses (x, y, theta) it takes at `times` (this tick's frame); a robot near is taken to
+        stand where it stops once its predicted poses run out."""
         c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
         dx, dy = px[None, :] - x[:, None], py[None, :] - y[:, None]
         shape, (lx, ly) = self.footprint, self._outline
         least = float(shape.clearance_to_turn(c * dx + s * dy, -s * dx + c * dy).min()) if px.size else math.inf
         for _, path in self._peers:
-            qx, qy, qth = (a[: times.size] for a in path)
+            qx, qy, qth = (np.pad(a[: times.size], (0, max(0, times.size - a.size)), mode="edge") for a in path)
             qc, qs = np.cos(qth)[:, None], np.sin(qth)[:, None]
             ox = qx[:, None] + qc * lx - qs * ly - x[:, None]
             oy = qy[:, None] + qs * lx + qc * ly - y[:, None]
@@ -293,7 +307,7 @@ class SafetyShield:
         near = [p for p in obs.peers if math.hypot(p.x, p.y) < PEER_RANGE]
         longest = self.times if self.ramp is None or not near else np.cumsum(self.steps(max(V_MAX, abs(v))))
         self._peers = [(p, self.peer_poses(p, longest)) for p in near]
-        px, py = self.remember(obs, *self.returns(obs))
+        px, py = self.seen = self.remember(obs, *self.returns(obs))
         if px.size == 0 and not self._peers:
             return v, omega
         clear = self.footprint.clearance_to_turn(px, py)
@@ -394,6 +408,10 @@ class SafetyShield:
         if self.turn_clearance(px, py, toward) >= TURN_FLOOR:
             return False
         return self.clearance(px, py, -BACK_SPEED, 0.0) >= TURN_FLOOR
+
+    def forget_escape(self) -> None:
+        """Drop the escape under way: another controller drove meanwhile (`agents.passage`)."""
+        self._escape, self._then, self._boxed = None, 0.0, 0
 
     def boxed_in(self, px: np.ndarray, py: np.ndarray) -> tuple[float, float] | None:
         """Called on every tick of a turn in place: after `BOXED_TICKS` of them in a row, a backup

@@ -52,7 +52,11 @@ Factory = Callable[[Callable[[], Observation]], Controller]
 
 
 def actor_controller(
-    actor: torch.nn.Module, shield: bool = False, turn_first: bool = False, realistic: bool = False
+    actor: torch.nn.Module,
+    shield: bool = False,
+    turn_first: bool = False,
+    realistic: bool = False,
+    passage: bool = False,
 ) -> Factory:
     """A deterministic controller from an actor network (in eval mode: no dropout); with `turn_first`
     and `shield`, it turns to a target well off its heading first and its commands pass the safety
@@ -61,9 +65,9 @@ def actor_controller(
 
     def make(raw: Callable[[], Observation]) -> Controller:
         command = (
-            observation_policy(actor, shield, turn_first, Ramp(), LIDAR_ERROR)
+            observation_policy(actor, shield, turn_first, Ramp(), LIDAR_ERROR, passage=passage)
             if realistic
-            else observation_policy(actor, shield, turn_first)
+            else observation_policy(actor, shield, turn_first, passage=passage)
         )
         return lambda obs: command(raw())
 
@@ -256,7 +260,7 @@ def main(args: argparse.Namespace) -> int:
         for policy, planner in runs:
             if policy == "rtd3":
                 actor = load_actor(args.weights)
-                make = actor_controller(actor, args.shield, args.turn_first, args.world == "realistic")
+                make = actor_controller(actor, args.shield, args.turn_first, args.world == "realistic", args.passage)
                 counts = parameter_counts("rtd3" if isinstance(actor, Actor) else "td3")
             else:
                 make = reactive_controller()
@@ -270,6 +274,7 @@ def main(args: argparse.Namespace) -> int:
                     "planner": "route" if planner else "none",
                     "shield": policy == "rtd3" and args.shield,
                     "turn_first": policy == "rtd3" and args.turn_first,
+                    "passage": policy == "rtd3" and args.shield and args.passage,
                     "seed": args.seed,
                     "split": args.split,
                     "world": args.world,

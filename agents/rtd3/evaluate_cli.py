@@ -64,6 +64,13 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         "actor drives (agents.turn_first), as the agents do",
     )
     parser.add_argument(
+        "--passage",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="rtd3 with the shield: where the shield vetoes the actor in a tight place, the passage "
+        "planner drives (agents.passage), as the agents do",
+    )
+    parser.add_argument(
         "--planner",
         choices=("route", "none"),
         default="route",
