@@ -1,12 +1,13 @@
 """The navigation stack: controllers (`Controller(observation) -> (v, omega)`) and the wrappers the
 agents put round them, in one visible order (`navigation`):
 
-    Shielded(Recovering(Turning(Actor(weights)), ReactivePolicy()), SafetyShield(dt), Passage())
+    Shielded(Recovering(Turning(Actor(weights)), ReactivePolicy()), SafetyShield(dt)[, Passage()])
 
 the learned actor; turning on the spot first toward a target well off the heading
 (`agents.turn_first`); the classical controller taking over after a stall (`agents.recovery`); the
-safety shield over whichever of them drives (`agents.shield`); and a local planner that drives where
-the shield vetoes them in a tight place (`agents.passage`). The observation is built once a
+safety shield over whichever of them drives (`agents.shield`); and, where asked for (not yet the
+agents' default), a local planner that drives where the shield vetoes them in a gap
+(`agents.passage`). The observation is built once a
 tick, from the scan with its own ray geometry (`Observation.from_scan`), and handed down the stack.
 """
 
@@ -89,7 +90,7 @@ def navigation(
     lidar_error: float = 0.0,
     peer_error: float = 0.0,
     footprint: Footprint = P3DX,
-    passage: bool = True,
+    passage: bool = False,
 ) -> Controller:
     """One robot's controller (it keeps state): `rtd3`, the shipped actor (or `weights`) with its
     recovery behind the shield and, with `passage`, the passage planner for tight places, or

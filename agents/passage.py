@@ -13,8 +13,8 @@ braked to a stop), keeps those whose footprint stays `MARGIN` from the returns a
 it, with room to spare. A second of look-ahead sees a gap the box fits through before it is driven
 into; the shield's 0.3 s cannot.
 
-It takes over only where the shield vetoes with something within `TIGHT` of the footprint, and hands
-back after `HOLD` ticks with nothing within `OPEN`: the policy drives wherever it can. Where no
+It takes over only where the shield vetoes with something within `TIGHT` of the footprint at both
+sides ahead (a gap), and hands back after `HOLD` ticks with nothing within `OPEN`: the policy drives wherever it can. Where no
 command makes headway (a corner the turn it needs would sweep into) it backs straight off for
 `BACK_TICKS` and looks again, as a stack's recovery behaviour does.
 """
@@ -36,7 +36,7 @@ STEP = 0.1  # s between the poses checked
 #: m kept from every return (which the shield already takes its lidar error nearer): the dense level's
 #: narrowest gaps leave 5 cm a side, so the shield's 6 cm cannot pass them. Chosen on the dense level's
 #: first eval arenas: 2 cm passed 3 of 4, 1 cm 6 of 8, neither touching.
-MARGIN = 0.01
+MARGIN = 0.02
 TIGHT = 0.12  # m: the shield's veto with a return this near the footprint hands the wheel over...
 OPEN = 0.25  # m: ...and it is handed back after HOLD ticks with none this near
 HOLD = 10
@@ -64,11 +64,12 @@ class Passage:
         self, obs: Observation, shield: SafetyShield, command: tuple[float, float], vetoed: bool
     ) -> tuple[float, float]:
         px, py = shield.seen
-        near = float(shield.footprint.clearance(px, py).min()) if px.size else math.inf
+        room = shield.footprint.clearance(px, py)
+        near = float(room.min()) if px.size else math.inf
         if self.hold == 0:
-            if not (vetoed and near < TIGHT):
+            if not (vetoed and self.squeezed(px, py, room)):
                 return command
-            self.hold = HOLD
+            self.hold, self.back, self.stuck = HOLD, 0, 0
         elif near > OPEN:
             self.hold -= 1
             if self.hold == 0:
@@ -78,6 +79,14 @@ class Passage:
             self.hold = HOLD
         self.ticks += 1
         return self.plan(obs, shield, px, py, min(MARGIN, near) - 1e-9)
+
+    @staticmethod
+    def squeezed(px: np.ndarray, py: np.ndarray, room: np.ndarray) -> bool:
+        """Whether returns not behind the robot lie within `TIGHT` of its footprint at both sides: a
+        gap it is at or in. (With something close at one side only the shield's own escapes do
+        better: they turn it off a corner toward its target, tests/test_shield.py.)"""
+        close = (room < TIGHT) & (px > 0.0)
+        return bool(np.any(close & (py > 0.0)) and np.any(close & (py < 0.0)))
 
     def plan(
         self, obs: Observation, shield: SafetyShield, px: np.ndarray, py: np.ndarray, need: float

@@ -37,7 +37,7 @@ def observation_policy(
     ramp: Ramp | None = None,
     lidar_error: float = 0.0,
     footprint: Footprint = P3DX,
-    passage: bool = True,
+    passage: bool = False,
 ) -> Controller:
     """The actor as a controller on an SI `Observation`, as the agents stack it: with `turn_first` a
     target well off the heading is turned to on the spot; with `shield` the command then passes the
@@ -58,7 +58,7 @@ def load_policy(
     shield: bool = True,
     turn_first: bool = True,
     footprint: Footprint = P3DX,
-    passage: bool = True,
+    passage: bool = False,
 ) -> Act:
     """Load an actor (default: the shipped RTD3 weights) and return `act`.
 
@@ -70,8 +70,8 @@ def load_policy(
     backing off) and omega_cmd in [-1, 1] rad/s.
     With `turn_first` (the default) a goal more than 1 rad off the heading is turned to on the spot
     first; with `shield` (the default) a command that would drive into a return the lidar sees is
-    replaced by the nearest clear one, and with `passage` (the default) too, where it is vetoed
-    in a tight place, the passage planner drives (`agents.passage`). `footprint`: the shape of the robot it drives (default: the
+    replaced by the nearest clear one; with `passage` too, where it is vetoed in a gap, the passage
+    planner drives (`agents.passage`: it needs a waypoint that a gap leads to, such as a route's). `footprint`: the shape of the robot it drives (default: the
     P3-DX box it was trained on; e.g. `Footprint("disc", radius=0.25)` for a round robot).
     """
     command = observation_policy(load_actor(weights_path), shield, turn_first, footprint=footprint, passage=passage)
