@@ -1,22 +1,24 @@
-"""A local planner for tight places: where the shield vetoes the policy's command with obstacles close
-round the robot, it picks the command itself, by a dynamic-window search over the footprint.
+"""A local planner for gaps: where the shield vetoes the policy's command with obstacles near at both
+sides ahead, it picks the command itself, by a dynamic-window search over the footprint.
 
 In a field of thin cylinders whose gaps are the robot's width + 10 cm (`world.scenario.DENSE`) the
-actor, trained in the open, drives at a gap's mouth askew and asks to turn; the shield, keeping its
-6 cm margin, vetoes it and the robot stands or wanders at the field's edge (the stack reached 10 % of
-such goals; `dream eval policy --setting dense --no-passage`). Navigation stacks answer tight places
-with a local planner that rolls candidate commands forward and scores them (the dynamic window
-approach, Fox, Burgard and Thrun 1997; ROS's DWA and DWB controllers). This one rolls every command of
+actor, trained in the open, comes to a gap's mouth askew and asks to turn; the shield, keeping its
+6 cm margin, vetoes it, and the robot stands or wanders at the field's edge (`dream eval policy
+--setting dense` without `--passage`: 25 % of 24 arenas). Navigation stacks answer tight places with
+a local planner that rolls candidate commands forward and scores them (the dynamic window approach,
+Fox, Burgard and Thrun 1997; ROS's DWA and DWB controllers). This one rolls every command of
 `SPEEDS` × `TURNS` forward for `HORIZON` s as the robot would follow it (the shield's `Ramp`, then
 braked to a stop), keeps those whose footprint stays `MARGIN` from the returns and the robots near
 (or no closer than it is now), and takes the one whose end comes nearest the waypoint, heading for
-it, with room to spare. A second of look-ahead sees a gap the box fits through before it is driven
-into; the shield's 0.3 s cannot.
+it, with room to spare. A second of look-ahead sees whether the box fits through a gap before it is
+driven in; the shield's 0.3 s does not.
 
-It takes over only where the shield vetoes with something within `TIGHT` of the footprint at both
-sides ahead (a gap), and hands back after `HOLD` ticks with nothing within `OPEN`: the policy drives wherever it can. Where no
-command makes headway (a corner the turn it needs would sweep into) it backs straight off for
-`BACK_TICKS` and looks again, as a stack's recovery behaviour does.
+It takes over only where the shield vetoes with returns within `TIGHT` of the footprint at both
+sides ahead (a gap), and hands back after `HOLD` ticks with none within `OPEN`: the policy drives
+wherever it can. Where no command moves it on (a corner the turn it needs would sweep into) it backs
+straight off for `BACK_TICKS` and looks again, as a stack's recovery behaviour does. It needs a
+waypoint that a gap leads to, as a route's is (`agents.planner`): scoring headway toward a target
+hidden behind an obstacle, it pushes against the obstacle where the policy would go round.
 """
 
 from __future__ import annotations
@@ -34,16 +36,20 @@ TURNS = tuple(np.linspace(-OMEGA_MAX, OMEGA_MAX, 11))  # rad/s tried
 HORIZON = 1.0  # s a command is rolled forward for, then braked to a stop
 STEP = 0.1  # s between the poses checked
 #: m kept from every return (which the shield already takes its lidar error nearer): the dense level's
-#: narrowest gaps leave 5 cm a side, so the shield's 6 cm cannot pass them. Chosen on the dense level's
-#: first eval arenas: 2 cm passed 3 of 4, 1 cm 6 of 8, neither touching.
+#: narrowest gaps leave 5 cm a side, too little for the shield's 6 cm. At 1 cm a robot drove along a
+#: cylinder 6 mm off, which the world counts as contact (it does below about 1 cm).
 MARGIN = 0.02
-TIGHT = 0.12  # m: the shield's veto with a return this near the footprint hands the wheel over...
-OPEN = 0.25  # m: ...and it is handed back after HOLD ticks with none this near
+#: m: the shield's veto with returns this near the footprint at both sides ahead hands the wheel over,
+#: and it is handed back after HOLD ticks with none this near. At 0.12 m a robot coming to the dense
+#: field fast was vetoed (and turned away) further out, and looped outside it.
+TIGHT = OPEN = 0.3
 HOLD = 10
 REACH = 1.0  # m: the waypoint is scored at most this far along its bearing
 #: The score's weights: metres of headway toward the waypoint, the end heading's error (per pi rad),
-#: and clearance (capped at ROOM m, so that a wide berth does not outweigh headway).
-PROGRESS, HEADING, SPARE, ROOM = 2.0, 0.4, 0.5, 0.1
+#: and clearance up to ROOM m (so that a wide berth does not outweigh headway). Where clearance weighed
+#: more than turning (3.0 up to 0.08 m, heading 0.4), a robot facing a cylinder chose to stand rather
+#: than turn in place toward its route.
+PROGRESS, HEADING, SPARE, ROOM = 2.0, 1.0, 1.5, 0.06
 STUCK_TICKS = 3  # ticks with no command that moves, after which it backs off...
 BACK_SPEED, BACK_TICKS = 0.15, 8  # ...this fast, this long (about 10 cm, with the ramp)
 INSTANT = Ramp(math.inf, math.inf, math.inf)  # a robot whose velocities jump (the ideal world)
