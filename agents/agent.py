@@ -83,7 +83,7 @@ TASK_EVERY = 10  # ticks between task-state repeats (also sent on every change)
 FIRST_PLAN_WAIT_S = 0.4
 ROUND_GRACE_S = 1.0  # how long a stopping agent lets a round under way end (as --alloc-timeout by default)
 #: handlings a negative control may switch off
-DISABLE = ("watchdog", "sensor-check", "identity", "claim-check", "radio")
+DISABLE = ("watchdog", "sensor-check", "identity", "claim-check", "radio", "passage")
 #: slam: each scan matched to the robot's map (the realistic world's default); odometry: dead reckoning,
 #: the wheel odometry taken for the pose (exact in the ideal world)
 LOCALIZATION = ("slam", "odometry")
@@ -670,7 +670,8 @@ class AgentConfig(ProcessOptions):
         [],
         "switch a fault handling off, for a fault scenario's negative control only: the watchdog, the blind-lidar "
         "check, the check that a message speaks for its key, that a peer's claim of a goal is borne out by its "
-        "beacon, or the radio's reach (hear every robot whatever the mission's radio range)",
+        "beacon, or the radio's reach (hear every robot whatever the mission's radio range); or the passage planner "
+        "that drives the route through gaps (agents.passage), to compare",
         choices=DISABLE,
     )
 
@@ -705,7 +706,8 @@ def main(args: argparse.Namespace) -> int:
         ramp = Ramp(spec.accel, spec.decel, spec.alpha) if spec.accel > 0 else None
         # in the realistic world each robot's estimate may be some centimetres off (`ARRIVAL_SLACK`)
         peer_error = PEER_ERROR if spec.lidar_error > 0 else 0.0
-        policy = navigation(cfg.policy, cfg.weights, spec.dt, ramp, spec.lidar_error, peer_error)
+        passage = cfg.planner == "route" and "passage" not in cfg.disable  # it needs the route's waypoints
+        policy = navigation(cfg.policy, cfg.weights, spec.dt, ramp, spec.lidar_error, peer_error, passage=passage)
         mapper = Mapper(cfg.id, spec)
         allocation = None
         if cfg.allocator != "fixed":

@@ -5,8 +5,8 @@ agents put round them, in one visible order (`navigation`):
 
 the learned actor; turning on the spot first toward a target well off the heading
 (`agents.turn_first`); the classical controller taking over after a stall (`agents.recovery`); the
-safety shield over whichever of them drives (`agents.shield`); and, where asked for (not yet the
-agents' default), a local planner that drives where the shield vetoes them in a gap
+safety shield over whichever of them drives (`agents.shield`); and, where the robot drives a route
+(`agents.planner`), a local planner that drives where the shield vetoes them in a gap
 (`agents.passage`). The observation is built once a
 tick, from the scan with its own ray geometry (`Observation.from_scan`), and handed down the stack.
 """

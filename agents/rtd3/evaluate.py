@@ -260,7 +260,8 @@ def main(args: argparse.Namespace) -> int:
         for policy, planner in runs:
             if policy == "rtd3":
                 actor = load_actor(args.weights)
-                make = actor_controller(actor, args.shield, args.turn_first, args.world == "realistic", args.passage)
+                passage = args.passage and planner  # it needs the route's waypoints (agents.passage)
+                make = actor_controller(actor, args.shield, args.turn_first, args.world == "realistic", passage)
                 counts = parameter_counts("rtd3" if isinstance(actor, Actor) else "td3")
             else:
                 make = reactive_controller()
@@ -274,7 +275,7 @@ def main(args: argparse.Namespace) -> int:
                     "planner": "route" if planner else "none",
                     "shield": policy == "rtd3" and args.shield,
                     "turn_first": policy == "rtd3" and args.turn_first,
-                    "passage": policy == "rtd3" and args.shield and args.passage,
+                    "passage": policy == "rtd3" and args.shield and args.passage and planner,
                     "seed": args.seed,
                     "split": args.split,
                     "world": args.world,

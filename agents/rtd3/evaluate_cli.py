@@ -66,9 +66,9 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--passage",
         action=argparse.BooleanOptionalAction,
-        default=False,
-        help="rtd3 with the shield: where the shield vetoes the actor in a gap, the passage planner "
-        "drives (agents.passage; not yet the agents' default)",
+        default=True,
+        help="rtd3 with the shield and the route: where the shield vetoes the actor in a gap, the "
+        "passage planner drives (agents.passage), as the agents do",
     )
     parser.add_argument(
         "--planner",
