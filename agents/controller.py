@@ -6,7 +6,7 @@ agents put round them, in one visible order (`navigation`):
 the learned actor; turning on the spot first toward a target well off the heading
 (`agents.turn_first`); the classical controller taking over after a stall (`agents.recovery`); the
 safety shield over whichever of them drives (`agents.shield`); and, where the robot drives a route
-(`agents.planner`), a local planner that drives where the shield vetoes them in a gap
+(`agents.planner`), a local planner that drives in a gap
 (`agents.passage`). The observation is built once a
 tick, from the scan with its own ray geometry (`Observation.from_scan`), and handed down the stack.
 """
@@ -67,19 +67,16 @@ class Turning:
 
 @dataclass
 class Shielded:
-    """`inner`'s command, or the nearest one the safety shield finds clear; with `passage`, in a tight
-    place where the shield vetoes it, the passage planner's (`agents.passage`)."""
+    """`inner`'s command, or the nearest one the safety shield finds clear; with `passage`, in a gap,
+    the passage planner's (`agents.passage`)."""
 
     inner: Controller
     shield: SafetyShield = field(default_factory=SafetyShield)
     passage: Passage | None = None
 
     def __call__(self, obs: Observation) -> tuple[float, float]:
-        vetoes = self.shield.vetoes
         command = self.shield.filter(obs, *self.inner(obs))
-        if self.passage is None:
-            return command
-        return self.passage(obs, self.shield, command, vetoed=self.shield.vetoes > vetoes)
+        return command if self.passage is None else self.passage(obs, self.shield, command)
 
 
 def navigation(

@@ -1,5 +1,5 @@
-"""A local planner for gaps: where the shield vetoes the policy's command with obstacles near at both
-sides ahead, it picks the command itself, by a dynamic-window search over the footprint.
+"""A local planner for gaps: where obstacles are near at both sides of the way to the waypoint, it picks
+the command itself, by a dynamic-window search over the footprint.
 
 In a field of thin cylinders whose gaps are the robot's width + 10 cm (`world.scenario.DENSE`) the
 actor, trained in the open, comes to a gap's mouth askew and asks to turn; the shield, keeping its
@@ -13,9 +13,9 @@ braked to a stop), keeps those whose footprint stays `MARGIN` from the returns a
 it, with room to spare. A second of look-ahead sees whether the box fits through a gap before it is
 driven in; the shield's 0.3 s does not.
 
-It takes over only where the shield vetoes with returns within `TIGHT` of the footprint at both
-sides ahead (a gap), and hands back after `HOLD` ticks with none within `OPEN`: the policy drives
-wherever it can. Where no command moves it on (a corner the turn it needs would sweep into) it backs
+It takes over only where returns lie within `TIGHT` of the footprint at both sides of the way to the
+waypoint (a gap), and hands back after `HOLD` ticks with none within `OPEN`: the policy drives
+wherever else. Where no command moves it on (a corner the turn it needs would sweep into) it backs
 straight off for `BACK_TICKS` and looks again, as a stack's recovery behaviour does. It needs a
 waypoint that a gap leads to, as a route's is (`agents.planner`): scoring headway toward a target
 hidden behind an obstacle, it pushes against the obstacle where the policy would go round.
@@ -31,7 +31,9 @@ from agents.observation import Observation
 from agents.shield import SafetyShield, roll
 from base.platform import OMEGA_MAX, Ramp, wrap_angle
 
-SPEEDS = (0.3, 0.2, 0.15, 0.1, 0.05, 0.0, -0.1)  # m/s tried (the P3-DX backs at up to 0.2)
+#: m/s tried (the P3-DX backs at up to 0.2), backwards straight only: the lidar sees the front half,
+#: and a robot backing while turning swung a rear corner into a cylinder it remembered wrong.
+SPEEDS = (0.3, 0.2, 0.15, 0.1, 0.05, 0.0, -0.1)
 TURNS = tuple(np.linspace(-OMEGA_MAX, OMEGA_MAX, 11))  # rad/s tried
 HORIZON = 1.0  # s a command is rolled forward for, then braked to a stop
 STEP = 0.1  # s between the poses checked
@@ -39,9 +41,10 @@ STEP = 0.1  # s between the poses checked
 #: narrowest gaps leave 5 cm a side, too little for the shield's 6 cm. At 1 cm a robot drove along a
 #: cylinder 6 mm off, which the world counts as contact (it does below about 1 cm).
 MARGIN = 0.02
-#: m: the shield's veto with returns this near the footprint at both sides ahead hands the wheel over,
-#: and it is handed back after HOLD ticks with none this near. At 0.12 m a robot coming to the dense
-#: field fast was vetoed (and turned away) further out, and looped outside it.
+#: m: returns this near the footprint at both sides of the way hand the wheel over, and it is handed
+#: back after HOLD ticks with none this near. At 0.12 m a robot coming to the dense field fast was
+#: vetoed (and turned away) further out, and looped outside it. Asking for the shield's veto as well
+#: (the first version) left the actor in charge where it turned away from a gap unvetoed.
 TIGHT = OPEN = 0.3
 HOLD = 10
 REACH = 1.0  # m: the waypoint is scored at most this far along its bearing
@@ -56,8 +59,8 @@ INSTANT = Ramp(math.inf, math.inf, math.inf)  # a robot whose velocities jump (t
 
 
 class Passage:
-    """One robot's planner for tight places (it keeps state): `__call__(obs, shield, command, vetoed)`
-    with the shield's verdict on the policy's command this tick; returns the command to drive."""
+    """One robot's planner for gaps (it keeps state): `__call__(obs, shield, command)` after the
+    shield has checked the policy's `command` this tick; returns the command to drive."""
 
     def __init__(self) -> None:
         self.hold = 0  # ticks left before the wheel goes back to the policy (0: the policy drives)
@@ -66,14 +69,12 @@ class Passage:
         self.ticks = 0  # ticks driven here (counts for the logs and the evaluation)
         self.backoffs = 0
 
-    def __call__(
-        self, obs: Observation, shield: SafetyShield, command: tuple[float, float], vetoed: bool
-    ) -> tuple[float, float]:
+    def __call__(self, obs: Observation, shield: SafetyShield, command: tuple[float, float]) -> tuple[float, float]:
         px, py = shield.seen
         room = shield.footprint.clearance(px, py)
         near = float(room.min()) if px.size else math.inf
         if self.hold == 0:
-            if not (vetoed and self.squeezed(px, py, room)):
+            if not self.squeezed(px, py, room, obs.goal_angle):
                 return command
             self.hold, self.back, self.stuck = HOLD, 0, 0
         elif near > OPEN:
@@ -87,12 +88,17 @@ class Passage:
         return self.plan(obs, shield, px, py, min(MARGIN, near) - 1e-9)
 
     @staticmethod
-    def squeezed(px: np.ndarray, py: np.ndarray, room: np.ndarray) -> bool:
-        """Whether returns not behind the robot lie within `TIGHT` of its footprint at both sides: a
-        gap it is at or in. (With something close at one side only the shield's own escapes do
-        better: they turn it off a corner toward its target, tests/test_shield.py.)"""
-        close = (room < TIGHT) & (px > 0.0)
-        return bool(np.any(close & (py > 0.0)) and np.any(close & (py < 0.0)))
+    def squeezed(px: np.ndarray, py: np.ndarray, room: np.ndarray, bearing: float) -> bool:
+        """Whether returns within `TIGHT` of the footprint lie at both sides of the line toward the
+        waypoint (at `bearing`), ahead along it: a gap the way goes through, ahead or beside. (With
+        something close at one side only the shield's own escapes do better: they turn the robot off
+        a corner toward its target, tests/test_shield.py.) Taken along the heading instead, a robot
+        driving past a gap beside it that its route turns into was turned away, and looped outside
+        the dense field."""
+        c, s = math.cos(bearing), math.sin(bearing)
+        along, across = c * px + s * py, -s * px + c * py
+        close = (room < TIGHT) & (along > 0.0)
+        return bool(np.any(close & (across > 0.0)) and np.any(close & (across < 0.0)))
 
     def plan(
         self, obs: Observation, shield: SafetyShield, px: np.ndarray, py: np.ndarray, need: float
@@ -107,7 +113,7 @@ class Passage:
         wx, wy = reach * math.cos(obs.goal_angle), reach * math.sin(obs.goal_angle)
         best, best_score = (0.0, 0.0), -math.inf
         for v in SPEEDS:
-            for w in TURNS:
+            for w in TURNS if v >= 0.0 else (0.0,):  # back straight only: behind, it sees nothing
                 x, y, th = self.roll(shield, v, w)
                 room = shield.clearance_on(px, py, x, y, th, STEP * np.arange(1, x.size + 1))
                 if room < need:

@@ -42,8 +42,7 @@ def observation_policy(
     """The actor as a controller on an SI `Observation`, as the agents stack it: with `turn_first` a
     target well off the heading is turned to on the spot; with `shield` the command then passes the
     safety shield (which allows for the robot's acceleration limits `ramp`, its lidar's error and its
-    shape, `footprint`), and with `passage` too the passage planner drives where the shield vetoes
-    it in a tight place (`agents.passage`)."""
+    shape, `footprint`), and with `passage` too the passage planner drives in a gap (`agents.passage`)."""
     command: Controller = Actor(actor.eval())
     if turn_first:
         command = Turning(command)
@@ -70,9 +69,10 @@ def load_policy(
     backing off) and omega_cmd in [-1, 1] rad/s.
     With `turn_first` (the default) a goal more than 1 rad off the heading is turned to on the spot
     first; with `shield` (the default) a command that would drive into a return the lidar sees is
-    replaced by the nearest clear one; with `passage` too, where it is vetoed in a gap, the passage
-    planner drives (`agents.passage`: it needs a waypoint that a gap leads to, such as a route's). `footprint`: the shape of the robot it drives (default: the
-    P3-DX box it was trained on; e.g. `Footprint("disc", radius=0.25)` for a round robot).
+    replaced by the nearest clear one; with `passage` too, in a gap, the passage planner drives
+    (`agents.passage`: it needs a waypoint that a gap leads to, such as a route's). `footprint`: the
+    shape of the robot it drives (default: the P3-DX box it was trained on; e.g.
+    `Footprint("disc", radius=0.25)` for a round robot).
     """
     command = observation_policy(load_actor(weights_path), shield, turn_first, footprint=footprint, passage=passage)
 

@@ -67,7 +67,7 @@ def build_parser(parser: argparse.ArgumentParser) -> None:
         "--passage",
         action=argparse.BooleanOptionalAction,
         default=True,
-        help="rtd3 with the shield and the route: where the shield vetoes the actor in a gap, the "
+        help="rtd3 with the shield and the route: in a gap (obstacles near at both sides of the way), the "
         "passage planner drives (agents.passage), as the agents do",
     )
     parser.add_argument(
