@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scenes import routed
 
 from agents.controller import Shielded, navigation
-from agents.observation import Observation, goal_polar
+from agents.observation import Observation
 from agents.passage import Passage
-from agents.rtd3.routed import Routed
 from base.platform import LIDAR_ERROR, ROBOT_WIDTH, Ramp
 from protocol.messages import MissionSpec, Obstacle, Pose2D
 from world.core import World
@@ -49,17 +49,9 @@ def drive(spec: MissionSpec, passage: bool, ticks: int) -> tuple[bool, float, in
     assert isinstance(controller, Shielded)
     goal = (spec.goals[0].x, spec.goals[0].y)
     with World(spec, realism=Realism(seed=0)) as world:
-        robot, ranges = world.robots[0], world.scans()
-
-        def raw() -> Observation:
-            odometry = world.odometry(0)
-            distance, angle = goal_polar(robot.x, robot.y, robot.yaw, *goal)
-            return Observation.from_raw(ranges[0], distance, angle, odometry.v, odometry.omega)
-
-        routed = Routed(raw, lambda: (robot.x, robot.y, robot.yaw), spec.arena)
+        robot, observe = world.robots[0], routed(world, lambda: goal)
         while math.dist((robot.x, robot.y), goal) > spec.goal_radius and world.tick < ticks:
-            world.step({0: controller(routed())})
-            ranges = world.scans()
+            world.step({0: controller(observe())})
         there = math.dist((robot.x, robot.y), goal) <= spec.goal_radius
         driven = controller.passage.ticks if controller.passage is not None else 0
         return there, world.tick * spec.dt, robot.collisions, driven

@@ -5,11 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scenes import routed
 
 from agents.controller import Shielded, navigation
-from agents.observation import Observation, goal_polar
 from agents.planner import RADIUS, TIGHT_RADIUS, RoutePlanner
-from agents.rtd3.routed import Routed
 from base.platform import ROBOT_RADIUS
 from mapping.grid import HIT, MISS, GridSpec
 from mapping.paths import clearance
@@ -146,27 +145,18 @@ def test_a_robot_in_a_pocket_it_cannot_turn_round_in_backs_out_and_reaches_its_g
     assert isinstance(controller, Shielded)
     target = inside
     with World(spec) as world:
-        robot, ranges = world.robots[0], world.scans()
-
-        def raw() -> Observation:
-            odometry = world.odometry(0)
-            distance, angle = goal_polar(robot.x, robot.y, robot.yaw, *target)
-            return Observation.from_raw(ranges[0], distance, angle, odometry.v, odometry.omega)
-
-        routed = Routed(raw, lambda: (robot.x, robot.y, robot.yaw), spec.arena)
+        robot, observe = world.robots[0], routed(world, lambda: target)
         collided = False
         while robot.x < inside[0] - 0.01 and world.tick < 100:
-            collided |= 0 in world.step({0: controller.shield.filter(routed(), 0.3, 0.0)})
-            ranges = world.scans()
+            collided |= 0 in world.step({0: controller.shield.filter(observe(), 0.3, 0.0)})
         assert robot.x > inside[0] - 0.02 and not collided, "driven in, to 0.4 m from its bottom"
         target, entered, backed, most_turned = goal, world.tick, 0.0, 0.0
         while math.dist((robot.x, robot.y), goal) > spec.goal_radius and world.tick < entered + 600:
-            v, omega = controller(routed())
+            v, omega = controller(observe())
             if robot.x > 0.0:
                 backed += max(-v, 0.0) * spec.dt
                 most_turned = max(most_turned, abs(robot.yaw))
             collided |= 0 in world.step({0: (v, omega)})
-            ranges = world.scans()
         seconds = (world.tick - entered) * spec.dt
     assert math.dist((robot.x, robot.y), goal) <= spec.goal_radius, f"not there in {seconds:.0f} s: {robot}"
     assert not collided
