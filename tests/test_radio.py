@@ -17,6 +17,9 @@ from protocol.radio import group, neighbours
 RANGE_M = 3.0
 
 
+HEARD_LAG_NS = 1_000_000_000  # sim ns (the log's time) within which an agent may not yet have heard a change of links
+
+
 def rounds_out_of_reach(path: Path, keys: Keys, mesh: bool = False) -> tuple[int, list[tuple[int, int, float]]]:
     """From a fleet's MCAP: how many allocation rounds the agents took part in, and (robot, member,
     sim s) for every member of a robot's round who was never in its reach (by the world's logged
@@ -37,8 +40,11 @@ def rounds_out_of_reach(path: Path, keys: Keys, mesh: bool = False) -> tuple[int
     t0 = links[0][0]
     outside = []
     for first, last, msg in spans.values():
-        # the links in force at some time of the round: the last told before it began, and any since
-        during = [pairs for s, pairs in links if s <= first][-1:] + [pairs for s, pairs in links if first < s <= last]
+        # the links in force at some time of the round, or shortly before it: an agent acts on the links
+        # it has heard, and a change reaches it some time after the logger (CI, a loaded machine: robots
+        # 1 and 2 began a round 18.7 s in, each still holding the other in reach)
+        begun = first - HEARD_LAG_NS
+        during = [pairs for s, pairs in links if s <= begun][-1:] + [pairs for s, pairs in links if begun < s <= last]
         heard = set().union(*((group if mesh else neighbours)(p, msg.robot) for p in during))
         outside += [(msg.robot, m, (first - t0) / 1e9) for m in msg.members if m != msg.robot and m not in heard]
     return len(spans), outside
