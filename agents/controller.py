@@ -6,9 +6,9 @@ agents put round them, in one visible order (`navigation`):
 the learned actor; turning on the spot first toward a target well off the heading
 (`agents.turn_first`); the classical controller taking over after a stall (`agents.recovery`); the
 safety shield over whichever of them drives (`agents.shield`); and, where the robot drives a route
-(`agents.planner`), a local planner that drives in a gap
-(`agents.passage`). The observation is built once a
-tick, from the scan with its own ray geometry (`Observation.from_scan`), and handed down the stack.
+(`agents.planner`), a local planner that drives in a gap (`agents.passage`). The observation is
+built once a tick, from the scan with its own ray geometry (`Observation.from_scan`), and handed
+down the stack.
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ def navigation(
     passage: bool = False,
 ) -> Controller:
     """One robot's controller (it keeps state): `rtd3`, the shipped actor (or `weights`) with its
-    recovery behind the shield and, with `passage`, the passage planner for tight places, or
+    recovery behind the shield and, with `passage`, the passage planner for gaps, or
     `reactive`, the classical baseline alone. `dt`: the mission's tick; `ramp`, `lidar_error`,
     `peer_error` and `footprint`: the robot's acceleration limits, its lidar's error, how far off the
     robots' estimates of each other may be and the robot's shape, which the shield allows for

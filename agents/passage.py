@@ -4,7 +4,7 @@ the command itself, by a dynamic-window search over the footprint.
 In a field of thin cylinders whose gaps are the robot's width + 10 cm (`world.scenario.DENSE`) the
 actor, trained in the open, comes to a gap's mouth askew and asks to turn; the shield, keeping its
 6 cm margin, vetoes it, and the robot stands or wanders at the field's edge (`dream eval policy
---setting dense` without `--passage`: 25 % of 24 arenas). Navigation stacks answer tight places with
+--setting dense --no-passage`: 30 % of 50 arenas). Navigation stacks answer tight places with
 a local planner that rolls candidate commands forward and scores them (the dynamic window approach,
 Fox, Burgard and Thrun 1997; ROS's DWA and DWB controllers). This one rolls every command of
 `SPEEDS` × `TURNS` forward for `HORIZON` s as the robot would follow it (the shield's `Ramp`, then
@@ -66,7 +66,7 @@ class Passage:
         self.hold = 0  # ticks left before the wheel goes back to the policy (0: the policy drives)
         self.stuck = 0  # ticks in a row without a command that moves
         self.back = 0  # ticks of backing off left
-        self.ticks = 0  # ticks driven here (counts for the logs and the evaluation)
+        self.ticks = 0  # ticks driven here, and back-offs begun (counts for tests and diagnosis)
         self.backoffs = 0
 
     def __call__(self, obs: Observation, shield: SafetyShield, command: tuple[float, float]) -> tuple[float, float]:
