@@ -38,7 +38,7 @@ from agents.rtd3.evaluate_cli import build_parser as build_parser  # re-exported
 from agents.rtd3.multi_env import MultiNavEnv
 from agents.rtd3.networks import Actor, parameter_counts
 from agents.rtd3.routed import Routed
-from base.platform import LIDAR_ERROR, OMEGA_MAX, ROBOT_WIDTH, V_MAX, Ramp
+from base.platform import LIDAR_ERROR, ROBOT_WIDTH, V_MAX, Ramp
 from mapping.grid import GridSpec
 from mapping.paths import clearance, shortest_path, taut_length
 from mapping.truth import truth
@@ -90,11 +90,6 @@ def reactive_controller() -> Factory:
         return control
 
     return make
-
-
-def from_command(v: float, omega: float) -> np.ndarray:
-    """(v, omega) in SI units -> the env's action in [-1, 1]^2 (the inverse of `to_command`)."""
-    return np.array([2.0 * v / V_MAX - 1.0, omega / OMEGA_MAX], dtype=np.float32)
 
 
 @functools.lru_cache(maxsize=4)

@@ -23,6 +23,11 @@ def to_command(action: np.ndarray) -> tuple[float, float]:
     return float(V_MAX * (a0 + 1.0) / 2.0), float(OMEGA_MAX * a1)
 
 
+def from_command(v: float, omega: float) -> np.ndarray:
+    """(v, omega) in SI units -> the env's action in [-1, 1]^2 (the inverse of `to_command`)."""
+    return np.array([2.0 * v / V_MAX - 1.0, omega / OMEGA_MAX], dtype=np.float32)
+
+
 class Actor(nn.Module):
     """RTD3 actor: 34 -> 256 -> 128 -> 2, LayerNorm, ReLU and dropout after each hidden layer, tanh out."""
 

@@ -26,8 +26,8 @@ from tqdm import tqdm
 
 from agents.rtd3.buffers import make_buffer
 from agents.rtd3.env import VALIDATION_SEED_BASE, NavEnv
-from agents.rtd3.evaluate import actor_controller, evaluate, from_command, reactive_controller
-from agents.rtd3.networks import ACT_DIM, OBS_DIM, build
+from agents.rtd3.evaluate import actor_controller, evaluate, reactive_controller
+from agents.rtd3.networks import ACT_DIM, OBS_DIM, build, from_command
 from agents.rtd3.td3 import TD3, TD3Config
 from agents.rtd3.train_cli import build_parser as build_parser  # re-exported: the options live in a light module
 from world.scenario import CURRICULUM, DENSE
